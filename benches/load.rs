@@ -156,6 +156,7 @@ fn recording(seconds: i64) -> PathBuf {
             WriteOptions {
                 compression: Compression::Zstd,
                 chunked: true,
+                ..WriteOptions::default()
             },
         )
         .expect("write the benchmark recording");

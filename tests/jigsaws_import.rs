@@ -205,6 +205,16 @@ fn import_writes_sessions_annotations_manifest_and_report() {
     assert_eq!(e.scores["grs_total"], 25.0);
     assert_eq!(e.split, None);
     let s = load_session(&ds.session_path(e)).unwrap();
+    // The MCAP file itself carries task, surgeon and skill, and is not marked simulated.
+    assert_eq!(
+        (
+            s.meta.task.as_deref(),
+            s.meta.surgeon.as_deref(),
+            s.meta.skill
+        ),
+        (Some("suturing"), Some("B"), Some(Skill::Expert))
+    );
+    assert!(!s.meta.simulated);
     let direct = jigsaws::load_task(&fixture("Suturing"), None).unwrap();
     assert_eq!(s.streams, direct.trials[0].session.streams);
     let l = store::load(

@@ -214,18 +214,22 @@ fn truncated_files_keep_complete_messages() {
         WriteOptions {
             compression: Compression::None,
             chunked: false,
+            ..WriteOptions::default()
         },
         WriteOptions {
             compression: Compression::Zstd,
             chunked: true,
+            ..WriteOptions::default()
         },
         WriteOptions {
             compression: Compression::Lz4,
             chunked: true,
+            ..WriteOptions::default()
         },
         WriteOptions {
             compression: Compression::None,
             chunked: true,
+            ..WriteOptions::default()
         },
     ] {
         let full = written(n, opts);
@@ -287,6 +291,7 @@ fn chunk_crc_mismatch_skips_the_chunk() {
         WriteOptions {
             compression: Compression::None,
             chunked: true,
+            ..WriteOptions::default()
         },
     );
     let chunks: Vec<_> = records(&full).into_iter().filter(|r| r.1 == 0x06).collect();
@@ -814,9 +819,9 @@ proptest! {
     ) {
         thread_local! {
             static BASES: Vec<Vec<u8>> = vec![
-                written(30, WriteOptions { compression: Compression::None, chunked: true }),
-                written(30, WriteOptions { compression: Compression::Zstd, chunked: true }),
-                written(30, WriteOptions { compression: Compression::None, chunked: false }),
+                written(30, WriteOptions { compression: Compression::None, chunked: true, ..WriteOptions::default()  }),
+                written(30, WriteOptions { compression: Compression::Zstd, chunked: true, ..WriteOptions::default()  }),
+                written(30, WriteOptions { compression: Compression::None, chunked: false, ..WriteOptions::default()  }),
             ];
         }
         let b = BASES.with(|bases| mutate(&bases[which], &edits, cut));
@@ -831,6 +836,7 @@ fn corrupt_summary_falls_back_to_a_linear_scan() {
         WriteOptions {
             compression: Compression::Zstd,
             chunked: true,
+            ..WriteOptions::default()
         },
     );
     let footer = &full[full.len() - 8 - 20..full.len() - 8];

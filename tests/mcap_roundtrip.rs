@@ -208,6 +208,7 @@ fn round_trip_all_compressions_chunked_and_unchunked() {
                 WriteOptions {
                     compression,
                     chunked,
+                    ..WriteOptions::default()
                 },
             )
             .unwrap();
@@ -325,4 +326,49 @@ fn sessions_starting_at_time_zero_round_trip_without_warnings() {
     assert_eq!(read.streams[0].timestamps[0], 0);
     assert_eq!(read.meta.warnings.len(), 1, "{:?}", read.meta.warnings);
     assert!(read.meta.warnings[0].contains("1 gaps longer than 100× the median period"));
+}
+
+#[test]
+fn session_metadata_round_trips_through_summary_and_linear_scan() {
+    use surgemark::session::Skill;
+    let mut s = dvrk_session();
+    s.meta.id = "trial_7".into();
+    s.meta.task = Some("suturing".into());
+    s.meta.surgeon = Some("E3".into());
+    s.meta.skill = Some(Skill::Intermediate);
+    s.meta.simulated = true;
+    let dir = tempfile::tempdir().unwrap();
+    for chunked in [true, false] {
+        let path = dir.path().join(format!("meta_{chunked}.mcap"));
+        let opts = WriteOptions {
+            compression: Compression::Zstd,
+            chunked,
+            ..WriteOptions::default()
+        };
+        write_session(&s, &path, opts).unwrap();
+        let r = load_session(&path).unwrap();
+        assert!(r.meta.warnings.is_empty(), "{:?}", r.meta.warnings);
+        assert_eq!(
+            r.meta.id,
+            format!("meta_{chunked}"),
+            "the id stays the file stem"
+        );
+        assert_eq!(r.meta.task.as_deref(), Some("suturing"));
+        assert_eq!(r.meta.surgeon.as_deref(), Some("E3"));
+        assert_eq!(r.meta.skill, Some(Skill::Intermediate));
+        assert!(r.meta.simulated, "chunked={chunked}");
+    }
+    // A session that is not simulated is not marked so, and a file without metadata loads with none.
+    let mut real = dvrk_session();
+    real.meta.task = Some("knot_tying".into());
+    let path = dir.path().join("real.mcap");
+    write_session(&real, &path, WriteOptions::default()).unwrap();
+    let r = load_session(&path).unwrap();
+    assert!(!r.meta.simulated);
+    assert_eq!(r.meta.task.as_deref(), Some("knot_tying"));
+    assert_eq!(r.meta.skill, None);
+    let bare = dir.path().join("bare.mcap");
+    write_session(&dvrk_session(), &bare, WriteOptions::default()).unwrap();
+    let r = load_session(&bare).unwrap();
+    assert_eq!((r.meta.task.clone(), r.meta.simulated), (None, false));
 }

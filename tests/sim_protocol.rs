@@ -89,6 +89,27 @@ fn sample_dataset_writes_and_loads() {
         let e = ds.entry(id).unwrap();
         assert!(e.simulated);
         let s = load_session(&ds.session_path(e)).unwrap();
+        // The file alone says what it is: MCAP metadata `surgemark.session`.
+        assert!(
+            s.meta.simulated,
+            "{id}: the MCAP file is not marked simulated"
+        );
+        assert_eq!(s.meta.task.as_deref(), Some(e.task.as_str()));
+        assert_eq!(s.meta.surgeon, e.surgeon);
+        assert_eq!(s.meta.skill, e.skill);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(ds.session_path(e))
+                .unwrap()
+                .permissions()
+                .mode();
+            assert_eq!(
+                mode & 0o044,
+                0o044,
+                "{id}: recording not readable by group/others: {mode:o}"
+            );
+        }
         let gt = ds.ground_truth_path(e).unwrap();
         assert!(
             gt.to_string_lossy()

@@ -78,7 +78,12 @@ pub fn import_jigsaws(task_dir: &Path, out: &Path, sides: Option<Sides>) -> anyh
     );
     for t in &load.trials {
         let path = out.join(format!("{}.mcap", t.name));
-        write_session(&t.session, &path, WriteOptions::default())
+        // The file carries its task, surgeon and skill itself (metadata `surgemark.session`), not only the manifest.
+        let mut session = t.session.clone();
+        session.meta.task = Some(t.parsed.task_id());
+        session.meta.surgeon = Some(t.parsed.user.clone());
+        session.meta.skill = t.meta.as_ref().map(|m| m.skill);
+        write_session(&session, &path, WriteOptions::default())
             .with_context(|| format!("cannot write {}", path.display()))?;
         let bytes =
             std::fs::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;

@@ -68,6 +68,15 @@ pub struct SessionInfo {
     pub annotations: Vec<AnnotationInfo>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dataset: Option<Entry>,
+    /// Task, surgeon and skill from the file's own `surgemark.session` metadata, when it has them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub surgeon: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub skill: Option<crate::session::Skill>,
+    /// The file says it was made by surgemark's simulator.
+    pub simulated: bool,
     pub warnings: Vec<String>,
 }
 
@@ -210,6 +219,10 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
         groups: s.groups.iter().map(|g| g.label()).collect(),
         annotations,
         dataset: entry,
+        task: s.meta.task.clone(),
+        surgeon: s.meta.surgeon.clone(),
+        skill: s.meta.skill,
+        simulated: s.meta.simulated,
         warnings: s.meta.warnings.clone(),
     }
 }
@@ -236,6 +249,21 @@ fn print_text(i: &SessionInfo) {
             parts.push("SIMULATED".into());
         }
         println!("  {}", parts.join("   "));
+    } else if i.task.is_some() || i.simulated {
+        let mut parts = Vec::new();
+        if let Some(t) = &i.task {
+            parts.push(format!("task {t}"));
+        }
+        if let Some(s) = &i.surgeon {
+            parts.push(format!("surgeon {s}"));
+        }
+        if let Some(s) = i.skill {
+            parts.push(format!("skill {s}"));
+        }
+        if i.simulated {
+            parts.push("SIMULATED".into());
+        }
+        println!("  {}   (from the file's metadata)", parts.join("   "));
     }
     println!("  streams:");
     let w = i.streams.iter().map(|s| s.topic.len()).max().unwrap_or(0);

@@ -40,7 +40,13 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let t = Instant::now();
-    let manifest = write_dataset(protocol, args.seed, &args.out, WriteOptions::default())?;
+    // Without per-chunk message indexes (optional in MCAP, unused by surgemark's reader) the files are half the
+    // size; chunk indexes and the summary are still written, so every reader can seek by time.
+    let opts = WriteOptions {
+        message_indexes: false,
+        ..WriteOptions::default()
+    };
+    let manifest = write_dataset(protocol, args.seed, &args.out, opts)?;
     let mut per_task: std::collections::BTreeMap<&str, usize> = Default::default();
     for e in &manifest.sessions {
         *per_task.entry(e.task.as_str()).or_default() += 1;

@@ -87,17 +87,38 @@ pub fn load_session_with_progress(
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
     let groups = find_groups(&out.streams);
+    let mut meta = SessionMeta {
+        id,
+        source: path.to_path_buf(),
+        content_hash: out.content_hash,
+        warnings: out.warnings,
+        ..SessionMeta::default()
+    };
+    if let Some(m) = out.metadata.get(super::mcap::read::SESSION_METADATA) {
+        apply_session_metadata(&mut meta, m);
+    }
     Ok(Session {
-        meta: SessionMeta {
-            id,
-            source: path.to_path_buf(),
-            content_hash: out.content_hash,
-            warnings: out.warnings,
-            ..SessionMeta::default()
-        },
+        meta,
         streams: out.streams,
         groups,
     })
+}
+
+/// Task, surgeon, skill and the simulated flag from a `surgemark.session` metadata record. The id stays the file
+/// stem (annotation files are named after it); an unknown skill name is a warning.
+fn apply_session_metadata(meta: &mut SessionMeta, m: &std::collections::BTreeMap<String, String>) {
+    meta.task = m.get("task").filter(|t| !t.is_empty()).cloned();
+    meta.surgeon = m.get("surgeon").filter(|t| !t.is_empty()).cloned();
+    if let Some(k) = m.get("skill") {
+        match crate::session::Skill::parse(k) {
+            Some(skill) => meta.skill = Some(skill),
+            None => meta.warnings.push(format!(
+                "metadata `{}`: unknown skill level `{k}` (expected expert, intermediate or novice)",
+                super::mcap::read::SESSION_METADATA
+            )),
+        }
+    }
+    meta.simulated = m.get("simulated").is_some_and(|v| v == "true");
 }
 
 /// Hex SHA-256 of `bytes`.

@@ -63,6 +63,10 @@ pub struct SessionMeta {
     pub content_hash: String,
     /// Non-fatal problems found while loading (truncation, clock jumps, skipped messages, ...).
     pub warnings: Vec<String>,
+    /// The session was made by surgemark's simulator (MCAP metadata `surgemark.session`, key `simulated`), not
+    /// recorded on a robot.
+    #[serde(default)]
+    pub simulated: bool,
 }
 
 /// One numeric channel of a stream.

@@ -98,6 +98,7 @@ pub fn session(id: &str, task: Option<&str>, secs: f64, hz: f64, force: bool) ->
             source: format!("{id}.mcap").into(),
             content_hash: "0".repeat(64),
             warnings: Vec::new(),
+            simulated: false,
         },
         streams,
         groups,

@@ -45,6 +45,10 @@ use std::sync::Arc;
 /// session's original channel names (a JSON object), for streams whose names are not valid ROS field names.
 pub const CHANNEL_NAMES_KEY: &str = "surgemark.channel_names";
 
+/// Name of the MCAP metadata record in which [`super::write`] stores what it knows of the session (`id`, `task`,
+/// `surgeon`, `skill`, and `simulated = "true"` for simulated sessions).
+pub const SESSION_METADATA: &str = "surgemark.session";
+
 /// How far `header.stamp` may be from the log time and still be used (see the module docs).
 pub const STAMP_WINDOW_NS: i64 = 3_600 * 1_000_000_000;
 
@@ -75,6 +79,8 @@ pub struct ReadOutput {
     pub profile: String,
     /// Hex SHA-256 of the file's bytes.
     pub content_hash: String,
+    /// The file's metadata records, by name (a later record of the same name wins).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
 /// A byte source: the file bytes, and the memory map when there is one (to release pages after use).
@@ -325,6 +331,7 @@ struct Registry {
     streams: Vec<StreamAcc>,
     expected: BTreeMap<u16, u64>,
     warnings: Vec<String>,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
 impl Registry {
@@ -960,6 +967,7 @@ impl<'a> LinearScan<'a> {
                             return Some(self.after_seg(job));
                         }
                         op::SCHEMA | op::CHANNEL => register_one(reg, opcode, body),
+                        op::METADATA => read_metadata(reg, at, body),
                         op::DATA_END | op::FOOTER => {
                             self.done = true;
                             self.clean_end = true;
@@ -992,6 +1000,19 @@ fn hex_prefix(bytes: &[u8]) -> String {
         "nothing".to_string()
     } else {
         shown.join(" ")
+    }
+}
+
+/// Keep a metadata record; a malformed one is a warning, not an error.
+fn read_metadata(reg: &mut Registry, at: usize, body: &[u8]) {
+    match mcap::read::parse_record(op::METADATA, body) {
+        Ok(records::Record::Metadata(m)) => {
+            reg.metadata.insert(m.name, m.metadata);
+        }
+        Ok(_) => {}
+        Err(e) => reg.warnings.push(format!(
+            "the metadata record at byte {at} cannot be read ({e}); it was ignored"
+        )),
     }
 }
 
@@ -1097,6 +1118,18 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
                         });
                     }
                     jobs = Jobs::Indexed(list.into_iter());
+                    // Metadata records sit outside chunks; the summary's metadata indexes point at them.
+                    for mi in &summary.metadata_indexes {
+                        let at = mi.offset as usize;
+                        match next_record(bytes, at) {
+                            Ok(Some((op::METADATA, body, _))) => read_metadata(&mut reg, at, body),
+                            _ => reg.warnings.push(format!(
+                                "the metadata index `{}` points at byte {at}, where there is no metadata \
+                                 record; it was ignored",
+                                mi.name
+                            )),
+                        }
+                    }
                     register_from_chunks = summary.channels.is_empty()
                         || summary
                             .stats
@@ -1253,9 +1286,13 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
         }
     }
     let Registry {
-        streams, warnings, ..
+        streams,
+        warnings,
+        metadata,
+        ..
     } = reg;
     out.warnings = warnings;
+    out.metadata = metadata;
     for acc in streams {
         let s = acc.finish(&mut out.warnings);
         out.streams.push(s);

@@ -27,7 +27,7 @@
 //! Messages of all streams are written in time order, as a recorder would. The file is written to a temporary
 //! file next to `path` and renamed into place when complete.
 
-use super::read::CHANNEL_NAMES_KEY;
+use super::read::{CHANNEL_NAMES_KEY, SESSION_METADATA};
 use crate::session::{Arm, Session, Stream};
 use anyhow::{Context, bail};
 use std::cmp::Reverse;
@@ -48,6 +48,9 @@ pub struct WriteOptions {
     pub compression: Compression,
     /// Chunked (with summary and index) or unchunked.
     pub chunked: bool,
+    /// Write a message index per chunk and channel (optional in MCAP; viewers use them to seek within a chunk by
+    /// topic, surgemark's reader does not need them). They take about half of a file of small dVRK messages.
+    pub message_indexes: bool,
 }
 
 impl Default for WriteOptions {
@@ -55,6 +58,7 @@ impl Default for WriteOptions {
         WriteOptions {
             compression: Compression::Zstd,
             chunked: true,
+            message_indexes: true,
         }
     }
 }
@@ -775,6 +779,7 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
         .library(concat!("surgemark ", env!("CARGO_PKG_VERSION")))
         .compression(compression)
         .use_chunks(opts.chunked)
+        .emit_message_indexes(opts.chunked && opts.message_indexes)
         .chunk_size(Some(1 << 20))
         .create(BufWriter::with_capacity(1 << 20, tmp.as_file()))
         .with_context(|| format!("cannot start writing {}", path.display()))?;
@@ -859,6 +864,15 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
             heap.push(Reverse((stream.timestamps[row + 1], si, row + 1)));
         }
     }
+    let meta = session_metadata(&session.meta);
+    if !meta.is_empty() {
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: SESSION_METADATA.to_string(),
+                metadata: meta,
+            })
+            .with_context(|| format!("cannot write the session metadata of {}", path.display()))?;
+    }
     writer
         .finish()
         .with_context(|| format!("cannot finish {}", path.display()))?;
@@ -870,9 +884,56 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
     tmp.as_file()
         .sync_all()
         .with_context(|| format!("cannot sync {}", path.display()))?;
+    // A temporary file is created private (0600); a recording is an ordinary file (0644 before the umask).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = 0o666 & !current_umask();
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(mode))
+            .with_context(|| format!("cannot set the permissions of {}", path.display()))?;
+    }
     tmp.persist(path)
         .with_context(|| format!("cannot rename the temporary file to {}", path.display()))?;
     Ok(())
+}
+
+/// The process umask, read from `/proc/self/status` (Linux); 0o022 when it cannot be read.
+#[cfg(unix)]
+fn current_umask() -> u32 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("Umask:"))
+                .and_then(|v| u32::from_str_radix(v.trim(), 8).ok())
+        })
+        .unwrap_or(0o022)
+}
+
+/// The `surgemark.session` metadata record: what the session's metadata knows (task, surgeon, skill, and
+/// `simulated = "true"` for the simulator's sessions), so the file alone says what it is.
+fn session_metadata(meta: &crate::session::SessionMeta) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    if !meta.id.is_empty() {
+        m.insert("id".to_string(), meta.id.clone());
+    }
+    if let Some(t) = &meta.task {
+        m.insert("task".to_string(), t.clone());
+    }
+    if let Some(s) = &meta.surgeon {
+        m.insert("surgeon".to_string(), s.clone());
+    }
+    if let Some(k) = meta.skill {
+        m.insert("skill".to_string(), k.name().to_string());
+    }
+    if meta.simulated {
+        m.insert("simulated".to_string(), "true".to_string());
+        m.insert(
+            "generator".to_string(),
+            concat!("surgemark ", env!("CARGO_PKG_VERSION"), " simulator").to_string(),
+        );
+    }
+    m
 }
 
 #[cfg(test)]

@@ -164,6 +164,7 @@ fn meta(spec: &TrialSpec) -> SessionMeta {
         task: Some(spec.task.name().to_string()),
         surgeon: Some(spec.surgeon.id.clone()),
         skill: Some(spec.surgeon.skill),
+        simulated: true,
         ..Default::default()
     }
 }
