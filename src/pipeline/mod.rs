@@ -3,6 +3,7 @@
 
 pub mod features;
 pub mod force_states;
+pub mod generative;
 pub mod labels;
 pub mod protocol;
 pub mod review;

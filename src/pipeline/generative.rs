@@ -1,0 +1,702 @@
+//! The surgeme generative model of paper 000 (§III-A…C, §IV): expert trials with a manual surgeme
+//! track → one smooth whole-trial reproduction with its covariance.
+//!
+//! 1. Each trial's surgeme segments are mapped onto the task template by sequence alignment
+//!    ([`super::template_align`]); a trial that cannot supply template surgeme h is left out of
+//!    h's model and [`MappingReport`] says so (real trials have extra, missing and repeated
+//!    surgemes — METHODS.md).
+//! 2. Per template surgeme h, the instances s₁ₕ … s_Nh (frames × spatial channels) are
+//!    standardised on h's own frames, then (§III-A) DTW-aligned to the instance of median
+//!    duration and warped onto its time axis (`core::dtw::align_to_median`); without DTW (the
+//!    ablation) each instance is linearly resampled to the same number of frames instead
+//!    (plain time normalisation). Local time τ ∈ [0, 1] is prepended to every frame.
+//! 3. (§III-B) A GMM over [τ, space] is fitted by EM from k-means (K given, or the lowest BIC
+//!    over a small range) and mapped back to physical units (x = m + s ⊙ z is affine, so
+//!    μ' = m + s ⊙ μ and Σ' = S Σ S with S = diag(1, s) — exact).
+//! 4. (§IV) The surgemes' GMMs are placed on one global time axis, surgeme h lasting the median
+//!    duration of its instances (`core::concat`, priors averaged), and (§III-C) one GMR pass
+//!    conditioned on time gives the whole-trial mean and covariance (`core::gmr`).
+//!
+//! Each surgeme's model depends only on its own instances and the parameters, so it is cached by
+//! a fingerprint of exactly that ([`ModelCache`]): a quick retrain after an edit refits only the
+//! surgemes whose data changed.
+
+use std::ops::ControlFlow;
+
+use serde::{Deserialize, Serialize};
+
+use crate::annotate::{Annotation, SURGEME_TRACK, TrackKind};
+use crate::core::concat::{ConcatError, PriorWeighting, SurgemePiece, TrialModel, concatenate};
+use crate::core::dtw::{Dtw, DtwError, align_to_median, median_length_index};
+use crate::core::gmm::{GaussianMixture, GmmError, GmmModel};
+use crate::core::gmr::{Gmr, GmrError};
+use crate::core::linalg::Matrix;
+use crate::core::progress::{OnProgress, Progress};
+use crate::pipeline::features::{FeatureError, GroupList, Standardiser, extract, gmr_groups};
+use crate::pipeline::template_align::{SegmentRef, align_to_template};
+use crate::session::Session;
+use crate::train::store::{Fingerprint, Fingerprinter, ModelCache};
+
+/// The trial-level reproduction that the TUI draws and the skill HMMs classify.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reproduction {
+    /// Full channel names of the spatial features, e.g. "/PSM1/measured_cp/pose.position.x".
+    pub channels: Vec<String>,
+    /// Global time axis of the trial-level model, seconds.
+    pub time_s: Vec<f64>,
+    /// time_s.len() × channels.len(), in the channels' physical units.
+    pub mean: Matrix,
+    /// Same shape: sqrt of the diagonal of the GMR covariance.
+    pub std: Matrix,
+    /// labels.len() + 1 surgeme boundaries on time_s (template.len() + 1 when every template
+    /// surgeme was supplied by at least one trial).
+    pub boundaries_s: Vec<f64>,
+    /// Template label of each surgeme.
+    pub labels: Vec<String>,
+    /// True for DTW-GMR, false for the no-DTW ablation.
+    pub dtw: bool,
+}
+
+/// Problems building the generative model; each names the trial or surgeme.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerativeError {
+    #[error("no trials given: the generative model needs expert trials with a surgeme track")]
+    NoTrials,
+    #[error("the template is empty")]
+    EmptyTemplate,
+    #[error("trial {trial} has no manual surgeme track")]
+    NoSurgemeTrack { trial: String },
+    #[error(
+        "trial {trial} has {got} channels, trial {first} has {expected}: use the same features"
+    )]
+    Channels {
+        trial: String,
+        first: String,
+        expected: usize,
+        got: usize,
+    },
+    #[error("no trial supplies any surgeme of the template ({template})")]
+    NothingSupplied { template: String },
+    #[error("invalid parameter {name}: {message}")]
+    Param { name: &'static str, message: String },
+    #[error(transparent)]
+    Features(#[from] FeatureError),
+    #[error("surgeme {position} ({label}): DTW: {source}")]
+    Dtw {
+        position: usize,
+        label: String,
+        source: DtwError,
+    },
+    #[error("surgeme {position} ({label}): GMM: {source}")]
+    Gmm {
+        position: usize,
+        label: String,
+        source: GmmError,
+    },
+    #[error("concatenating the surgeme models: {0}")]
+    Concat(#[from] ConcatError),
+    #[error("GMR of the trial model: {0}")]
+    Gmr(#[from] GmrError),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// One expert trial as the generative model sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenTrial {
+    pub id: String,
+    pub times_ns: Vec<i64>,
+    /// Frames × spatial channels, physical units.
+    pub data: Matrix,
+    pub channels: Vec<String>,
+    /// The manual surgeme segments (label, [start_ns, end_ns)), sorted by start.
+    pub segments: Vec<(String, i64, i64)>,
+}
+
+impl GenTrial {
+    /// Spatial features `groups` of a session and the segments of its manual surgeme track.
+    pub fn from_session(
+        session: &Session,
+        annotation: &Annotation,
+        groups: &GroupList,
+    ) -> Result<GenTrial, GenerativeError> {
+        let frames = extract(session, groups)?;
+        let track = annotation
+            .track(SURGEME_TRACK)
+            .filter(|t| !t.read_only)
+            .or(annotation.track_of_kind(TrackKind::Surgeme))
+            .ok_or_else(|| GenerativeError::NoSurgemeTrack {
+                trial: session.meta.id.clone(),
+            })?;
+        let mut segments: Vec<(String, i64, i64)> = track
+            .segments
+            .iter()
+            .map(|s| (s.label.clone(), s.start_ns, s.end_ns))
+            .collect();
+        segments.sort_by_key(|s| s.1);
+        Ok(GenTrial {
+            id: session.meta.id.clone(),
+            times_ns: frames.times_ns,
+            data: frames.data,
+            channels: frames.names,
+            segments,
+        })
+    }
+
+    /// Sampling rate from the time stamps (0 when fewer than two frames).
+    pub fn rate_hz(&self) -> f64 {
+        let n = self.times_ns.len();
+        if n > 1 && self.times_ns[n - 1] > self.times_ns[0] {
+            (n - 1) as f64 / ((self.times_ns[n - 1] - self.times_ns[0]) as f64 * 1e-9)
+        } else {
+            0.0
+        }
+    }
+
+    /// Frames with start_ns ≤ t < end_ns.
+    fn frames_in(&self, start_ns: i64, end_ns: i64) -> Matrix {
+        let a = self.times_ns.partition_point(|&t| t < start_ns);
+        let b = self.times_ns.partition_point(|&t| t < end_ns).max(a);
+        let d = self.data.cols();
+        Matrix::new(b - a, d, self.data.as_slice()[a * d..b * d].to_vec()).expect("rows × d")
+    }
+}
+
+/// How many Gaussian components each surgeme's GMM gets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Components {
+    Fixed(usize),
+    /// The lowest BIC over min..=max (§III-B leaves K open; BIC is the usual choice).
+    Bic {
+        min: usize,
+        max: usize,
+    },
+}
+
+/// Settings of the generative model. Defaults: DTW on, K by BIC over 2..=6, reg_covar 1e-3 (in
+/// the surgeme's standardised units), 200 EM iterations, tol 1e-4, 1 k-means start, seed 0,
+/// output at the trials' median rate, priors averaged (paper 000 §IV).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerativeParams {
+    pub dtw: bool,
+    /// Sakoe–Chiba radius of the alignment (None: unconstrained, as the paper).
+    pub dtw_band: Option<usize>,
+    pub components: Components,
+    pub reg_covar: f64,
+    pub max_iter: usize,
+    pub tol: f64,
+    pub n_init: usize,
+    pub seed: u64,
+    /// Rate of the reproduction's time axis; None = median rate of the trials.
+    pub rate_hz: Option<f64>,
+    pub weighting: PriorWeighting,
+}
+
+impl Default for GenerativeParams {
+    fn default() -> Self {
+        GenerativeParams {
+            dtw: true,
+            dtw_band: None,
+            components: Components::Bic { min: 2, max: 6 },
+            reg_covar: 1e-3,
+            max_iter: 200,
+            tol: 1e-4,
+            n_init: 1,
+            seed: 0,
+            rate_hz: None,
+            weighting: PriorWeighting::Average,
+        }
+    }
+}
+
+impl GenerativeParams {
+    /// The same settings without DTW (the ablation of Table I).
+    pub fn without_dtw(&self) -> Self {
+        GenerativeParams {
+            dtw: false,
+            ..self.clone()
+        }
+    }
+
+    fn check(&self) -> Result<(), GenerativeError> {
+        let bad = |name, message: &str| {
+            Err(GenerativeError::Param {
+                name,
+                message: message.to_string(),
+            })
+        };
+        match self.components {
+            Components::Fixed(0) => return bad("components", "K must be ≥ 1"),
+            Components::Bic { min, max } if min == 0 || max < min => {
+                return bad("components", "BIC range needs 1 ≤ min ≤ max");
+            }
+            _ => {}
+        }
+        if !self.reg_covar.is_finite() || self.reg_covar <= 0.0 {
+            return bad("reg_covar", "must be finite and > 0");
+        }
+        if self.max_iter == 0 || self.n_init == 0 {
+            return bad("max_iter / n_init", "must be ≥ 1");
+        }
+        if let Some(r) = self.rate_hz
+            && (!r.is_finite() || r <= 0.0)
+        {
+            return bad("rate_hz", "must be finite and > 0");
+        }
+        Ok(())
+    }
+
+    /// The parameters a surgeme's fit depends on (not the output rate or the prior weighting).
+    fn fit_key(&self) -> impl Serialize + '_ {
+        (
+            self.dtw,
+            self.dtw_band,
+            self.components,
+            self.reg_covar,
+            self.max_iter,
+            self.tol,
+            self.n_init,
+            self.seed,
+        )
+    }
+}
+
+/// One template surgeme's model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SurgemeModel {
+    /// Position in the template.
+    pub position: usize,
+    pub label: String,
+    /// GMM over [τ ∈ [0, 1], spatial channels in physical units].
+    pub gmm: GmmModel,
+    /// (K, BIC) of every K tried (one entry for a fixed K).
+    pub bic: Vec<(usize, f64)>,
+    /// Median duration of the instances, seconds.
+    pub duration_s: f64,
+    /// The trials that supplied an instance, and the one of median duration (the DTW reference).
+    pub trials: Vec<String>,
+    pub reference: String,
+    /// Mean DTW distance of the instances to the reference (0 without DTW).
+    pub mean_dtw_distance: f64,
+    pub fingerprint: Fingerprint,
+}
+
+/// How one trial mapped onto the template.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialMapping {
+    pub trial: String,
+    /// Template positions (and labels) this trial cannot supply; it is left out of those models.
+    pub missing: Vec<(usize, String)>,
+    /// Labels of the trial's segments that map to no template position.
+    pub extra: Vec<String>,
+    /// Template positions whose instance was too short (< 2 frames) to use.
+    pub too_short: Vec<(usize, String)>,
+}
+
+/// What the template mapping left out.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MappingReport {
+    pub trials: Vec<TrialMapping>,
+    /// Template positions no trial supplies: left out of the reproduction.
+    pub unsupplied: Vec<(usize, String)>,
+}
+
+impl MappingReport {
+    /// One line per trial with something missing or extra, and the unsupplied surgemes.
+    pub fn lines(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for t in &self.trials {
+            let mut parts = Vec::new();
+            if !t.missing.is_empty() {
+                let m: Vec<String> = t.missing.iter().map(|(h, l)| format!("{l}@{h}")).collect();
+                parts.push(format!("missing {}", m.join(" ")));
+            }
+            if !t.too_short.is_empty() {
+                let m: Vec<String> = t
+                    .too_short
+                    .iter()
+                    .map(|(h, l)| format!("{l}@{h}"))
+                    .collect();
+                parts.push(format!("too short {}", m.join(" ")));
+            }
+            if !t.extra.is_empty() {
+                parts.push(format!("extra {}", t.extra.join(" ")));
+            }
+            if !parts.is_empty() {
+                out.push(format!("{}: {}", t.trial, parts.join("; ")));
+            }
+        }
+        if !self.unsupplied.is_empty() {
+            let m: Vec<String> = self
+                .unsupplied
+                .iter()
+                .map(|(h, l)| format!("{l}@{h}"))
+                .collect();
+            out.push(format!(
+                "no trial supplies {} (left out of the reproduction)",
+                m.join(" ")
+            ));
+        }
+        out
+    }
+}
+
+/// The fitted generative model of one task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerativeModel {
+    pub params: GenerativeParams,
+    pub template: Vec<String>,
+    pub surgemes: Vec<SurgemeModel>,
+    pub trial_model: TrialModel,
+    pub reproduction: Reproduction,
+    pub report: MappingReport,
+    /// Standardisation of the spatial channels over all training frames (used to compare new
+    /// trials with the reproduction, e.g. for boundary transfer).
+    pub standardiser: Standardiser,
+}
+
+/// Instances of one template surgeme.
+struct Instances {
+    trials: Vec<String>,
+    data: Vec<Matrix>,
+    durations_s: Vec<f64>,
+}
+
+/// Map every trial onto the template; returns the instances per template position.
+fn collect_instances(trials: &[GenTrial], template: &[&str]) -> (Vec<Instances>, MappingReport) {
+    let mut per: Vec<Instances> = (0..template.len())
+        .map(|_| Instances {
+            trials: Vec::new(),
+            data: Vec::new(),
+            durations_s: Vec::new(),
+        })
+        .collect();
+    let mut report = MappingReport::default();
+    for t in trials {
+        let refs: Vec<SegmentRef<'_>> = t
+            .segments
+            .iter()
+            .map(|(l, a, b)| SegmentRef {
+                label: l,
+                start_ns: *a,
+                end_ns: *b,
+            })
+            .collect();
+        let m = align_to_template(template, &refs);
+        let mut too_short = Vec::new();
+        for (h, slot) in m.slots.iter().enumerate() {
+            let Some(k) = slot else { continue };
+            let (_, a, b) = &t.segments[*k];
+            let x = t.frames_in(*a, *b);
+            if x.rows() < 2 {
+                too_short.push((h, template[h].to_string()));
+                continue;
+            }
+            per[h].trials.push(t.id.clone());
+            per[h].data.push(x);
+            per[h].durations_s.push((*b - *a) as f64 * 1e-9);
+        }
+        report.trials.push(TrialMapping {
+            trial: t.id.clone(),
+            missing: m
+                .missing()
+                .into_iter()
+                .map(|h| (h, template[h].to_string()))
+                .collect(),
+            extra: m.extra.iter().map(|&k| t.segments[k].0.clone()).collect(),
+            too_short,
+        });
+    }
+    for (h, inst) in per.iter().enumerate() {
+        if inst.data.is_empty() {
+            report.unsupplied.push((h, template[h].to_string()));
+        }
+    }
+    (per, report)
+}
+
+/// Linear interpolation of `x` onto `n` frames spanning the same normalised time [0, 1].
+pub fn resample_linear(x: &Matrix, n: usize) -> Matrix {
+    let (m, d) = (x.rows(), x.cols());
+    let mut out = Matrix::zeros(n, d);
+    if m == 0 || n == 0 {
+        return out;
+    }
+    for i in 0..n {
+        let pos = if n > 1 {
+            i as f64 * (m - 1) as f64 / (n - 1) as f64
+        } else {
+            0.0
+        };
+        let j = (pos.floor() as usize).min(m - 1);
+        let j1 = (j + 1).min(m - 1);
+        let w = pos - j as f64;
+        for c in 0..d {
+            out.set(i, c, x.get(j, c) * (1.0 - w) + x.get(j1, c) * w);
+        }
+    }
+    out
+}
+
+fn fingerprint_surgeme(params: &GenerativeParams, label: &str, inst: &Instances) -> Fingerprint {
+    let mut f = Fingerprinter::new("surgeme_gmm");
+    f.json(&params.fit_key()).str(label);
+    for (id, x) in inst.trials.iter().zip(&inst.data) {
+        f.str(id).u64(x.rows() as u64).u64(x.cols() as u64);
+        f.f64s(x.as_slice());
+    }
+    f.f64s(&inst.durations_s);
+    f.finish()
+}
+
+/// Fit one surgeme's GMM (steps 2 and 3 of the module docs).
+fn fit_surgeme(
+    params: &GenerativeParams,
+    position: usize,
+    label: &str,
+    inst: &Instances,
+    fingerprint: Fingerprint,
+    on_progress: OnProgress<'_>,
+) -> Result<SurgemeModel, GenerativeError> {
+    let st = Standardiser::fit(inst.data.iter());
+    let z: Vec<Matrix> = inst.data.iter().map(|x| st.transform(x)).collect();
+    let lengths: Vec<usize> = z.iter().map(Matrix::rows).collect();
+    let reference = median_length_index(&lengths).expect("at least one instance");
+    let n_ref = lengths[reference];
+    let (aligned, mean_dist) = if params.dtw {
+        let dtw = Dtw {
+            band: params.dtw_band,
+            ..Dtw::default()
+        };
+        let al = align_to_median(&z, &dtw).map_err(|source| GenerativeError::Dtw {
+            position,
+            label: label.to_string(),
+            source,
+        })?;
+        let mean = al.distances.iter().sum::<f64>() / al.distances.len() as f64;
+        (al.warped, mean)
+    } else {
+        (z.iter().map(|x| resample_linear(x, n_ref)).collect(), 0.0)
+    };
+    let d = st.dims();
+    let mut rows = Vec::with_capacity(aligned.len() * n_ref * (d + 1));
+    for w in &aligned {
+        for i in 0..w.rows() {
+            rows.push(i as f64 / (n_ref - 1).max(1) as f64);
+            rows.extend_from_slice(w.row(i));
+        }
+    }
+    let x = Matrix::new(rows.len() / (d + 1), d + 1, rows).expect("rows × (1 + d)");
+    let ks: Vec<usize> = match params.components {
+        Components::Fixed(k) => vec![k],
+        Components::Bic { min, max } => (min..=max).collect(),
+    };
+    let gmm_err = |source| GenerativeError::Gmm {
+        position,
+        label: label.to_string(),
+        source,
+    };
+    let mut best: Option<(GmmModel, f64)> = None;
+    let mut bic = Vec::new();
+    for &k in &ks {
+        // A K larger than the frames allow is skipped (unless it is the only choice).
+        if k > x.rows() && ks.len() > 1 {
+            continue;
+        }
+        let gm = GaussianMixture::new(k)
+            .reg_covar(params.reg_covar)
+            .max_iter(params.max_iter)
+            .tol(params.tol)
+            .n_init(params.n_init)
+            .seed(params.seed);
+        let mut cancelled = false;
+        let mut pass = |p: Progress| {
+            let r = on_progress(p);
+            cancelled |= r.is_break();
+            r
+        };
+        let model = match gm.fit(&x, &mut pass) {
+            Ok(m) => m,
+            Err(_) if cancelled => return Err(GenerativeError::Cancelled),
+            Err(e) => return Err(gmm_err(e)),
+        };
+        let b = model.bic(&x).map_err(gmm_err)?;
+        bic.push((k, b));
+        if best.as_ref().is_none_or(|(_, bb)| b < *bb) {
+            best = Some((model, b));
+        }
+    }
+    let (model, _) = best.ok_or(GenerativeError::Param {
+        name: "components",
+        message: format!("no K in {ks:?} fits {} frames", x.rows()),
+    })?;
+    // Back to physical units: x = m + s ⊙ z on the spatial dims, time unchanged.
+    let mut scale = vec![1.0];
+    scale.extend_from_slice(&st.std);
+    let mut shift = vec![0.0];
+    shift.extend_from_slice(&st.mean);
+    let k = model.n_components();
+    let mut means = model.means().clone();
+    for c in 0..k {
+        for (j, v) in means.row_mut(c).iter_mut().enumerate() {
+            *v = shift[j] + scale[j] * *v;
+        }
+    }
+    let covs: Vec<Matrix> = model
+        .covariances()
+        .iter()
+        .map(|c| {
+            let mut o = c.clone();
+            for i in 0..d + 1 {
+                for j in 0..d + 1 {
+                    o.set(i, j, (scale[i] * scale[j]) * c.get(i, j));
+                }
+            }
+            o
+        })
+        .collect();
+    let gmm = GmmModel::from_params(model.weights().to_vec(), means, covs).map_err(gmm_err)?;
+    let duration_s = crate::core::concat::median(&inst.durations_s).unwrap_or(1.0);
+    Ok(SurgemeModel {
+        position,
+        label: label.to_string(),
+        gmm,
+        bic,
+        duration_s,
+        trials: inst.trials.clone(),
+        reference: inst.trials[reference].clone(),
+        mean_dtw_distance: mean_dist,
+        fingerprint,
+    })
+}
+
+/// Fit the generative model of one task from expert trials (see the module docs).
+///
+/// `template` is the labels in order (for the paper's model `Template::sequence()`; with
+/// `full_sequence()` the lead-in and lead-out are modelled too). `cache` (optional) supplies and
+/// keeps per-surgeme models. Progress: phase "surgeme" with step h of N for each template
+/// surgeme, then the GMM's "gmm em" iterations with their mean log-likelihood.
+pub fn fit_generative(
+    trials: &[GenTrial],
+    template: &[&str],
+    params: &GenerativeParams,
+    mut cache: Option<&mut ModelCache<SurgemeModel>>,
+    on_progress: OnProgress<'_>,
+) -> Result<GenerativeModel, GenerativeError> {
+    params.check()?;
+    let first = trials.first().ok_or(GenerativeError::NoTrials)?;
+    if template.is_empty() {
+        return Err(GenerativeError::EmptyTemplate);
+    }
+    for t in trials {
+        if t.data.cols() != first.data.cols() {
+            return Err(GenerativeError::Channels {
+                trial: t.id.clone(),
+                first: first.id.clone(),
+                expected: first.data.cols(),
+                got: t.data.cols(),
+            });
+        }
+    }
+    let (instances, report) = collect_instances(trials, template);
+    let n = template.len();
+    let mut surgemes = Vec::new();
+    for (h, inst) in instances.iter().enumerate() {
+        if on_progress(Progress {
+            phase: "surgeme",
+            step: h + 1,
+            total: Some(n),
+            value: None,
+        })
+        .is_break()
+        {
+            return Err(GenerativeError::Cancelled);
+        }
+        if inst.data.is_empty() {
+            continue;
+        }
+        let fp = fingerprint_surgeme(params, template[h], inst);
+        let mut fit = || fit_surgeme(params, h, template[h], inst, fp.clone(), &mut *on_progress);
+        let model = match cache.as_deref_mut() {
+            Some(c) => {
+                let mut m = (*c.get_or_fit(&fp, fit)?).clone();
+                // The same data at another template position is the same model.
+                m.position = h;
+                m
+            }
+            None => fit()?,
+        };
+        surgemes.push(model);
+    }
+    if surgemes.is_empty() {
+        return Err(GenerativeError::NothingSupplied {
+            template: template.join(" "),
+        });
+    }
+    let pieces: Vec<SurgemePiece<'_>> = surgemes
+        .iter()
+        .map(|s| SurgemePiece::normalised(&s.gmm, s.duration_s))
+        .collect();
+    let trial_model = concatenate(&pieces, 0, params.weighting)?;
+    let rate = params.rate_hz.unwrap_or_else(|| {
+        let rates: Vec<f64> = trials
+            .iter()
+            .map(GenTrial::rate_hz)
+            .filter(|r| *r > 0.0)
+            .collect();
+        crate::core::concat::median(&rates).unwrap_or(30.0)
+    });
+    let total = trial_model.total_duration();
+    let n_t = (total * rate).floor() as usize + 1;
+    let time_s: Vec<f64> = (0..n_t).map(|i| (i as f64 / rate).min(total)).collect();
+    let q = Matrix::new(n_t, 1, time_s.clone()).expect("n × 1");
+    let pred = Gmr::on_time(&trial_model.model)?.predict(&q)?;
+    let d = first.data.cols();
+    let mut std = Matrix::zeros(n_t, d);
+    for i in 0..n_t {
+        std.row_mut(i).copy_from_slice(&pred.std_devs(i));
+    }
+    let mut boundaries_s = trial_model.offsets.clone();
+    boundaries_s.push(total);
+    let reproduction = Reproduction {
+        channels: first.channels.clone(),
+        time_s,
+        mean: pred.means,
+        std,
+        boundaries_s,
+        labels: surgemes.iter().map(|s| s.label.clone()).collect(),
+        dtw: params.dtw,
+    };
+    Ok(GenerativeModel {
+        params: params.clone(),
+        template: template.iter().map(|s| s.to_string()).collect(),
+        surgemes,
+        trial_model,
+        reproduction,
+        report,
+        standardiser: Standardiser::fit(trials.iter().map(|t| &t.data)),
+    })
+}
+
+/// Default spatial features of the generative model (both PSM tool tips and jaws).
+pub fn default_groups() -> GroupList {
+    gmr_groups()
+}
+
+/// A progress callback that never cancels (for tests and simple callers).
+pub fn quiet(_: Progress) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resample_linear_keeps_the_ends_and_interpolates() {
+        let x = Matrix::from_rows(&[[0.0], [1.0], [4.0]]).expect("rows");
+        let r = resample_linear(&x, 5);
+        let v: Vec<f64> = (0..5).map(|i| r.get(i, 0)).collect();
+        assert_eq!(v, [0.0, 0.5, 1.0, 2.5, 4.0]);
+    }
+}
