@@ -1,19 +1,20 @@
 //! `train`, `segment`, `evaluate`, `table1`: the models headless, on a dataset folder (a
 //! `manifest.json` with train / evaluation split) or a JIGSAWS task folder.
-use crate::annotate::{Annotation, SURGEME_TRACK, Track, TrackKind};
-use crate::pipeline::features::{extract, segmentation_groups};
+use crate::annotate::Annotation;
+use crate::core::progress::Progress;
+use crate::pipeline::force_states::Naming;
 use crate::pipeline::force_states::{
-    ArmSeries, ForceStateModel, ForceStateParams, Naming, STATE_NAMES, Smoothing,
-    series_from_session,
+    ArmSeries, ForceStateModel, ForceStateParams, STATE_NAMES, Smoothing,
 };
-use crate::pipeline::labels::{LabelSet, segments_from_labels};
-use crate::pipeline::protocol::{Fold, Protocol, Role, TrialInfo, folds};
+use crate::pipeline::labels::LabelSet;
+use crate::pipeline::protocol::{Fold, Protocol, TrialInfo, folds};
 use crate::pipeline::review::{Review, ReviewConfig, ReviewTrial, Scores, format_review, review};
-use crate::pipeline::segmentation::{SegTrial, SegmentationParams, Segmenter};
-use crate::session::Session;
-use crate::session::dataset::{Dataset, Split};
-use crate::train::store::{Fingerprinter, ModelFile, save_model};
-use anyhow::{Context, bail};
+use crate::pipeline::segmentation::{SegTrial, SegmentationParams};
+use crate::train::retrain::{
+    self, Report, RetrainMode, RetrainParams, Retrainer, TaskModel, TrainItem, force_series,
+    is_force_task, seg_trial, surgeme_labels, tasks_of,
+};
+use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -61,88 +62,47 @@ pub struct Table1Args {
     pub dataset: PathBuf,
 }
 
-/// One loaded session with its metadata and ground truth.
-struct Item {
-    info: TrialInfo,
-    task: String,
-    session: Session,
-    truth: Option<Annotation>,
-}
+type Item = TrainItem;
 
-/// Load a dataset folder or a JIGSAWS task folder.
+/// Load a dataset folder or a JIGSAWS task folder, with a progress bar.
 fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
-    let mut items = Vec::new();
-    if path.join("kinematics").is_dir() {
-        let load = crate::session::jigsaws::load_task(path, None)
-            .with_context(|| format!("loading JIGSAWS task folder {}", path.display()))?;
-        for s in &load.skipped {
-            eprintln!("skipped {}: {}", s.trial, s.reason);
-        }
-        for t in load.trials {
-            let task_id = t.parsed.task_id();
-            if task.is_some_and(|x| x != task_id) {
-                continue;
-            }
-            let mut session = t.session;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            items.push(Item {
-                info: TrialInfo {
-                    id: t.name.clone(),
-                    surgeon: Some(t.parsed.user.clone()),
-                    role: None,
-                },
-                task: task_id,
-                session,
-                truth: t.annotation,
-            });
-        }
-    } else {
-        let ds =
-            Dataset::load(path).with_context(|| format!("loading dataset {}", path.display()))?;
-        let entries: Vec<_> = ds.select(task, None).collect();
-        let bar = progress_bar(entries.len() as u64, "loading");
-        for e in entries {
-            let sp = ds.session_path(e);
-            let mut session = crate::session::load_session(&sp)
-                .with_context(|| format!("loading session {}", sp.display()))?;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            let truth = match ds.ground_truth_path(e) {
-                Some(p) => Some(
-                    crate::annotate::store::load(&p, &Default::default())
-                        .with_context(|| format!("loading annotation {}", p.display()))?
-                        .annotation,
-                ),
-                None => None,
-            };
-            items.push(Item {
-                info: TrialInfo {
-                    id: e.id.clone(),
-                    surgeon: e.surgeon.clone(),
-                    role: e.split.map(|s| match s {
-                        Split::Train => Role::Train,
-                        Split::Evaluation => Role::Evaluation,
-                    }),
-                },
-                task: e.task.clone(),
-                session,
-                truth,
-            });
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-    }
-    if items.is_empty() {
-        bail!(
-            "no sessions found in {}{}",
+    let bar = progress_bar(0, "loading");
+    let loaded = retrain::load_dataset(path, task, &mut |i, n| {
+        bar.set_length(n as u64);
+        bar.set_position(i as u64);
+        ControlFlow::Continue(())
+    })
+    .with_context(|| {
+        format!(
+            "no sessions loaded from {}{}",
             path.display(),
             task.map(|t| format!(" for task {t}")).unwrap_or_default()
-        );
+        )
+    })?;
+    bar.finish_and_clear();
+    for n in &loaded.notes {
+        eprintln!("{n}");
     }
-    Ok(items)
+    Ok(loaded.items)
+}
+
+/// A retrain's progress on a stderr progress bar.
+struct BarReport<'a>(&'a ProgressBar);
+
+impl Report for BarReport<'_> {
+    fn stage(&mut self, stage: &str) -> ControlFlow<()> {
+        self.0.set_message(stage.to_string());
+        ControlFlow::Continue(())
+    }
+    fn part(&mut self, i: usize, n: usize) -> ControlFlow<()> {
+        self.0.set_length(n as u64);
+        self.0.set_position(i.saturating_sub(1) as u64);
+        ControlFlow::Continue(())
+    }
+    fn fit(&mut self, p: Progress) -> ControlFlow<()> {
+        let _ = p;
+        ControlFlow::Continue(())
+    }
 }
 
 fn progress_bar(n: u64, what: &str) -> ProgressBar {
@@ -154,23 +114,6 @@ fn progress_bar(n: u64, what: &str) -> ProgressBar {
     b
 }
 
-fn tasks_of(items: &[Item]) -> Vec<String> {
-    let mut t: Vec<String> = items.iter().map(|i| i.task.clone()).collect();
-    t.sort();
-    t.dedup();
-    t
-}
-
-fn is_force_task(items: &[&Item]) -> bool {
-    items.iter().any(|i| {
-        i.truth.as_ref().is_some_and(|a| {
-            a.tracks
-                .iter()
-                .any(|t| t.kind == TrackKind::ForceState && !t.segments.is_empty())
-        })
-    })
-}
-
 /// Force-state methods compared by `evaluate`: the paper's (every sample on its own) and with the
 /// sticky-HMM smoothing.
 fn force_methods() -> Vec<(&'static str, Smoothing)> {
@@ -178,16 +121,6 @@ fn force_methods() -> Vec<(&'static str, Smoothing)> {
         ("force_gmm_paper", Smoothing::None),
         ("force_gmm_paper_sticky", Smoothing::Sticky { dwell_s: 2.0 }),
     ]
-}
-
-fn force_series(items: &[&Item]) -> anyhow::Result<Vec<Vec<ArmSeries>>> {
-    items
-        .iter()
-        .map(|i| {
-            series_from_session(&i.session, i.truth.as_ref())
-                .with_context(|| format!("force features of {}", i.info.id))
-        })
-        .collect()
 }
 
 fn fit_force(train: &[&Vec<ArmSeries>], bar: &ProgressBar) -> anyhow::Result<ForceStateModel> {
@@ -201,40 +134,6 @@ fn fit_force(train: &[&Vec<ArmSeries>], bar: &ProgressBar) -> anyhow::Result<For
         })
         .context("fitting the force-state GMM")?;
     Ok(model)
-}
-
-fn seg_trial(i: &Item, labels: &mut LabelSet) -> anyhow::Result<SegTrial> {
-    let frames = extract(&i.session, &segmentation_groups())
-        .with_context(|| format!("segmentation features of {}", i.info.id))?;
-    let track = i.truth.as_ref().and_then(|a| {
-        a.track(SURGEME_TRACK)
-            .or(a.track_of_kind(TrackKind::Surgeme))
-    });
-    if let Some(t) = track {
-        for s in &t.segments {
-            labels.insert(&s.label);
-        }
-    }
-    let trial = SegTrial {
-        id: i.info.id.clone(),
-        surgeon: i.info.surgeon.clone(),
-        times_ns: frames.times_ns,
-        rate_hz: frames.rate_hz,
-        features: frames.data,
-        truth: None,
-    };
-    Ok(trial)
-}
-
-fn attach_truth(trial: SegTrial, item: &Item, labels: &LabelSet) -> SegTrial {
-    let track = item.truth.as_ref().and_then(|a| {
-        a.track(SURGEME_TRACK)
-            .or(a.track_of_kind(TrackKind::Surgeme))
-    });
-    match track {
-        Some(t) if !t.segments.is_empty() => trial.with_track(t, labels),
-        _ => trial,
-    }
 }
 
 #[derive(Debug, Serialize)]
@@ -333,27 +232,11 @@ fn evaluate_segmentation(
     fs: &[Fold],
     config: &ReviewConfig,
 ) -> anyhow::Result<Vec<MethodResult>> {
-    let mut labels = LabelSet::default();
-    let raw: Vec<SegTrial> = items
+    let labels = surgeme_labels(items);
+    let trials: Vec<SegTrial> = items
         .iter()
-        .map(|i| seg_trial(i, &mut labels))
-        .collect::<anyhow::Result<_>>()?;
-    let mut sorted = labels.names.clone();
-    sorted.sort_by_key(|n| {
-        let d: String = n.chars().filter(|c| c.is_ascii_digit()).collect();
-        (
-            n.chars()
-                .take_while(|c| !c.is_ascii_digit())
-                .collect::<String>(),
-            d.parse::<u64>().unwrap_or(0),
-        )
-    });
-    let labels = LabelSet::new(sorted);
-    let trials: Vec<SegTrial> = raw
-        .into_iter()
-        .zip(items)
-        .map(|(t, i)| attach_truth(t, i, &labels))
-        .collect();
+        .map(|i| seg_trial(i, &labels))
+        .collect::<Result<_, _>>()?;
     let params = SegmentationParams::default();
     let mut review_trials = Vec::new();
     let mut fold_results = Vec::new();
@@ -461,97 +344,6 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn fingerprint_items(
-    kind: &str,
-    params: &impl Serialize,
-    items: &[&Item],
-) -> crate::train::Fingerprint {
-    let mut f = Fingerprinter::new(kind);
-    f.json(params);
-    for i in items {
-        f.str(&i.info.id).str(&i.session.meta.content_hash);
-        if let Some(a) = &i.truth {
-            for t in &a.tracks {
-                f.str(&t.name);
-                for s in &t.segments {
-                    f.i64s(&[s.start_ns, s.end_ns]).str(&s.label);
-                }
-            }
-        }
-    }
-    f.finish()
-}
-
-fn train_items<'a>(items: &'a [Item], task: &str) -> Vec<&'a Item> {
-    let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
-    if its.iter().any(|i| i.info.role == Some(Role::Train)) {
-        its.into_iter()
-            .filter(|i| i.info.role == Some(Role::Train))
-            .collect()
-    } else {
-        its
-    }
-}
-
-/// What `train` fits for a task.
-enum Trained {
-    Force(ForceStateModel),
-    Segmenter(Segmenter),
-}
-
-fn train_task(items: &[Item], task: &str, dataset: &Path) -> anyhow::Result<Trained> {
-    let its = train_items(items, task);
-    let ids: Vec<String> = its.iter().map(|i| i.info.id.clone()).collect();
-    if is_force_task(&its) {
-        let series = force_series(&its)?;
-        let refs: Vec<&Vec<ArmSeries>> = series.iter().collect();
-        let bar = progress_bar(1, "force states");
-        let model = fit_force(&refs, &bar)?;
-        bar.finish_and_clear();
-        let fp = fingerprint_items("force_states", &model.params, &its);
-        let file = ModelFile::new("force_states", fp, &model.params, ids, model.clone());
-        let path = save_model(dataset, &format!("{task}-force_states"), &file)?;
-        eprintln!("{task}: force-state model saved to {}", path.display());
-        for m in &model.models {
-            for (c, s) in m.stats.iter().enumerate() {
-                eprintln!(
-                    "  cluster {c}: {:<16} mean |f| {:.3} N, mean |v| {:.4} m/s, {:.1} % of samples",
-                    STATE_NAMES[m.naming[c]],
-                    s.force_norm,
-                    s.speed,
-                    100.0 * s.share
-                );
-            }
-        }
-        Ok(Trained::Force(model))
-    } else {
-        let mut labels = LabelSet::default();
-        let raw: Vec<SegTrial> = its
-            .iter()
-            .map(|i| seg_trial(i, &mut labels))
-            .collect::<anyhow::Result<_>>()?;
-        let trials: Vec<SegTrial> = raw
-            .into_iter()
-            .zip(&its)
-            .map(|(t, i)| attach_truth(t, i, &labels))
-            .collect();
-        let params = SegmentationParams::default();
-        let model = params
-            .fit(&trials, &labels, &mut |_| ControlFlow::Continue(()))
-            .with_context(|| format!("fitting the segmenter for {task}"))?;
-        let fp = fingerprint_items("segmentation", &params, &its);
-        let file = ModelFile::new("segmentation", fp, &params, ids, model.clone());
-        let path = save_model(dataset, &format!("{task}-segmentation"), &file)?;
-        eprintln!(
-            "{task}: segmenter ({} labels, emission weight {} by inner CV) saved to {}",
-            model.labels.len(),
-            model.emission_weight,
-            path.display()
-        );
-        Ok(Trained::Segmenter(model))
-    }
-}
-
 fn model_root(dataset: &Path) -> PathBuf {
     if dataset.is_file() {
         dataset
@@ -563,12 +355,38 @@ fn model_root(dataset: &Path) -> PathBuf {
     }
 }
 
+/// Fit and save every task's model through `train::retrain` (the same code the TUI runs).
+fn train_all(items: &[Item], root: &Path) -> anyhow::Result<Retrainer> {
+    let mut r = Retrainer::new(Some(root.to_path_buf()), RetrainParams::default());
+    let bar = progress_bar(1, "training");
+    let report = r.retrain(items, RetrainMode::Full, &mut BarReport(&bar))?;
+    bar.finish_and_clear();
+    for t in &report.tasks {
+        match &t.saved_to {
+            Some(p) => eprintln!("{} — saved to {}", t.summary, p.display()),
+            None => eprintln!("{}", t.summary),
+        }
+        if let Some(TaskModel::ForceStates(m)) = r.model(&t.task).map(|m| &m.model) {
+            for a in &m.models {
+                for (c, s) in a.stats.iter().enumerate() {
+                    eprintln!(
+                        "  cluster {c}: {:<16} mean |f| {:.3} N, mean |v| {:.4} m/s, {:.1} % of samples",
+                        STATE_NAMES[a.naming[c]],
+                        s.force_norm,
+                        s.speed,
+                        100.0 * s.share
+                    );
+                }
+            }
+        }
+    }
+    eprintln!("{}", report.summary());
+    Ok(r)
+}
+
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let items = load_items(&a.dataset, a.task.as_deref())?;
-    let root = model_root(&a.dataset);
-    for task in tasks_of(&items) {
-        train_task(&items, &task, &root)?;
-    }
+    train_all(&items, &model_root(&a.dataset))?;
     Ok(())
 }
 
@@ -577,61 +395,34 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
 pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
-    for task in tasks_of(&items) {
-        let model = train_task(&items, &task, &root)?;
-        for i in items.iter().filter(|i| i.task == task) {
-            let mut ann = Annotation::new(
-                i.session.meta.id.clone(),
-                i.session.meta.content_hash.clone(),
-                "auto",
-            );
-            match &model {
-                Trained::Force(m) => {
-                    for s in series_from_session(&i.session, None)? {
-                        let states = m.states(&s, Naming::Statistics, m.params.smoothing)?;
-                        let labels: Vec<Option<usize>> = states.into_iter().map(Some).collect();
-                        let mut t = Track::new(
-                            format!("force_states {} (auto)", s.arm),
-                            TrackKind::ForceState,
-                            "force_states",
-                        );
-                        t.read_only = true;
-                        t.segments =
-                            segments_from_labels(&s.times_ns, &labels, &LabelSet::new(STATE_NAMES));
-                        ann.tracks.push(t);
-                    }
-                }
-                Trained::Segmenter(m) => {
-                    let frames = extract(&i.session, &segmentation_groups())?;
-                    let pred: Vec<Option<usize>> =
-                        m.segment(&frames.data)?.into_iter().map(Some).collect();
-                    let mut t = Track::new("surgemes (auto)", TrackKind::Surgeme, "jigsaws");
-                    t.read_only = true;
-                    t.segments = segments_from_labels(&frames.times_ns, &pred, &m.labels);
-                    ann.tracks.push(t);
-                }
-            }
-            let path = if i.session.meta.source.as_os_str().is_empty() {
-                crate::train::store::models_dir(&root)
-                    .join(format!("{}.auto.annotation.json", i.info.id))
-            } else {
-                crate::annotate::store::annotation_path(&i.session.meta.source, "auto")
-            };
-            if let Some(dir) = path.parent() {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-            }
-            crate::annotate::store::save(&path, &ann, 1, 0, 0)
-                .with_context(|| format!("writing {}", path.display()))?;
-            let n: usize = ann.tracks.iter().map(|t| t.segments.len()).sum();
-            println!("{}: {n} automatic segments → {}", i.info.id, path.display());
+    let r = train_all(&items, &root)?;
+    for i in &items {
+        let Some(m) = r.model(&i.task) else { continue };
+        let mut ann = Annotation::new(
+            i.session.meta.id.clone(),
+            i.session.meta.content_hash.clone(),
+            "auto",
+        );
+        ann.tracks = retrain::auto_tracks(&m.model, &i.session)?;
+        let path = if i.session.meta.source.as_os_str().is_empty() {
+            crate::train::store::models_dir(&root)
+                .join(format!("{}.auto.annotation.json", i.info.id))
+        } else {
+            crate::annotate::store::annotation_path(&i.session.meta.source, "auto")
+        };
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
+        crate::annotate::store::save(&path, &ann, 1, 0, 0)
+            .with_context(|| format!("writing {}", path.display()))?;
+        let n: usize = ann.tracks.iter().map(|t| t.segments.len()).sum();
+        println!("{}: {n} automatic segments → {}", i.info.id, path.display());
     }
     Ok(())
 }
 
 pub fn table1(_a: Table1Args) -> anyhow::Result<()> {
-    bail!(
+    anyhow::bail!(
         "`table1` (surgeme GMR reproduction + skill HMMs) is not built in this version; `surgemark evaluate` covers segmentation and force states"
     )
 }

@@ -10,7 +10,7 @@
 //!   data) chosen by inner cross-validation on the training users only — never on test scores.
 
 use crate::annotate::Track;
-use crate::core::hmm::{HmmError, LabelledHmm, LabelledHmmConfig};
+use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
 use crate::core::linalg::Matrix;
 use crate::core::metrics::{Aggregation, AgreementConfig, Tolerance, agreement};
 use crate::core::progress::{OnProgress, Progress};
@@ -134,6 +134,7 @@ fn fit_hmm(
     n_labels: usize,
     weight: f64,
     pieces: &[(Matrix, Vec<usize>)],
+    fit_emission: EmissionFit<'_>,
     on_progress: OnProgress<'_>,
 ) -> Result<LabelledHmm, SegmentationError> {
     let config = LabelledHmmConfig::new(n_labels)
@@ -144,7 +145,7 @@ fn fit_hmm(
         .use_end(false);
     let xs: Vec<Matrix> = pieces.iter().map(|p| p.0.clone()).collect();
     let ls: Vec<&[usize]> = pieces.iter().map(|p| p.1.as_slice()).collect();
-    LabelledHmm::fit(&config, &xs, &ls, on_progress).map_err(|e| match e {
+    LabelledHmm::fit_with(&config, &xs, &ls, fit_emission, on_progress).map_err(|e| match e {
         HmmError::Cancelled { .. } => SegmentationError::Cancelled,
         e => SegmentationError::Hmm(e),
     })
@@ -193,6 +194,20 @@ impl SegmentationParams {
         &self,
         train: &[SegTrial],
         labels: &LabelSet,
+        on_progress: OnProgress<'_>,
+    ) -> Result<Segmenter, SegmentationError> {
+        self.fit_with(train, labels, &mut LabelledHmm::fit_emission, on_progress)
+    }
+
+    /// As [`fit`](Self::fit), with every sub-state emission (of the inner-CV models and of the
+    /// final one) fitted through `fit_emission` — `train::retrain` passes a cache keyed by the
+    /// content of each sub-state's frames, so a quick retrain after an edit refits only the
+    /// gestures whose frames changed.
+    pub fn fit_with(
+        &self,
+        train: &[SegTrial],
+        labels: &LabelSet,
+        fit_emission: EmissionFit<'_>,
         on_progress: OnProgress<'_>,
     ) -> Result<Segmenter, SegmentationError> {
         let annotated: Vec<&SegTrial> = train.iter().filter(|t| t.truth.is_some()).collect();
@@ -251,8 +266,9 @@ impl SegmentationParams {
                     .filter(|&i| keys[i] == *g)
                     .map(|i| annotated[i])
                     .collect();
-                let model =
-                    self.fit_fixed(&tr, labels, factor, 1.0, &mut |_| ControlFlow::Continue(()))?;
+                let model = self.fit_fixed(&tr, labels, factor, 1.0, fit_emission, &mut |_| {
+                    ControlFlow::Continue(())
+                })?;
                 for t in &te {
                     truths.push(t.truth.as_deref().expect("annotated"));
                 }
@@ -278,7 +294,14 @@ impl SegmentationParams {
                 }
             }
         }
-        let mut model = self.fit_fixed(&annotated, labels, factor, weight, on_progress)?;
+        let mut model = self.fit_fixed(
+            &annotated,
+            labels,
+            factor,
+            weight,
+            fit_emission,
+            on_progress,
+        )?;
         model.weight_scores = weight_scores;
         Ok(model)
     }
@@ -289,6 +312,7 @@ impl SegmentationParams {
         labels: &LabelSet,
         factor: usize,
         weight: f64,
+        fit_emission: EmissionFit<'_>,
         on_progress: OnProgress<'_>,
     ) -> Result<Segmenter, SegmentationError> {
         let standardiser = Standardiser::fit(train.iter().map(|t| &t.features));
@@ -304,7 +328,14 @@ impl SegmentationParams {
         if pieces.is_empty() {
             return Err(SegmentationError::NoTraining);
         }
-        let hmm = fit_hmm(self, labels.len(), weight, &pieces, on_progress)?;
+        let hmm = fit_hmm(
+            self,
+            labels.len(),
+            weight,
+            &pieces,
+            fit_emission,
+            on_progress,
+        )?;
         Ok(Segmenter {
             params: self.clone(),
             labels: labels.clone(),

@@ -2,6 +2,7 @@
 //! Adapts `pipeline` (and through it `core`) to the UI. See src/lib.rs for the layering.
 
 pub mod job;
+pub mod retrain;
 pub mod store;
 
 pub use job::{

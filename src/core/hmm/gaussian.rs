@@ -267,9 +267,10 @@ fn check_weight(w: f64) -> Result<(), HmmError> {
     Ok(())
 }
 
-/// Per-sub-state emission model.
+/// Per-sub-state emission model (public so that a caller can cache fitted emissions by the
+/// content of their training frames; see [`LabelledHmm::fit_with`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-enum StateEmission {
+pub enum StateEmission {
     Gaussian(FullGaussian),
     Mixture(GmmModel),
 }
@@ -314,6 +315,11 @@ pub struct LabelledHmm {
     emissions: Vec<Option<StateEmission>>,
 }
 
+/// Fits one sub-state's emission from its frames: `(config, state, frames)`. The default is
+/// [`LabelledHmm::fit_emission`]; a cache wraps it (the result must depend only on these inputs).
+pub type EmissionFit<'a> =
+    &'a mut dyn FnMut(&LabelledHmmConfig, usize, &Matrix) -> Result<StateEmission, HmmError>;
+
 impl LabelledHmm {
     /// Supervised estimation from labelled sequences (see the module documentation).
     /// Reports `Progress { phase: "labelled-hmm", step: state, total: n_states }` as each
@@ -322,6 +328,63 @@ impl LabelledHmm {
         config: &LabelledHmmConfig,
         sequences: &[Matrix],
         labels: &[L],
+        on_progress: OnProgress<'_>,
+    ) -> Result<Self, HmmError> {
+        Self::fit_with(
+            config,
+            sequences,
+            labels,
+            &mut Self::fit_emission,
+            on_progress,
+        )
+    }
+
+    /// The emission of sub-state `state` (= label × substates + k) fitted on its frames `xs`
+    /// (at least one row): a full-covariance Gaussian, or a GMM seeded with `seed + state`.
+    pub fn fit_emission(
+        config: &LabelledHmmConfig,
+        state: usize,
+        xs: &Matrix,
+    ) -> Result<StateEmission, HmmError> {
+        let kk = config.substates.max(1);
+        let n_frames = xs.rows();
+        let singular = || HmmError::SingularCovariance {
+            label: state / kk,
+            substate: state % kk,
+            frames: n_frames,
+        };
+        Ok(match config.emission {
+            Emission::Gaussian => StateEmission::Gaussian(
+                FullGaussian::fit(xs, config.reg_covar).map_err(|_| singular())?,
+            ),
+            Emission::Mixture {
+                n_components,
+                max_iter,
+                seed,
+            } => {
+                let gmm = GaussianMixture::new(n_components.min(n_frames))
+                    .reg_covar(config.reg_covar)
+                    .max_iter(max_iter)
+                    .seed(seed.wrapping_add(state as u64))
+                    .fit_quiet(xs)
+                    .map_err(|source| HmmError::Mixture {
+                        label: state / kk,
+                        substate: state % kk,
+                        source,
+                    })?;
+                StateEmission::Mixture(gmm)
+            }
+        })
+    }
+
+    /// As [`fit`](Self::fit), with each sub-state's emission fitted by `fit_emission` (e.g. a
+    /// cache keyed by the content of the frames, so a refit after an annotation edit refits
+    /// only the labels whose frames changed).
+    pub fn fit_with<L: AsRef<[usize]>>(
+        config: &LabelledHmmConfig,
+        sequences: &[Matrix],
+        labels: &[L],
+        fit_emission: EmissionFit<'_>,
         on_progress: OnProgress<'_>,
     ) -> Result<Self, HmmError> {
         config.check()?;
@@ -490,33 +553,7 @@ impl LabelledHmm {
                     }
                 }
                 let xs = Matrix::new(n_frames, d, data).expect("rows × d values gathered");
-                let singular = || HmmError::SingularCovariance {
-                    label: s / kk,
-                    substate: s % kk,
-                    frames: n_frames,
-                };
-                let e = match config.emission {
-                    Emission::Gaussian => StateEmission::Gaussian(
-                        FullGaussian::fit(&xs, config.reg_covar).map_err(|_| singular())?,
-                    ),
-                    Emission::Mixture {
-                        n_components,
-                        max_iter,
-                        seed,
-                    } => {
-                        let gmm = GaussianMixture::new(n_components.min(n_frames))
-                            .reg_covar(config.reg_covar)
-                            .max_iter(max_iter)
-                            .seed(seed.wrapping_add(s as u64))
-                            .fit_quiet(&xs)
-                            .map_err(|source| HmmError::Mixture {
-                                label: s / kk,
-                                substate: s % kk,
-                                source,
-                            })?;
-                        StateEmission::Mixture(gmm)
-                    }
-                };
+                let e = fit_emission(config, s, &xs)?;
                 emissions.push(Some(e));
             }
             let report = Progress {

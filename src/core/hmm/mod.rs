@@ -12,7 +12,10 @@ pub mod categorical;
 pub mod gaussian;
 
 pub use categorical::{BaumWelch, BaumWelchFit, CategoricalHmm};
-pub use gaussian::{Emission, FullGaussian, LabelledHmm, LabelledHmmConfig, Segmentation};
+pub use gaussian::{
+    Emission, EmissionFit, FullGaussian, LabelledHmm, LabelledHmmConfig, Segmentation,
+    StateEmission,
+};
 
 /// Everything that can go wrong when building, fitting or applying an HMM.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

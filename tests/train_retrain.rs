@@ -1,0 +1,217 @@
+//! `train::retrain`: the orchestration the CLI and the TUI share — quick retrain refits only the
+//! parts whose training data changed, saved models reload fresh or stale, cancel stops it.
+//! Data: the simulated sample protocol (seed 1), knot tying and the force-state task.
+use std::ops::ControlFlow;
+use std::sync::Arc;
+use surgemark::annotate::{SURGEME_TRACK, Track};
+use surgemark::core::progress::Progress;
+use surgemark::pipeline::protocol::{Role, TrialInfo};
+use surgemark::session::dataset::Split;
+use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::train::retrain::*;
+
+fn items(seed: u64, tasks: &[Task]) -> Vec<TrainItem> {
+    protocol::plan(protocol::Protocol::Sample, seed)
+        .into_iter()
+        .filter(|p| tasks.contains(&p.spec.task))
+        .map(|p| {
+            let sim = simulate::simulate(&p.spec);
+            let mut session = sim.session;
+            session.groups = surgemark::session::groups::find_groups(&session.streams);
+            session.meta.content_hash = format!("test-{}", session.meta.id);
+            TrainItem {
+                info: TrialInfo {
+                    id: session.meta.id.clone(),
+                    surgeon: Some(p.spec.surgeon.id.clone()),
+                    role: Some(match p.split {
+                        Split::Train => Role::Train,
+                        Split::Evaluation => Role::Evaluation,
+                    }),
+                },
+                task: p.spec.task.name().to_string(),
+                session: Arc::new(session),
+                truth: Some(sim.annotation),
+                path: Default::default(),
+            }
+        })
+        .collect()
+}
+
+/// Move the boundary between segments `k` and `k + 1` of the first training trial's surgeme track
+/// by `shift_ns`.
+fn move_boundary(items: &mut [TrainItem], task: &str, k: usize, shift_ns: i64) -> (String, String) {
+    let item = items
+        .iter_mut()
+        .find(|i| i.task == task && i.info.role == Some(Role::Train))
+        .expect("a training trial");
+    let t: &mut Track = item
+        .truth
+        .as_mut()
+        .and_then(|a| a.track_mut(SURGEME_TRACK))
+        .expect("surgeme track");
+    t.segments[k].end_ns += shift_ns;
+    t.segments[k + 1].start_ns += shift_ns;
+    (t.segments[k].label.clone(), t.segments[k + 1].label.clone())
+}
+
+#[test]
+fn quick_retrain_refits_only_the_changed_gestures_and_matches_a_full_retrain() {
+    let mut its = items(1, &[Task::KnotTying]);
+    let mut r = Retrainer::new(None, RetrainParams::default());
+    let full = r
+        .retrain(&its, RetrainMode::Full, &mut Quiet)
+        .expect("full");
+    assert_eq!(full.tasks.len(), 1);
+    let all = full.parts_fitted();
+    assert!(all > 20, "every sub-state emission is fitted: {all}");
+    assert_eq!(full.parts_reused(), 0);
+
+    // Nothing changed: the task is skipped.
+    let same = r
+        .retrain(&its, RetrainMode::Quick, &mut Quiet)
+        .expect("quick");
+    assert!(!same.tasks[0].refitted);
+    assert_eq!(same.parts_fitted(), 0);
+    assert!(r.is_current(&its));
+
+    // One boundary moved by 1 s: only the sub-states of the two gestures next to it change.
+    let (a, b) = move_boundary(&mut its, "knot_tying", 1, 1_000_000_000);
+    assert!(!r.is_current(&its));
+    let quick = r
+        .retrain(&its, RetrainMode::Quick, &mut Quiet)
+        .expect("quick");
+    let q = &quick.tasks[0];
+    assert!(q.refitted);
+    assert!(
+        q.parts_fitted > 0,
+        "the edited gestures {a}, {b} are refitted"
+    );
+    assert!(
+        q.parts_fitted * 3 <= all,
+        "quick retrain fitted {} of {all} parts",
+        q.parts_fitted
+    );
+    assert!(q.parts_reused > q.parts_fitted, "{q:?}");
+    eprintln!("full: {all} parts fitted; quick after one edit: {q:?}");
+    let quick_model = match &r.model("knot_tying").expect("model").model {
+        TaskModel::Segmenter(m) => serde_json::to_string(m.as_ref()).expect("json"),
+        _ => panic!("a segmenter"),
+    };
+
+    // The same model as a full retrain on the edited data.
+    let mut fresh = Retrainer::new(None, RetrainParams::default());
+    let f2 = fresh
+        .retrain(&its, RetrainMode::Full, &mut Quiet)
+        .expect("full");
+    assert_eq!(f2.parts_fitted(), all);
+    let full_model = match &fresh.model("knot_tying").expect("model").model {
+        TaskModel::Segmenter(m) => serde_json::to_string(m.as_ref()).expect("json"),
+        _ => panic!("a segmenter"),
+    };
+    assert_eq!(quick_model, full_model);
+}
+
+#[test]
+fn saved_models_reload_fresh_then_stale_after_an_edit_and_auto_tracks_cover_the_session() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut its = items(2, &[Task::KnotTying, Task::ReconstructiveSuturing]);
+    let mut r = Retrainer::new(Some(dir.path().to_path_buf()), RetrainParams::default());
+    let rep = r
+        .retrain(&its, RetrainMode::Full, &mut Quiet)
+        .expect("full");
+    assert_eq!(rep.tasks.len(), 2);
+    for t in &rep.tasks {
+        let p = t.saved_to.as_ref().expect("saved");
+        assert!(p.starts_with(dir.path().join(".surgemark/models")), "{p:?}");
+    }
+    let kinds: Vec<ModelKind> = rep.tasks.iter().map(|t| t.kind).collect();
+    assert_eq!(kinds, [ModelKind::Segmentation, ModelKind::ForceStates]);
+
+    let mut back = Retrainer::new(Some(dir.path().to_path_buf()), RetrainParams::default());
+    let states = back.load_saved(&its);
+    assert_eq!(states.len(), 2);
+    assert!(
+        states.iter().all(|(_, s)| matches!(s, SavedState::Fresh)),
+        "{states:?}"
+    );
+    assert!(back.is_current(&its));
+
+    // Automatic tracks from the reloaded models: one surgeme track spanning the trial; one
+    // force-state track per PSM.
+    let kt = its.iter().find(|i| i.task == "knot_tying").expect("kt");
+    let tracks =
+        auto_tracks(&back.model("knot_tying").expect("m").model, &kt.session).expect("tracks");
+    assert_eq!(tracks.len(), 1);
+    assert_eq!(tracks[0].name, AUTO_SURGEME_TRACK);
+    assert!(tracks[0].read_only);
+    assert!(
+        tracks[0].segments.len() >= 3,
+        "{:?}",
+        tracks[0].segments.len()
+    );
+    let rs = its
+        .iter()
+        .find(|i| i.task == "reconstructive_suturing")
+        .expect("rs");
+    let ft = auto_tracks(
+        &back.model("reconstructive_suturing").expect("m").model,
+        &rs.session,
+    )
+    .expect("force tracks");
+    assert_eq!(ft.len(), 2);
+    assert!(ft.iter().all(|t| t.read_only && !t.segments.is_empty()));
+
+    move_boundary(&mut its, "knot_tying", 0, 500_000_000);
+    let mut again = Retrainer::new(Some(dir.path().to_path_buf()), RetrainParams::default());
+    let states = again.load_saved(&its);
+    let kt_state = states
+        .iter()
+        .find(|(t, _)| t == "knot_tying")
+        .map(|(_, s)| s.clone());
+    assert!(matches!(kt_state, Some(SavedState::Stale)), "{kt_state:?}");
+    assert!(!again.is_current(&its));
+}
+
+#[test]
+fn a_break_from_the_report_cancels_the_retrain() {
+    struct StopAtFit(usize);
+    impl Report for StopAtFit {
+        fn stage(&mut self, _: &str) -> ControlFlow<()> {
+            ControlFlow::Continue(())
+        }
+        fn part(&mut self, _: usize, _: usize) -> ControlFlow<()> {
+            ControlFlow::Continue(())
+        }
+        fn fit(&mut self, _: Progress) -> ControlFlow<()> {
+            self.0 += 1;
+            if self.0 > 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        }
+    }
+    let its = items(3, &[Task::KnotTying]);
+    let mut r = Retrainer::new(None, RetrainParams::default());
+    let e = r
+        .retrain(&its, RetrainMode::Full, &mut StopAtFit(0))
+        .unwrap_err();
+    assert!(matches!(e, RetrainError::Cancelled), "{e}");
+    assert!(r.model("knot_tying").is_none());
+}
+
+#[test]
+fn manual_tracks_replace_only_the_tracks_the_annotator_filled() {
+    let its = items(1, &[Task::KnotTying]);
+    let truth = its[0].truth.clone().expect("truth");
+    let mut manual = truth.clone();
+    for t in &mut manual.tracks {
+        t.segments.clear();
+    }
+    // Empty manual annotation: the ground truth stays.
+    assert_eq!(with_manual_tracks(Some(&truth), &manual), truth);
+    let t = manual.track_mut(SURGEME_TRACK).expect("track");
+    t.segments = truth.track(SURGEME_TRACK).expect("t").segments[..2].to_vec();
+    let merged = with_manual_tracks(Some(&truth), &manual);
+    assert_eq!(merged.track(SURGEME_TRACK).expect("t").segments.len(), 2);
+}
