@@ -125,6 +125,27 @@ fn bench(c: &mut Criterion) {
             term.draw(|f| view::draw(f, &app)).expect("draw");
         })
     });
+    // Opening: from App::new to the first frame on screen (the session list with the loading gauge; the loader
+    // thread reads the file meanwhile, the UI never waits for it).
+    c.bench_function(
+        "open: App::new + start + first frame (before data), 200x60",
+        |b| {
+            let mut t = Terminal::new(TestBackend::new(200, 60)).expect("test backend");
+            b.iter(|| {
+                let mut a = App::new(
+                    Keymap::default_keymap(),
+                    Theme::colored(),
+                    Vocabularies::builtin(),
+                    Config::default(),
+                    vec!["Hour.mcap".into()],
+                );
+                a.update(Event::Resize(200, 60));
+                let effects = a.start();
+                t.draw(|f| view::draw(f, &a)).expect("draw");
+                effects
+            })
+        },
+    );
     let right = Key::parse("<Right>").expect("key").to_event();
     c.bench_function("keystroke (cursor right) + frame", |b| {
         b.iter(|| {

@@ -112,6 +112,61 @@ fn interpolate(timestamps: &[i64], values: &[f64], t: i64) -> Option<f64> {
     Some(va + (vb - va) * ((t - ta) as f64 / (tb - ta) as f64))
 }
 
+/// The first index `i ≥ from` with `ts[i] ≥ t` (`ts.len()` if none), for sorted `ts`: the same answer as
+/// `from + ts[from..].partition_point(|&x| x < t)`. A plain binary search over an hour of samples touches ~20
+/// cache lines far apart for every plot column; here the index is first guessed from the mean sampling period
+/// (exact for regularly sampled streams), then corrected by galloping from the guess, so a column costs one or
+/// two cache lines.
+fn seek(ts: &[i64], from: usize, t: i64) -> usize {
+    let n = ts.len();
+    if from >= n || ts[from] >= t {
+        return from.min(n);
+    }
+    // ts[from] < t here.
+    let last = n - 1;
+    let guess = if ts[last] > ts[from] && last > from {
+        let period = (ts[last] - ts[from]) as f64 / (last - from) as f64;
+        let g = from as f64 + ((t - ts[from]) as f64 / period).ceil();
+        (g.clamp(from as f64 + 1.0, n as f64)) as usize
+    } else {
+        n
+    };
+    // Invariant for the final search: ts[lo] < t, and hi == n or ts[hi] ≥ t.
+    let (mut lo, mut hi);
+    if guess < n && ts[guess] < t {
+        // Too early: gallop forward.
+        lo = guess;
+        let mut step = 1;
+        loop {
+            let probe = lo + step;
+            if probe >= n {
+                hi = n;
+                break;
+            }
+            if ts[probe] >= t {
+                hi = probe;
+                break;
+            }
+            lo = probe;
+            step *= 2;
+        }
+    } else {
+        // guess == n or ts[guess] ≥ t: gallop backward towards `from` (ts[from] < t).
+        hi = guess;
+        let mut step = 1;
+        loop {
+            let probe = hi.saturating_sub(step).max(from);
+            if ts[probe] < t {
+                lo = probe;
+                break;
+            }
+            hi = probe;
+            step *= 2;
+        }
+    }
+    lo + 1 + ts[lo + 1..hi].partition_point(|&x| x < t)
+}
+
 /// Min and max of a channel in each of `columns` equal time slices of `[t0, t1)`, written into `out` (cleared
 /// first). A slice without samples (zoomed in beyond the sampling rate) gets the range of the line between the
 /// samples around it, so a plot stays continuous at any zoom.
@@ -132,10 +187,11 @@ pub fn decimate_columns(
     let n = values.len().min(timestamps.len());
     let span = (t1 - t0) as i128;
     let edge = |c: usize| t0 + (span * c as i128 / columns as i128) as i64;
-    let mut i_start = timestamps[..n].partition_point(|&x| x < t0);
+    let ts = &timestamps[..n];
+    let mut i_start = ts.partition_point(|&x| x < t0);
     for c in 0..columns {
         let (a, b) = (edge(c), edge(c + 1));
-        let i_end = i_start + timestamps[i_start..n].partition_point(|&x| x < b);
+        let i_end = seek(ts, i_start, b);
         let r = if i_end > i_start {
             index.range(&values[..n], i_start, i_end)
         } else {
@@ -160,6 +216,41 @@ mod tests {
     fn brute(values: &[f64], i0: usize, i1: usize) -> Option<(f64, f64)> {
         let r = scan(&values[i0..i1]);
         (r.0 <= r.1).then_some(r)
+    }
+
+    #[test]
+    fn seek_equals_partition_point() {
+        // Regular, jittered, gapped and duplicated timestamps.
+        let mut s = 99u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as i64
+        };
+        let regular: Vec<i64> = (0..3000).map(|i| 1_000 + i * 5).collect();
+        let mut jittered: Vec<i64> = (0..3000).map(|i| i * 50 + rnd() % 40).collect();
+        jittered.sort();
+        let mut gapped: Vec<i64> = (0..1500).map(|i| i * 3).collect();
+        gapped.extend((0..1500).map(|i| 1_000_000 + i * 3));
+        let dup: Vec<i64> = (0..3000).map(|i| (i / 7) * 10).collect();
+        for ts in [&regular, &jittered, &gapped, &dup, &vec![5i64], &Vec::new()] {
+            let hi = ts.last().copied().unwrap_or(0) + 20;
+            for _ in 0..3000 {
+                let from = if ts.is_empty() {
+                    0
+                } else {
+                    (rnd() as usize) % (ts.len() + 1)
+                };
+                let t = rnd() % (hi + 40) - 20;
+                let want = from + ts[from.min(ts.len())..].partition_point(|&x| x < t);
+                assert_eq!(
+                    seek(ts, from, t),
+                    want.min(ts.len()).max(from.min(ts.len())),
+                    "from {from} t {t}"
+                );
+            }
+        }
     }
 
     #[test]
