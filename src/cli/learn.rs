@@ -1,11 +1,13 @@
 //! `train`, `segment`, `evaluate`, `table1`: the models headless, on a dataset folder (a
 //! `manifest.json` with train / evaluation split) or a JIGSAWS task folder.
 use crate::annotate::{Annotation, SURGEME_TRACK, Track, TrackKind};
+use crate::pipeline::features::gmr_groups;
 use crate::pipeline::features::{extract, segmentation_groups};
 use crate::pipeline::force_states::{
     ArmSeries, ForceStateModel, ForceStateParams, Naming, STATE_NAMES, Smoothing,
     series_from_session,
 };
+use crate::pipeline::generative::{GenTrial, GenerativeParams, fit_generative};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
 use crate::pipeline::protocol::{Fold, Protocol, Role, TrialInfo, folds};
 use crate::pipeline::review::{Review, ReviewConfig, ReviewTrial, Scores, format_review, review};
@@ -56,21 +58,22 @@ pub struct EvaluateArgs {
     pub tolerance: f64,
 }
 
-#[derive(Debug, Args)]
-pub struct Table1Args {
-    pub dataset: PathBuf,
-}
+pub use super::table1::Table1Args;
 
 /// One loaded session with its metadata and ground truth.
-struct Item {
-    info: TrialInfo,
-    task: String,
-    session: Session,
-    truth: Option<Annotation>,
+pub(super) struct Item {
+    pub(super) info: TrialInfo,
+    pub(super) task: String,
+    pub(super) session: Session,
+    pub(super) truth: Option<Annotation>,
+    /// Skill level from the manifest or the JIGSAWS meta file.
+    pub(super) skill: Option<crate::session::Skill>,
+    /// The manifest says the session is simulated.
+    pub(super) simulated: bool,
 }
 
 /// Load a dataset folder or a JIGSAWS task folder.
-fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
+pub(super) fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
     let mut items = Vec::new();
     if path.join("kinematics").is_dir() {
         let load = crate::session::jigsaws::load_task(path, None)
@@ -87,7 +90,10 @@ fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
             if session.groups.is_empty() {
                 session.groups = crate::session::groups::find_groups(&session.streams);
             }
+            let skill = session.meta.skill;
             items.push(Item {
+                skill,
+                simulated: false,
                 info: TrialInfo {
                     id: t.name.clone(),
                     surgeon: Some(t.parsed.user.clone()),
@@ -119,6 +125,8 @@ fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
                 None => None,
             };
             items.push(Item {
+                skill: e.skill.or(session.meta.skill),
+                simulated: e.simulated || ds.manifest.simulated,
                 info: TrialInfo {
                     id: e.id.clone(),
                     surgeon: e.surgeon.clone(),
@@ -145,7 +153,7 @@ fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
     Ok(items)
 }
 
-fn progress_bar(n: u64, what: &str) -> ProgressBar {
+pub(super) fn progress_bar(n: u64, what: &str) -> ProgressBar {
     let b = ProgressBar::new(n);
     if let Ok(s) = ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed}") {
         b.set_style(s.progress_chars("=> "));
@@ -154,14 +162,14 @@ fn progress_bar(n: u64, what: &str) -> ProgressBar {
     b
 }
 
-fn tasks_of(items: &[Item]) -> Vec<String> {
+pub(super) fn tasks_of(items: &[Item]) -> Vec<String> {
     let mut t: Vec<String> = items.iter().map(|i| i.task.clone()).collect();
     t.sort();
     t.dedup();
     t
 }
 
-fn is_force_task(items: &[&Item]) -> bool {
+pub(super) fn is_force_task(items: &[&Item]) -> bool {
     items.iter().any(|i| {
         i.truth.as_ref().is_some_and(|a| {
             a.tracks
@@ -409,6 +417,142 @@ fn evaluate_segmentation(
     }])
 }
 
+/// Issue #5 part 5, second method: DTW-align each test trial to the DTW-GMR reproduction of the
+/// fold's expert training trials (lead-in, template and lead-out surgemes) and transfer its
+/// surgeme boundaries.
+fn evaluate_transfer(
+    task: &str,
+    items: &[&Item],
+    protocol: Protocol,
+    fs: &[Fold],
+    config: &ReviewConfig,
+) -> anyhow::Result<Vec<MethodResult>> {
+    fn track_of(i: &Item) -> Option<&Track> {
+        i.truth.as_ref().and_then(|a| {
+            a.track(SURGEME_TRACK)
+                .or(a.track_of_kind(TrackKind::Surgeme))
+                .filter(|t| !t.segments.is_empty())
+        })
+    }
+    let mut labels = LabelSet::default();
+    for i in items {
+        if let Some(t) = track_of(i) {
+            for s in &t.segments {
+                labels.insert(&s.label);
+            }
+        }
+    }
+    let labels = LabelSet::new(sorted_label_names(&labels));
+    let gts: Vec<Option<GenTrial>> = items
+        .iter()
+        .map(|i| match (&i.truth, track_of(i)) {
+            (Some(a), Some(_)) => GenTrial::from_session(&i.session, a, &gmr_groups())
+                .map(Some)
+                .with_context(|| format!("generative-model features of {}", i.info.id)),
+            _ => Ok(None),
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let template = super::table1::template_for(task, true)?;
+    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
+    let mut review_trials = Vec::new();
+    let mut fold_results = Vec::new();
+    let bar = progress_bar(fs.len() as u64, "dtw-gmr transfer");
+    for f in fs {
+        let annotated: Vec<usize> = f
+            .train
+            .iter()
+            .copied()
+            .filter(|&i| gts[i].is_some())
+            .collect();
+        let experts: Vec<usize> = annotated
+            .iter()
+            .copied()
+            .filter(|&i| items[i].skill == Some(crate::session::Skill::Expert))
+            .collect();
+        let use_idx = if experts.is_empty() {
+            annotated
+        } else {
+            experts
+        };
+        let train: Vec<GenTrial> = use_idx.iter().filter_map(|&i| gts[i].clone()).collect();
+        if train.is_empty() {
+            continue;
+        }
+        let model = fit_generative(
+            &train,
+            &tpl,
+            &GenerativeParams::default(),
+            None,
+            &mut |_| ControlFlow::Continue(()),
+        )
+        .with_context(|| format!("fitting the DTW-GMR reference of {task}, fold {}", f.name))?;
+        let map: Vec<Option<usize>> = model
+            .reproduction
+            .labels
+            .iter()
+            .map(|l| labels.index(l))
+            .collect();
+        let mut fold_trials = Vec::new();
+        for &i in &f.test {
+            let (Some(g), Some(track)) = (&gts[i], track_of(items[i])) else {
+                continue;
+            };
+            let reference = crate::pipeline::labels::frame_labels(&g.times_ns, track, &labels);
+            let pred = model.transfer_labels(&g.data)?;
+            fold_trials.push(ReviewTrial {
+                session: items[i].info.id.clone(),
+                reference,
+                other: pred
+                    .iter()
+                    .map(|&h| map.get(h).copied().flatten())
+                    .collect(),
+                rate_hz: g.rate_hz(),
+            });
+        }
+        if !fold_trials.is_empty() {
+            let r = review(&fold_trials, &labels, config)?;
+            fold_results.push(FoldResult {
+                fold: f.name.clone(),
+                n_train: train.len(),
+                n_test: fold_trials.len(),
+                scores: Scores::from_agreement(&r.pooled),
+                emission_weight: None,
+            });
+            review_trials.extend(fold_trials);
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if review_trials.is_empty() {
+        return Ok(Vec::new());
+    }
+    let r = review(&review_trials, &labels, config)?;
+    Ok(vec![MethodResult {
+        task: task.to_string(),
+        method: "dtw-gmr-transfer".to_string(),
+        protocol: protocol.name().to_string(),
+        pooled: Scores::from_agreement(&r.pooled),
+        mean_per_session: Scores::from_agreement(&r.mean_per_session),
+        folds: fold_results,
+        review: Some(r),
+    }])
+}
+
+/// Label names sorted G1 < G2 < … < G10 (prefix, then the number).
+fn sorted_label_names(labels: &LabelSet) -> Vec<String> {
+    let mut sorted = labels.names.clone();
+    sorted.sort_by_key(|n| {
+        let d: String = n.chars().filter(|c| c.is_ascii_digit()).collect();
+        (
+            n.chars()
+                .take_while(|c| !c.is_ascii_digit())
+                .collect::<String>(),
+            d.parse::<u64>().unwrap_or(0),
+        )
+    });
+    sorted
+}
+
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let config = ReviewConfig {
@@ -430,6 +574,7 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             results.extend(evaluate_force(&task, &its, protocol, &fs, &config)?);
         } else {
             results.extend(evaluate_segmentation(&task, &its, protocol, &fs, &config)?);
+            results.extend(evaluate_transfer(&task, &its, protocol, &fs, &config)?);
         }
     }
     if a.json {
@@ -567,9 +712,108 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
     for task in tasks_of(&items) {
-        train_task(&items, &task, &root)?;
+        if let Trained::Segmenter(_) = train_task(&items, &task, &root)? {
+            train_generative_and_skill(&items, &task, &root)?;
+        }
     }
     Ok(())
+}
+
+/// `train`'s share of paper 000: the surgeme generative model (DTW-GMR and the no-DTW ablation)
+/// of the task's 5 training experts and the skill HMMs of its other trials with a known level.
+fn train_generative_and_skill(items: &[Item], task: &str, dataset: &Path) -> anyhow::Result<()> {
+    use crate::pipeline::skill::SkillParams;
+    let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
+    let gmr = super::table1::gmr_trials(&its);
+    if gmr.is_empty() {
+        eprintln!("{task}: no expert trial with a surgeme annotation: no generative model");
+        return Ok(());
+    }
+    let ids: Vec<String> = gmr.iter().map(|i| i.info.id.clone()).collect();
+    let (dtw, plain) = super::table1::fit_both(task, &super::table1::gen_trials(&gmr)?)?;
+    for l in dtw.report.lines() {
+        eprintln!("{task}: {l}");
+    }
+    for (name, m) in [("surgeme_gmr", &dtw), ("surgeme_gmr_nodtw", &plain)] {
+        let fp = fingerprint_items(name, &m.params, &gmr);
+        let file = ModelFile::new("surgeme_gmr", fp, &m.params, ids.clone(), m.clone());
+        let path = save_model(dataset, &format!("{task}-{name}"), &file)?;
+        eprintln!(
+            "{task}: {} ({} surgemes, {:.1} s) saved to {}",
+            if m.params.dtw {
+                "DTW-GMR"
+            } else {
+                "no-DTW GMR"
+            },
+            m.surgemes.len(),
+            m.trial_model.total_duration(),
+            path.display()
+        );
+    }
+    let others: Vec<&Item> = its
+        .iter()
+        .copied()
+        .filter(|i| i.skill.is_some() && !ids.contains(&i.info.id))
+        .collect();
+    let trials: Vec<crate::pipeline::skill::SkillTrial> = others
+        .iter()
+        .map(|i| super::table1::skill_trial(i))
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .flatten()
+        .collect();
+    if trials.is_empty() {
+        eprintln!(
+            "{task}: no trials with a skill level besides the generative model's: no skill HMMs"
+        );
+        return Ok(());
+    }
+    let params = SkillParams::default();
+    let refs: Vec<&crate::pipeline::skill::SkillTrial> = trials.iter().collect();
+    let clf = params
+        .fit(&refs, &dtw.reproduction.channels, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .with_context(|| format!("fitting the skill HMMs of {task}"))?;
+    let fp = fingerprint_items("skill_hmm", &params, &others);
+    let oids = others.iter().map(|i| i.info.id.clone()).collect();
+    let file = ModelFile::new("skill_hmm", fp, &params, oids, clf.clone());
+    let path = save_model(dataset, &format!("{task}-skill_hmm"), &file)?;
+    eprintln!(
+        "{task}: skill HMMs ({}) saved to {}",
+        clf.levels
+            .iter()
+            .zip(&clf.n_trials)
+            .map(|(l, n)| format!("{} {n} trials", l.name()))
+            .collect::<Vec<_>>()
+            .join(", "),
+        path.display()
+    );
+    Ok(())
+}
+
+/// The DTW-GMR reference for boundary transfer: lead-in, template and lead-out surgemes of the
+/// task's expert training trials.
+fn fit_transfer_model(
+    items: &[Item],
+    task: &str,
+) -> anyhow::Result<Option<crate::pipeline::generative::GenerativeModel>> {
+    let its = train_items(items, task);
+    let gmr = super::table1::gmr_trials(&its);
+    if gmr.is_empty() {
+        return Ok(None);
+    }
+    let template = super::table1::template_for(task, true)?;
+    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
+    let m = fit_generative(
+        &super::table1::gen_trials(&gmr)?,
+        &tpl,
+        &GenerativeParams::default(),
+        None,
+        &mut |_| ControlFlow::Continue(()),
+    )
+    .with_context(|| format!("fitting the DTW-GMR transfer reference of {task}"))?;
+    Ok(Some(m))
 }
 
 /// Write each session's automatic labels as a read-only track in `<id>.auto.annotation.json`
@@ -579,6 +823,10 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
     let root = model_root(&a.dataset);
     for task in tasks_of(&items) {
         let model = train_task(&items, &task, &root)?;
+        let transfer = match model {
+            Trained::Segmenter(_) => fit_transfer_model(&items, &task)?,
+            Trained::Force(_) => None,
+        };
         for i in items.iter().filter(|i| i.task == task) {
             let mut ann = Annotation::new(
                 i.session.meta.id.clone(),
@@ -609,6 +857,20 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
                     t.read_only = true;
                     t.segments = segments_from_labels(&frames.times_ns, &pred, &m.labels);
                     ann.tracks.push(t);
+                    if let Some(g) = &transfer {
+                        let f = extract(&i.session, &gmr_groups())?;
+                        let names = LabelSet::new(g.reproduction.labels.clone());
+                        let pred: Vec<Option<usize>> =
+                            g.transfer_labels(&f.data)?.into_iter().map(Some).collect();
+                        let mut t = Track::new(
+                            "surgemes (dtw-gmr transfer)",
+                            TrackKind::Surgeme,
+                            "jigsaws",
+                        );
+                        t.read_only = true;
+                        t.segments = segments_from_labels(&f.times_ns, &pred, &names);
+                        ann.tracks.push(t);
+                    }
                 }
             }
             let path = if i.session.meta.source.as_os_str().is_empty() {
@@ -630,8 +892,6 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn table1(_a: Table1Args) -> anyhow::Result<()> {
-    bail!(
-        "`table1` (surgeme GMR reproduction + skill HMMs) is not built in this version; `surgemark evaluate` covers segmentation and force states"
-    )
+pub fn table1(a: Table1Args) -> anyhow::Result<()> {
+    super::table1::run(a)
 }

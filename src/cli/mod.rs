@@ -12,6 +12,7 @@ pub mod keys;
 pub mod learn;
 pub mod open;
 pub mod simulate;
+pub mod table1;
 
 #[derive(Debug, Parser)]
 #[command(

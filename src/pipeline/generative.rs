@@ -678,6 +678,57 @@ pub fn fit_generative(
     })
 }
 
+impl GenerativeModel {
+    /// Segmentation by boundary transfer (issue #5 part 5): DTW-align a new trial's frames (the
+    /// model's channels, physical units) to the reproduction's mean, both standardised with the
+    /// training frames' statistics, and give each trial frame the surgeme of the reference frame
+    /// it is matched to (the first one, when the path matches several). Returns, per frame, the
+    /// index into `reproduction.labels`.
+    pub fn transfer_labels(&self, data: &Matrix) -> Result<Vec<usize>, GenerativeError> {
+        let r = &self.reproduction;
+        if data.cols() != r.channels.len() {
+            return Err(GenerativeError::Channels {
+                trial: "the trial to segment".to_string(),
+                first: "the model".to_string(),
+                expected: r.channels.len(),
+                got: data.cols(),
+            });
+        }
+        if data.rows() == 0 {
+            return Ok(Vec::new());
+        }
+        let reference = self.standardiser.transform(&r.mean);
+        let x = self.standardiser.transform(data);
+        let dtw = Dtw {
+            band: self.params.dtw_band,
+            ..Dtw::default()
+        };
+        let al = dtw
+            .align(&reference, &x)
+            .map_err(|source| GenerativeError::Dtw {
+                position: 0,
+                label: "whole trial".to_string(),
+                source,
+            })?;
+        let b = &r.boundaries_s;
+        let ref_label: Vec<usize> = r
+            .time_s
+            .iter()
+            .map(|&t| {
+                let h = b.partition_point(|&x| x <= t);
+                h.saturating_sub(1).min(r.labels.len() - 1)
+            })
+            .collect();
+        let mut out = vec![usize::MAX; data.rows()];
+        for &(i, j) in &al.path {
+            if out[j] == usize::MAX {
+                out[j] = ref_label[i];
+            }
+        }
+        Ok(out)
+    }
+}
+
 /// Default spatial features of the generative model (both PSM tool tips and jaws).
 pub fn default_groups() -> GroupList {
     gmr_groups()

@@ -8,4 +8,5 @@ pub mod labels;
 pub mod protocol;
 pub mod review;
 pub mod segmentation;
+pub mod skill;
 pub mod template_align;

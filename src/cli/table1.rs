@@ -1,0 +1,306 @@
+//! `surgemark table1 DATASET`: paper 000's Table I for the data given. Per task the surgeme
+//! generative model is trained on 5 expert trials (the manifest's training experts, or the first 5
+//! expert trials by id), once with DTW and once without; one skill HMM per level is trained on the
+//! other trials of each level; each reproduction is classified by the maximum log-likelihood. A
+//! leave-one-user-out skill accuracy over the task's trials follows.
+use super::learn::{Item, is_force_task, load_items, progress_bar, tasks_of};
+use crate::annotate::vocab::Vocabularies;
+use crate::pipeline::features::{extract, gmr_groups};
+use crate::pipeline::generative::{
+    GenTrial, GenerativeModel, GenerativeParams, Reproduction, fit_generative,
+};
+use crate::pipeline::protocol::Role;
+use crate::pipeline::skill::{SkillParams, SkillScore, SkillTrial, leave_one_user_out};
+use crate::session::Skill;
+use anyhow::{Context, bail};
+use clap::Args;
+use serde::Serialize;
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct Table1Args {
+    /// A dataset folder (with manifest.json) or a JIGSAWS task folder.
+    pub dataset: PathBuf,
+    /// Only this task.
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Skill-classifier features: default (= speeds_lowband_log), paper, paper_normalised,
+    /// speeds, speeds_normalised_log, speeds_lowband, speeds_lowband_log; `all` compares them.
+    #[arg(long, default_value = "default")]
+    pub skill: String,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One Table I row.
+#[derive(Debug, Serialize)]
+pub struct Table1Row {
+    pub task: String,
+    pub skill_features: String,
+    pub dtw: bool,
+    pub log_likelihoods: Vec<(Skill, f64)>,
+    pub predicted: Skill,
+}
+
+#[derive(Debug, Serialize)]
+pub struct LouoLine {
+    pub task: String,
+    pub skill_features: String,
+    pub accuracy: f64,
+    pub correct: usize,
+    pub total: usize,
+    pub confusion: [[usize; 3]; 3],
+}
+
+fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+/// The 5 expert trials the generative model is trained on.
+pub(super) fn gmr_trials<'a>(its: &[&'a Item]) -> Vec<&'a Item> {
+    let has_truth = |i: &&&Item| i.truth.is_some() && i.skill == Some(Skill::Expert);
+    let mut pool: Vec<&Item> = its
+        .iter()
+        .filter(has_truth)
+        .filter(|i| i.info.role == Some(Role::Train))
+        .copied()
+        .collect();
+    if pool.is_empty() {
+        pool = its.iter().filter(has_truth).copied().collect();
+        pool.sort_by(|a, b| a.info.id.cmp(&b.info.id));
+    }
+    pool.truncate(5);
+    pool
+}
+
+pub(super) fn gen_trials(items: &[&Item]) -> anyhow::Result<Vec<GenTrial>> {
+    items
+        .iter()
+        .map(|i| {
+            let truth = i.truth.as_ref().expect("chosen with a ground truth");
+            GenTrial::from_session(&i.session, truth, &gmr_groups())
+                .with_context(|| format!("generative-model features of {}", i.info.id))
+        })
+        .collect()
+}
+
+/// The task's template sequence (data/vocabularies.toml, merged with the user file); with
+/// `full`, lead-in and lead-out included.
+pub(super) fn template_for(task: &str, full: bool) -> anyhow::Result<Vec<String>> {
+    let v = Vocabularies::load_default().context("loading the vocabularies")?;
+    let t = v.template_for_task(task).with_context(|| {
+        format!("no template for task {task} in the vocabularies (add one to vocabularies.toml)")
+    })?;
+    let seq = if full {
+        t.full_sequence()
+    } else {
+        t.sequence()
+    };
+    Ok(seq.into_iter().map(str::to_string).collect())
+}
+
+/// Fit both variants (DTW, no DTW) of the generative model of a task.
+pub(super) fn fit_both(
+    task: &str,
+    trials: &[GenTrial],
+) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
+    let template = template_for(task, false)?;
+    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
+    let params = GenerativeParams::default();
+    let bar = progress_bar(2 * tpl.len() as u64, &format!("{task} gmr"));
+    let mut on = |p: crate::core::progress::Progress| {
+        if p.phase == "surgeme" {
+            bar.inc(1);
+        }
+        ControlFlow::Continue(())
+    };
+    let dtw = fit_generative(trials, &tpl, &params, None, &mut on)
+        .with_context(|| format!("fitting the DTW-GMR model of {task}"))?;
+    let plain = fit_generative(trials, &tpl, &params.without_dtw(), None, &mut on)
+        .with_context(|| format!("fitting the no-DTW GMR model of {task}"))?;
+    bar.finish_and_clear();
+    Ok((dtw, plain))
+}
+
+pub(super) fn skill_trial(i: &Item) -> anyhow::Result<Option<SkillTrial>> {
+    let Some(skill) = i.skill else {
+        return Ok(None);
+    };
+    let f = extract(&i.session, &gmr_groups())
+        .with_context(|| format!("skill features of {}", i.info.id))?;
+    Ok(Some(SkillTrial {
+        id: i.info.id.clone(),
+        surgeon: i.info.surgeon.clone(),
+        skill,
+        data: f.data,
+        rate_hz: f.rate_hz,
+    }))
+}
+
+/// Rate of a reproduction's time axis.
+pub(super) fn reproduction_rate(r: &Reproduction) -> f64 {
+    match r.time_s.as_slice() {
+        [a, b, ..] if b > a => 1.0 / (b - a),
+        _ => 30.0,
+    }
+}
+
+fn fmt_row(task: &str, row: &Table1Row) -> String {
+    let mut s = format!("{task:<16} {:<7}", if row.dtw { "DTW" } else { "no DTW" });
+    for level in Skill::ALL {
+        match row.log_likelihoods.iter().find(|(l, _)| *l == level) {
+            Some((_, v)) => s.push_str(&format!(" {v:>14.1}")),
+            None => s.push_str(&format!(" {:>14}", "—")),
+        }
+    }
+    s.push_str(&format!("  {}", row.predicted.name()));
+    s
+}
+
+pub fn run(a: Table1Args) -> anyhow::Result<()> {
+    let items = load_items(&a.dataset, a.task.as_deref())?;
+    let variants: Vec<String> = if a.skill == "all" {
+        SkillParams::VARIANTS
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        if SkillParams::variant(&a.skill).is_none() {
+            bail!(
+                "unknown --skill {}: use one of default, {}, all",
+                a.skill,
+                SkillParams::VARIANTS.join(", ")
+            );
+        }
+        vec![a.skill.clone()]
+    };
+    let simulated = items.iter().any(|i| i.simulated);
+    let mut rows = Vec::new();
+    let mut louo = Vec::new();
+    let mut notes = Vec::new();
+    for task in tasks_of(&items) {
+        let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
+        if is_force_task(&its) {
+            continue;
+        }
+        let gmr = gmr_trials(&its);
+        if gmr.is_empty() {
+            notes.push(format!(
+                "{task}: no expert trial with a surgeme annotation, skipped"
+            ));
+            continue;
+        }
+        let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
+        let (dtw, plain) = fit_both(&task, &gen_trials(&gmr)?)?;
+        for l in dtw.report.lines() {
+            notes.push(format!("{task}: {l}"));
+        }
+        let all: Vec<SkillTrial> = its
+            .iter()
+            .map(|i| skill_trial(i))
+            .collect::<anyhow::Result<Vec<_>>>()?
+            .into_iter()
+            .flatten()
+            .collect();
+        let hmm_set: Vec<&SkillTrial> = all
+            .iter()
+            .filter(|t| !gmr_ids.contains(&t.id.as_str()))
+            .collect();
+        if hmm_set.is_empty() {
+            notes.push(format!(
+                "{task}: no trials besides the generative model's for the skill HMMs, skipped"
+            ));
+            continue;
+        }
+        let channels = &dtw.reproduction.channels;
+        for v in &variants {
+            let params = SkillParams::variant(v).expect("checked above");
+            let clf = params
+                .fit(&hmm_set, channels, &mut quiet)
+                .with_context(|| format!("fitting the skill HMMs of {task}"))?;
+            for m in [&dtw, &plain] {
+                let r = &m.reproduction;
+                let s: SkillScore = clf
+                    .classify("reproduction", &r.mean, reproduction_rate(r))
+                    .with_context(|| format!("classifying the {task} reproduction"))?;
+                rows.push(Table1Row {
+                    task: task.clone(),
+                    skill_features: v.clone(),
+                    dtw: r.dtw,
+                    log_likelihoods: s.log_likelihoods,
+                    predicted: s.predicted,
+                });
+            }
+            if all.iter().all(|t| t.surgeon.is_some()) && all.len() > 1 {
+                let r = leave_one_user_out(&all, channels, &params, &mut quiet)
+                    .with_context(|| format!("leave-one-user-out skill evaluation of {task}"))?;
+                louo.push(LouoLine {
+                    task: task.clone(),
+                    skill_features: v.clone(),
+                    accuracy: r.accuracy(),
+                    correct: r.correct,
+                    total: r.total,
+                    confusion: r.confusion,
+                });
+            }
+        }
+    }
+    if a.json {
+        #[derive(Serialize)]
+        struct Out<'a> {
+            dataset: String,
+            simulated: bool,
+            table1: &'a [Table1Row],
+            louo: &'a [LouoLine],
+            notes: &'a [String],
+        }
+        let out = Out {
+            dataset: a.dataset.display().to_string(),
+            simulated,
+            table1: &rows,
+            louo: &louo,
+            notes: &notes,
+        };
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "Table I (paper 000) on {}{}",
+        a.dataset.display(),
+        if simulated {
+            " — SIMULATED data (surgemark simulate), not real recordings"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "GMR: 5 expert trials per task; skill HMMs: the other trials of each level; ln P(reproduction | HMM)"
+    );
+    for v in &variants {
+        println!();
+        println!("skill features: {v}");
+        println!(
+            "{:<16} {:<7} {:>14} {:>14} {:>14}  class",
+            "task", "model", "expert HMM", "intermed. HMM", "novice HMM"
+        );
+        for r in rows.iter().filter(|r| &r.skill_features == v) {
+            println!("{}", fmt_row(&r.task, r));
+        }
+        for l in louo.iter().filter(|l| &l.skill_features == v) {
+            println!(
+                "leave-one-user-out skill accuracy, {}: {:.1} % ({}/{}); confusion (rows true E/I/N, cols predicted) {:?}",
+                l.task,
+                100.0 * l.accuracy,
+                l.correct,
+                l.total,
+                l.confusion
+            );
+        }
+    }
+    for n in &notes {
+        eprintln!("{n}");
+    }
+    Ok(())
+}

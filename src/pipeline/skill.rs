@@ -1,0 +1,489 @@
+//! Skill classification (paper 000 §III-D): sliding-window FFT symbols, one categorical HMM per
+//! skill level trained by Baum-Welch, a trial (or a GMR reproduction) classified by the maximum
+//! forward log-likelihood ln P(O | λ_level).
+//!
+//! METHODS.md warns that the paper's recipe — spectra of the kinematic channels themselves — is
+//! smoothness-sensitive: a smooth GMR reproduction has almost no high-frequency energy and reads
+//! like whichever level moves most smoothly, not like an expert. So the input channels are a
+//! parameter ([`SkillFeatures`]):
+//! * [`SkillFeatures::Channels`] — the paper's: the spatial channels (tool-tip positions, jaw
+//!   angles) as they are;
+//! * [`SkillFeatures::Speeds`] — the speed profile: per arm the tool-tip speed ‖Δp‖·rate and the
+//!   jaw's angular speed |Δθ|·rate (a motion's rhythm: pauses, corrective sub-movements, the
+//!   number of speed peaks per gesture), computed from the same channels so a reproduction is
+//!   transformed exactly like a trial.
+//!
+//! and the spectra can be L2-normalised per window (`SpectralConfig::normalize_spectra`: shape,
+//! not amplitude) and log-compressed. What each choice does is measured by leave-one-user-out
+//! evaluation ([`leave_one_user_out`]) and reported in README.md, not assumed.
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::hmm::{BaumWelch, CategoricalHmm, HmmError};
+use crate::core::linalg::Matrix;
+use crate::core::progress::{OnProgress, Progress};
+use crate::core::spectral::{Magnitude, SpectralConfig, SpectralError, SpectralSymbols};
+use crate::session::Skill;
+
+/// Problems fitting or applying the skill classifier.
+#[derive(Debug, thiserror::Error)]
+pub enum SkillError {
+    #[error("no labelled trials for the skill HMMs")]
+    NoTrials,
+    #[error("trial {trial} has {got} channels, expected {expected}")]
+    Channels {
+        trial: String,
+        expected: usize,
+        got: usize,
+    },
+    #[error("trial {trial}: {source}")]
+    Spectral {
+        trial: String,
+        source: SpectralError,
+    },
+    #[error("symbol codebook: {0}")]
+    Codebook(SpectralError),
+    #[error("{level} HMM: {source}")]
+    Hmm { level: Skill, source: HmmError },
+    #[error("scoring {trial}: {source}")]
+    Score { trial: String, source: HmmError },
+    #[error("leave-one-user-out needs the surgeon of every trial; {0} has none")]
+    NoSurgeon(String),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Which signals the spectra are taken of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SkillFeatures {
+    /// The spatial channels themselves (paper 000 §III-D).
+    Channels,
+    /// Tool-tip speed and jaw angular speed per arm (see the module docs).
+    Speeds,
+}
+
+/// Settings of the skill classifier.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillParams {
+    pub features: SkillFeatures,
+    pub spectral: SpectralConfig,
+    pub n_states: usize,
+    pub n_iter: usize,
+    pub seed: u64,
+}
+
+impl SkillParams {
+    /// The paper's recipe as closely as it is described: spectra of the spatial channels,
+    /// linear magnitudes, 16 symbols, 5 hidden states.
+    pub fn paper() -> Self {
+        SkillParams {
+            features: SkillFeatures::Channels,
+            spectral: SpectralConfig::default(),
+            n_states: 5,
+            n_iter: 30,
+            seed: 0,
+        }
+    }
+
+    /// Speed profiles with normalised log spectra (variant `speeds_normalised_log`).
+    pub fn speed_profile() -> Self {
+        let mut spectral = SpectralConfig {
+            normalize_spectra: true,
+            magnitude: Magnitude::Log { floor: 1e-3 },
+            ..SpectralConfig::default()
+        };
+        spectral.n_bins = Some(9);
+        SkillParams {
+            features: SkillFeatures::Speeds,
+            spectral,
+            ..Self::paper()
+        }
+    }
+
+    /// Named variants measured in README.md.
+    pub fn variant(name: &str) -> Option<Self> {
+        let mut p = match name {
+            "paper" => Self::paper(),
+            "paper_normalised" => {
+                let mut p = Self::paper();
+                p.spectral.normalize_spectra = true;
+                p
+            }
+            "speeds" => {
+                let mut p = Self::paper();
+                p.features = SkillFeatures::Speeds;
+                p
+            }
+            "speeds_normalised_log" => Self::speed_profile(),
+            // Only the bins below ~4 Hz (window 32 at 30 Hz: bins 0…4 = 0–3.75 Hz): the motion
+            // itself, not the tremor / sensor-noise band a smooth reproduction lacks.
+            "speeds_lowband" => {
+                let mut p = Self::paper();
+                p.features = SkillFeatures::Speeds;
+                p.spectral.n_bins = Some(5);
+                p
+            }
+            "speeds_lowband_log" | "default" => {
+                let mut p = Self::paper();
+                p.features = SkillFeatures::Speeds;
+                p.spectral.n_bins = Some(5);
+                p.spectral.magnitude = Magnitude::Log { floor: 1e-3 };
+                p
+            }
+            _ => return None,
+        };
+        p.seed = 0;
+        Some(p)
+    }
+
+    pub const VARIANTS: [&'static str; 6] = [
+        "paper",
+        "paper_normalised",
+        "speeds",
+        "speeds_normalised_log",
+        "speeds_lowband",
+        "speeds_lowband_log",
+    ];
+}
+
+impl Default for SkillParams {
+    /// `speeds_lowband_log`: the variant with the best leave-one-user-out accuracy on the
+    /// simulated paper protocol, seeds 1–3 (README.md, issue #5 section).
+    fn default() -> Self {
+        Self::variant("default").expect("a known variant")
+    }
+}
+
+/// A trial with a known skill level.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkillTrial {
+    pub id: String,
+    pub surgeon: Option<String>,
+    pub skill: Skill,
+    /// Frames × spatial channels (the generative model's channels), physical units.
+    pub data: Matrix,
+    pub rate_hz: f64,
+}
+
+/// Columns of position triplets (…position.x/y/z of one topic) and of the other channels.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ChannelLayout {
+    pub triplets: Vec<[usize; 3]>,
+    pub scalars: Vec<usize>,
+}
+
+impl ChannelLayout {
+    /// Find `<prefix>.x`, `<prefix>.y`, `<prefix>.z` triplets among full channel names; every
+    /// other channel is a scalar (a jaw angle).
+    pub fn from_names(names: &[String]) -> ChannelLayout {
+        let mut triplets = Vec::new();
+        let mut used = vec![false; names.len()];
+        for (i, n) in names.iter().enumerate() {
+            let Some(prefix) = n.strip_suffix(".x") else {
+                continue;
+            };
+            let find = |s: &str| names.iter().position(|m| *m == format!("{prefix}{s}"));
+            if let (Some(y), Some(z)) = (find(".y"), find(".z")) {
+                triplets.push([i, y, z]);
+                used[i] = true;
+                used[y] = true;
+                used[z] = true;
+            }
+        }
+        let scalars = (0..names.len()).filter(|&i| !used[i]).collect();
+        ChannelLayout { triplets, scalars }
+    }
+
+    fn width(&self) -> usize {
+        self.triplets.len() + self.scalars.len()
+    }
+}
+
+/// The signals of [`SkillFeatures`] for frames `x` at `rate_hz`.
+pub fn skill_signals(
+    features: SkillFeatures,
+    layout: &ChannelLayout,
+    x: &Matrix,
+    rate_hz: f64,
+) -> Matrix {
+    match features {
+        SkillFeatures::Channels => x.clone(),
+        SkillFeatures::Speeds => {
+            // Central differences (one-sided at the ends): v_t = (x_{t+1} − x_{t−1}) · rate / 2.
+            let n = x.rows();
+            let w = layout.width();
+            let mut out = Matrix::zeros(n, w);
+            if n < 2 {
+                return out;
+            }
+            let rate = if rate_hz > 0.0 { rate_hz } else { 1.0 };
+            for t in 0..n {
+                let (a, b) = (t.saturating_sub(1), (t + 1).min(n - 1));
+                let f = rate / (b - a) as f64;
+                let row = out.row_mut(t);
+                for (k, tri) in layout.triplets.iter().enumerate() {
+                    let s: f64 = tri
+                        .iter()
+                        .map(|&c| (x.get(b, c) - x.get(a, c)).powi(2))
+                        .sum();
+                    row[k] = s.sqrt() * f;
+                }
+                for (k, &c) in layout.scalars.iter().enumerate() {
+                    row[layout.triplets.len() + k] = (x.get(b, c) - x.get(a, c)).abs() * f;
+                }
+            }
+            out
+        }
+    }
+}
+
+/// One classification: ln P(O | λ) under each level's HMM, and the winner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillScore {
+    pub log_likelihoods: Vec<(Skill, f64)>,
+    pub predicted: Skill,
+    /// Number of symbols (windows) scored.
+    pub n_windows: usize,
+}
+
+impl SkillScore {
+    pub fn log_likelihood(&self, level: Skill) -> Option<f64> {
+        self.log_likelihoods
+            .iter()
+            .find(|(l, _)| *l == level)
+            .map(|(_, v)| *v)
+    }
+}
+
+/// Symbols + one categorical HMM per level present in the training trials.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillClassifier {
+    pub params: SkillParams,
+    pub layout: ChannelLayout,
+    pub symbols: SpectralSymbols,
+    pub levels: Vec<Skill>,
+    pub hmms: Vec<CategoricalHmm>,
+    /// Training trials per level.
+    pub n_trials: Vec<usize>,
+}
+
+impl SkillParams {
+    /// Fit the codebook on all training trials' windows, then one HMM per level. Progress: the
+    /// k-means iterations, then phase "baum-welch" per level with the total log-likelihood.
+    pub fn fit(
+        &self,
+        trials: &[&SkillTrial],
+        channels: &[String],
+        on_progress: OnProgress<'_>,
+    ) -> Result<SkillClassifier, SkillError> {
+        if trials.is_empty() {
+            return Err(SkillError::NoTrials);
+        }
+        for t in trials {
+            if t.data.cols() != channels.len() {
+                return Err(SkillError::Channels {
+                    trial: t.id.clone(),
+                    expected: channels.len(),
+                    got: t.data.cols(),
+                });
+            }
+        }
+        let layout = ChannelLayout::from_names(channels);
+        let signals: Vec<Matrix> = trials
+            .iter()
+            .map(|t| skill_signals(self.features, &layout, &t.data, t.rate_hz))
+            .collect();
+        let mut cancelled = false;
+        let mut pass = |p: Progress| {
+            let r = on_progress(p);
+            cancelled |= r.is_break();
+            r
+        };
+        let symbols = match SpectralSymbols::fit(&self.spectral, &signals, &mut pass) {
+            Ok(s) => s,
+            Err(_) if cancelled => return Err(SkillError::Cancelled),
+            Err(e) => return Err(SkillError::Codebook(e)),
+        };
+        let seqs = symbols
+            .transform_many(&signals)
+            .map_err(SkillError::Codebook)?;
+        let mut levels = Vec::new();
+        let mut hmms = Vec::new();
+        let mut n_trials = Vec::new();
+        for level in Skill::ALL {
+            let mine: Vec<&[usize]> = trials
+                .iter()
+                .zip(&seqs)
+                .filter(|(t, _)| t.skill == level)
+                .map(|(_, s)| s.as_slice())
+                .collect();
+            if mine.is_empty() {
+                continue;
+            }
+            let hmm_err = |source| SkillError::Hmm { level, source };
+            let init = CategoricalHmm::random(self.n_states, symbols.n_symbols(), self.seed)
+                .map_err(hmm_err)?;
+            let fit = match BaumWelch::new()
+                .n_iter(self.n_iter)
+                .fit(init, &mine, &mut pass)
+            {
+                Ok(f) => f,
+                Err(_) if cancelled => return Err(SkillError::Cancelled),
+                Err(e) => return Err(hmm_err(e)),
+            };
+            levels.push(level);
+            hmms.push(fit.model);
+            n_trials.push(mine.len());
+        }
+        Ok(SkillClassifier {
+            params: self.clone(),
+            layout,
+            symbols,
+            levels,
+            hmms,
+            n_trials,
+        })
+    }
+}
+
+impl SkillClassifier {
+    /// Classify frames × the training channels at `rate_hz` (a trial or a reproduction's mean).
+    pub fn classify(&self, id: &str, x: &Matrix, rate_hz: f64) -> Result<SkillScore, SkillError> {
+        let s = skill_signals(self.params.features, &self.layout, x, rate_hz);
+        let seq = self
+            .symbols
+            .transform(&s)
+            .map_err(|source| SkillError::Spectral {
+                trial: id.to_string(),
+                source,
+            })?;
+        let mut lls = Vec::new();
+        for (level, hmm) in self.levels.iter().zip(&self.hmms) {
+            let ll = hmm.score(&seq).map_err(|source| SkillError::Score {
+                trial: id.to_string(),
+                source,
+            })?;
+            lls.push((*level, ll));
+        }
+        let predicted = lls
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(l, _)| *l)
+            .unwrap_or(Skill::Expert);
+        Ok(SkillScore {
+            log_likelihoods: lls,
+            predicted,
+            n_windows: seq.len(),
+        })
+    }
+}
+
+/// Leave-one-user-out evaluation of a classifier setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LouoResult {
+    /// Per trial: id, true level, classification.
+    pub trials: Vec<(String, Skill, SkillScore)>,
+    pub correct: usize,
+    pub total: usize,
+    /// Rows true level, columns predicted level (expert, intermediate, novice).
+    pub confusion: [[usize; 3]; 3],
+}
+
+impl LouoResult {
+    pub fn accuracy(&self) -> f64 {
+        if self.total == 0 {
+            0.0
+        } else {
+            self.correct as f64 / self.total as f64
+        }
+    }
+}
+
+fn level_index(s: Skill) -> usize {
+    match s {
+        Skill::Expert => 0,
+        Skill::Intermediate => 1,
+        Skill::Novice => 2,
+    }
+}
+
+/// For each surgeon, fit on every other surgeon's trials and classify this surgeon's trials
+/// (METHODS.md: never evaluate skill only on held-out trials of surgeons seen in training).
+pub fn leave_one_user_out(
+    trials: &[SkillTrial],
+    channels: &[String],
+    params: &SkillParams,
+    on_progress: OnProgress<'_>,
+) -> Result<LouoResult, SkillError> {
+    let mut users: Vec<&str> = Vec::new();
+    for t in trials {
+        let u = t
+            .surgeon
+            .as_deref()
+            .ok_or_else(|| SkillError::NoSurgeon(t.id.clone()))?;
+        if !users.contains(&u) {
+            users.push(u);
+        }
+    }
+    let mut out = LouoResult {
+        trials: Vec::new(),
+        correct: 0,
+        total: 0,
+        confusion: [[0; 3]; 3],
+    };
+    for u in users {
+        let train: Vec<&SkillTrial> = trials
+            .iter()
+            .filter(|t| t.surgeon.as_deref() != Some(u))
+            .collect();
+        if train.is_empty() {
+            continue;
+        }
+        let clf = params.fit(&train, channels, &mut *on_progress)?;
+        for t in trials.iter().filter(|t| t.surgeon.as_deref() == Some(u)) {
+            let s = clf.classify(&t.id, &t.data, t.rate_hz)?;
+            out.total += 1;
+            if s.predicted == t.skill {
+                out.correct += 1;
+            }
+            out.confusion[level_index(t.skill)][level_index(s.predicted)] += 1;
+            out.trials.push((t.id.clone(), t.skill, s));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layout_finds_position_triplets_and_jaws() {
+        let names: Vec<String> = [
+            "/PSM1/measured_cp/pose.position.x",
+            "/PSM1/measured_cp/pose.position.y",
+            "/PSM1/measured_cp/pose.position.z",
+            "/PSM1/jaw/measured_js/position[0]",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let l = ChannelLayout::from_names(&names);
+        assert_eq!(l.triplets, [[0, 1, 2]]);
+        assert_eq!(l.scalars, [3]);
+        // A straight line at 3 · 0.1 m/s… speed is the norm of the velocity.
+        let x = Matrix::from_rows(&[
+            [0.0, 0.0, 0.0, 0.0],
+            [0.3, 0.4, 0.0, 0.1],
+            [0.6, 0.8, 0.0, 0.0],
+        ])
+        .expect("rows");
+        let s = skill_signals(SkillFeatures::Speeds, &l, &x, 10.0);
+        for t in 0..3 {
+            assert!((s.get(t, 0) - 5.0).abs() < 1e-12);
+        }
+        assert!((s.get(0, 1) - 1.0).abs() < 1e-12);
+        assert!(s.get(1, 1).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,219 @@
+//! Skill classification (paper 000 §III-D) on simulated knot-tying trials of the paper protocol
+//! (simulated data): one categorical HMM per level, trials and GMR reproductions classified by the
+//! maximum log-likelihood; leave-one-user-out; `surgemark table1` end to end.
+use assert_cmd::Command;
+use std::ops::ControlFlow;
+use surgemark::annotate::vocab::Vocabularies;
+use surgemark::pipeline::features::{extract, gmr_groups};
+use surgemark::pipeline::generative::{GenTrial, GenerativeParams, fit_generative, quiet};
+use surgemark::pipeline::skill::*;
+use surgemark::session::Skill;
+use surgemark::session::dataset::Split;
+use surgemark::session::simulate::{self, Task, protocol};
+
+struct Set {
+    experts: Vec<GenTrial>,
+    eval: Vec<SkillTrial>,
+    channels: Vec<String>,
+}
+
+fn knot_tying(seed: u64) -> Set {
+    let plan = protocol::plan(protocol::Protocol::Paper, seed);
+    let mut experts = Vec::new();
+    let mut eval = Vec::new();
+    let mut channels = Vec::new();
+    for p in plan.iter().filter(|p| p.spec.task == Task::KnotTying) {
+        let mut sim = simulate::simulate(&p.spec);
+        sim.session.groups = surgemark::session::groups::find_groups(&sim.session.streams);
+        if p.split == Split::Train {
+            experts.push(
+                GenTrial::from_session(&sim.session, &sim.annotation, &gmr_groups())
+                    .expect("features"),
+            );
+        } else {
+            let f = extract(&sim.session, &gmr_groups()).expect("features");
+            channels = f.names.clone();
+            eval.push(SkillTrial {
+                id: p.spec.id.clone(),
+                surgeon: Some(p.spec.surgeon.id.clone()),
+                skill: p.spec.surgeon.skill,
+                data: f.data,
+                rate_hz: f.rate_hz,
+            });
+        }
+    }
+    Set {
+        experts,
+        eval,
+        channels,
+    }
+}
+
+fn never(_: surgemark::core::progress::Progress) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+#[test]
+fn one_hmm_per_level_and_reproductions_get_three_log_likelihoods() {
+    let set = knot_tying(1);
+    assert_eq!(set.experts.len(), 5);
+    assert_eq!(set.eval.len(), 15);
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let clf = SkillParams::default()
+        .fit(&refs, &set.channels, &mut never)
+        .expect("fit");
+    assert_eq!(clf.levels, Skill::ALL);
+    assert_eq!(clf.n_trials, [5, 5, 5]);
+    // Resubstitution: the HMMs must at least recognise most of their own training trials.
+    let mut correct = 0;
+    for t in &set.eval {
+        let s = clf.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+        assert_eq!(s.log_likelihoods.len(), 3);
+        assert!(
+            s.log_likelihoods
+                .iter()
+                .all(|(_, v)| v.is_finite() && *v < 0.0)
+        );
+        let best = s
+            .log_likelihoods
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("three");
+        assert_eq!(best.0, s.predicted);
+        correct += usize::from(s.predicted == t.skill);
+    }
+    assert!(correct >= 10, "resubstitution {correct}/15");
+    // The DTW-GMR reproduction of the 5 training experts, classified by the same HMMs.
+    let vocab = Vocabularies::builtin();
+    let seq = vocab
+        .template_for_task("knot_tying")
+        .expect("template")
+        .sequence();
+    let m = fit_generative(
+        &set.experts,
+        &seq,
+        &GenerativeParams::default(),
+        None,
+        &mut quiet,
+    )
+    .expect("gmr");
+    let r = &m.reproduction;
+    let rate = 1.0 / (r.time_s[1] - r.time_s[0]);
+    assert!((rate - 30.0).abs() < 1e-6);
+    let s = clf
+        .classify("reproduction", &r.mean, rate)
+        .expect("classify");
+    assert_eq!(s.log_likelihoods.len(), 3);
+    assert!(s.n_windows >= 5);
+    let best = s
+        .log_likelihoods
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("three");
+    assert_eq!(best.0, s.predicted);
+    // (Which level wins for the reproduction is measured, not asserted: see README.md.)
+}
+
+#[test]
+fn leave_one_user_out_holds_every_surgeon_out() {
+    let set = knot_tying(2);
+    let mut n = 0;
+    let r = leave_one_user_out(
+        &set.eval,
+        &set.channels,
+        &SkillParams::default(),
+        &mut |p| {
+            if p.phase == "baum-welch" && p.step == 1 {
+                n += 1;
+            }
+            ControlFlow::Continue(())
+        },
+    )
+    .expect("louo");
+    assert_eq!(r.total, 15);
+    assert_eq!(r.trials.len(), 15);
+    let sum: usize = r.confusion.iter().flatten().sum();
+    assert_eq!(sum, 15);
+    let diag: usize = (0..3).map(|i| r.confusion[i][i]).sum();
+    assert_eq!(diag, r.correct);
+    // 7 surgeons (E3 E4 I1 I2 I3 N1 N2 N3 minus none): one fit of three HMMs per surgeon.
+    assert_eq!(n, 8 * 3);
+    // Better than chance (1/3) over the 15 held-out trials.
+    assert!(r.accuracy() > 0.4, "accuracy {}", r.accuracy());
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let set = knot_tying(3);
+    assert!(matches!(
+        SkillParams::default().fit(&[], &set.channels, &mut never),
+        Err(SkillError::NoTrials)
+    ));
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let e = SkillParams::default().fit(&refs, &set.channels[..3], &mut never);
+    assert!(matches!(e, Err(SkillError::Channels { .. })), "{e:?}");
+    let mut t = set.eval.clone();
+    t[0].surgeon = None;
+    assert!(matches!(
+        leave_one_user_out(&t, &set.channels, &SkillParams::default(), &mut never),
+        Err(SkillError::NoSurgeon(_))
+    ));
+    assert!(SkillParams::variant("nope").is_none());
+    for v in SkillParams::VARIANTS {
+        assert!(SkillParams::variant(v).is_some());
+    }
+}
+
+#[test]
+fn table1_cli_on_the_sample_sessions() {
+    let o = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["table1", "--task", "knot_tying", "sample_sessions"])
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("SIMULATED"), "{out}");
+    let rows: Vec<&str> = out
+        .lines()
+        .filter(|l| l.starts_with("knot_tying "))
+        .collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    assert!(
+        rows[0].contains(" DTW ") && rows[1].contains("no DTW"),
+        "{out}"
+    );
+    // The sample set has no evaluation experts: no expert HMM, so the expert column is empty
+    // and the class is one of the two trained levels.
+    for r in &rows {
+        assert!(r.contains('—'), "{r}");
+        assert!(r.ends_with("intermediate") || r.ends_with("novice"), "{r}");
+    }
+    assert!(
+        out.contains("leave-one-user-out skill accuracy, knot_tying"),
+        "{out}"
+    );
+    let j = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args([
+            "table1",
+            "--json",
+            "--task",
+            "knot_tying",
+            "sample_sessions",
+        ])
+        .output()
+        .expect("run");
+    assert!(j.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
+    assert_eq!(v["simulated"], true);
+    assert_eq!(v["table1"].as_array().map(Vec::len), Some(2));
+    assert_eq!(v["louo"][0]["total"], 7);
+    let bad = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["table1", "--skill", "nope", "sample_sessions"])
+        .output()
+        .expect("run");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown --skill nope"));
+}
