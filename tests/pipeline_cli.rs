@@ -20,7 +20,11 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     let results = v["results"].as_array().expect("results");
-    assert_eq!(results.len(), 1);
+    // The grammar HMM and the DTW-GMR boundary transfer (no target for the latter).
+    assert_eq!(results.len(), 2);
+    assert_eq!(results[1]["method"], "dtw-gmr-transfer");
+    let t = results[1]["pooled"]["accuracy"].as_f64().unwrap_or(-1.0);
+    assert!((0.0..=1.0).contains(&t), "transfer accuracy {t}");
     let r = &results[0];
     assert_eq!(r["task"], "suturing");
     assert_eq!(r["method"], "grammar_hmm");
@@ -56,6 +60,23 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
     assert_eq!(m["kind"], "segmentation");
     assert_eq!(m["fingerprint"].as_str().map(str::len), Some(64));
     assert_eq!(m["trained_on"].as_array().map(Vec::len), Some(5));
+    for (name, kind) in [
+        ("suturing-surgeme_gmr", "surgeme_gmr"),
+        ("suturing-surgeme_gmr_nodtw", "surgeme_gmr"),
+        ("suturing-skill_hmm", "skill_hmm"),
+    ] {
+        let p = out.join(format!(".surgemark/models/{name}.json"));
+        let text = std::fs::read_to_string(&p).expect("model file");
+        let m: serde_json::Value = serde_json::from_str(&text).expect("json");
+        assert_eq!(m["kind"], kind, "{name}");
+    }
+    let gmr: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join(".surgemark/models/suturing-surgeme_gmr.json"))
+            .expect("gmr"),
+    )
+    .expect("json");
+    assert_eq!(gmr["model"]["reproduction"]["dtw"], true);
+    assert_eq!(gmr["trained_on"].as_array().map(Vec::len), Some(5));
 
     let e = Command::cargo_bin("surgemark")
         .expect("binary")
