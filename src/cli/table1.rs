@@ -3,7 +3,7 @@
 //! expert trials by id), once with DTW and once without; one skill HMM per level is trained on the
 //! other trials of each level; each reproduction is classified by the maximum log-likelihood. A
 //! leave-one-user-out skill accuracy over the task's trials follows.
-use super::learn::{Item, is_force_task, load_items, progress_bar, tasks_of};
+use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
 use crate::pipeline::features::{extract, gmr_groups};
 use crate::pipeline::generative::{
@@ -12,6 +12,7 @@ use crate::pipeline::generative::{
 use crate::pipeline::protocol::Role;
 use crate::pipeline::skill::{SkillParams, SkillScore, SkillTrial, leave_one_user_out};
 use crate::session::Skill;
+use crate::train::retrain::{is_force_task, tasks_of};
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
@@ -60,7 +61,7 @@ fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
 
 /// The 5 expert trials the generative model is trained on.
 pub(super) fn gmr_trials<'a>(its: &[&'a Item]) -> Vec<&'a Item> {
-    let has_truth = |i: &&&Item| i.truth.is_some() && i.skill == Some(Skill::Expert);
+    let has_truth = |i: &&&Item| i.truth.is_some() && i.session.meta.skill == Some(Skill::Expert);
     let mut pool: Vec<&Item> = its
         .iter()
         .filter(has_truth)
@@ -125,7 +126,7 @@ pub(super) fn fit_both(
 }
 
 pub(super) fn skill_trial(i: &Item) -> anyhow::Result<Option<SkillTrial>> {
-    let Some(skill) = i.skill else {
+    let Some(skill) = i.session.meta.skill else {
         return Ok(None);
     };
     let f = extract(&i.session, &gmr_groups())
@@ -176,7 +177,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         }
         vec![a.skill.clone()]
     };
-    let simulated = items.iter().any(|i| i.simulated);
+    let simulated = items.iter().any(|i| i.session.meta.simulated);
     let mut rows = Vec::new();
     let mut louo = Vec::new();
     let mut notes = Vec::new();
