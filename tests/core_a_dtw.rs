@@ -326,3 +326,51 @@ proptest! {
         prop_assert!((sum - al.distance).abs() <= 1e-9 * sum.max(1.0));
     }
 }
+
+/// Sequences long enough to cross several strips (32 anti-diagonals) and row blocks (64 rows)
+/// of the tiled `distance`, with lengths that leave partial blocks and odd tails: the tiled
+/// distance must equal the row-wise `align` bit for bit, for both costs, with and without a
+/// band (including bands narrow enough to leave every other diagonal empty).
+#[test]
+fn tiled_distance_equals_rowwise_align_on_long_sequences() {
+    // Deterministic pseudo-random frames (an LCG; the values only need to be irregular).
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+    };
+    let mut frames = |n: usize, d: usize| {
+        let v: Vec<f64> = (0..n * d).map(|_| next()).collect();
+        Matrix::new(n, d, v).unwrap()
+    };
+    let cases = [
+        (150, 97, 5),
+        (97, 150, 3),
+        (200, 200, 20),
+        (71, 300, 1),
+        (129, 131, 7),
+    ];
+    let mut checked = 0;
+    for (n, mm, d) in cases {
+        let a = frames(n, d);
+        let b = frames(mm, d);
+        for c in [LocalCost::Euclidean, LocalCost::SquaredEuclideanSqrt] {
+            for r in [None, Some(0), Some(1), Some(7), Some(40)] {
+                let dt = dtw(c, r);
+                let x = dt.distance(&a, &b).unwrap();
+                let al = dt.align(&a, &b).unwrap();
+                assert!(x.is_finite() && x > 0.0, "{n}×{mm}×{d} {c:?} {r:?}: {x}");
+                assert_eq!(x, al.distance, "{n}×{mm}×{d} {c:?} {r:?}");
+                assert_eq!(
+                    dt.distance(&b, &a).unwrap(),
+                    x,
+                    "{n}×{mm}×{d} {c:?} {r:?} swapped"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 50);
+}

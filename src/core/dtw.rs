@@ -300,6 +300,152 @@ fn diag_costs(
     diag_costs_impl::<Unfused>(at, n, brev, m, d, ia, ib, w, sqrt, out)
 }
 
+/// Anti-diagonals per strip in [`Dtw::distance`].
+const STRIP: usize = 32;
+/// Rows per block in [`Dtw::distance`]: a block reads `BLOCK` frames of a and
+/// `BLOCK + STRIP` of b (d = 20: 10 KB + 15 KB, inside L1).
+const BLOCK: usize = 64;
+
+/// Which instruction set computes the local costs. Every kernel does the same arithmetic per
+/// cell (features summed in order 0..d, one fused multiply-add each when the CPU has FMA), so
+/// the choice changes the speed, not the result.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum CostKernel {
+    Plain,
+    Avx2Fma,
+    Avx512,
+}
+
+impl CostKernel {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if has_avx2_fma() {
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    return CostKernel::Avx512;
+                }
+                return CostKernel::Avx2Fma;
+            }
+        }
+        CostKernel::Plain
+    }
+}
+
+/// The inputs of the anti-diagonal cost kernels of [`Dtw::distance`].
+struct DiagCosts<'a> {
+    at: &'a [f64],
+    n: usize,
+    brev: &'a [f64],
+    m: usize,
+    d: usize,
+    sqrt: bool,
+    kernel: CostKernel,
+}
+
+impl DiagCosts<'_> {
+    /// `out[q] = c(a[ia + q], brev[ib + q])` for q < w (one anti-diagonal).
+    #[inline]
+    fn single(&self, ia: usize, ib: usize, w: usize, out: &mut [f64]) {
+        let fma = self.kernel != CostKernel::Plain;
+        diag_costs(
+            fma, self.at, self.n, self.brev, self.m, self.d, ia, ib, w, self.sqrt, out,
+        );
+    }
+
+    /// Two neighbouring anti-diagonals k and k + 1 over the same rows: `out0[q] = c(a[ia + q],
+    /// brev[ib + q])` and `out1[q] = c(a[ia + q], brev[ib − 1 + q])` for q < w (`ib ≥ 1`). The
+    /// frames of a are loaded once for both.
+    #[inline]
+    fn pair(&self, ia: usize, ib: usize, w: usize, out0: &mut [f64], out1: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == CostKernel::Avx512 {
+            assert!(
+                ib >= 1 && ia + w <= self.n && ib + w <= self.m,
+                "pair kernel bounds"
+            );
+            assert!(out0.len() >= w && out1.len() >= w, "pair kernel outputs");
+            assert!(self.at.len() >= self.n * self.d && self.brev.len() >= self.m * self.d);
+            // SAFETY: the CPU has AVX-512F (CostKernel::detect); the asserts above bound every
+            // load and store of the kernel.
+            return unsafe {
+                diag_pair_costs_avx512(
+                    self.at, self.n, self.brev, self.m, self.d, ia, ib, w, self.sqrt, out0, out1,
+                )
+            };
+        }
+        self.single(ia, ib, w, out0);
+        self.single(ia, ib - 1, w, out1);
+    }
+}
+
+/// AVX-512 version of [`DiagCosts::pair`]: 32 rows × 2 diagonals per step (eight 8-lane
+/// accumulators hide the FMA latency), then 8 rows, then a masked tail.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn diag_pair_costs_avx512(
+    at: &[f64],
+    n: usize,
+    brev: &[f64],
+    m: usize,
+    d: usize,
+    ia: usize,
+    ib: usize,
+    w: usize,
+    sqrt: bool,
+    out0: &mut [f64],
+    out1: &mut [f64],
+) {
+    use std::arch::x86_64::*;
+    let pa = at.as_ptr();
+    let pb = brev.as_ptr();
+    let (o0, o1) = (out0.as_mut_ptr(), out1.as_mut_ptr());
+    let fin = |v: __m512d| if sqrt { _mm512_sqrt_pd(v) } else { v };
+    let mut q = 0;
+    // SAFETY (all blocks below): rows ia + q .. ia + q + 8 ≤ ia + w ≤ n of `at` and
+    // ib − 1 + q .. ib + q + 8 ≤ ib + w ≤ m of `brev` per feature; outputs q + 8 ≤ w.
+    unsafe {
+        while q + 32 <= w {
+            let mut x = [_mm512_setzero_pd(); 4];
+            let mut y = [_mm512_setzero_pd(); 4];
+            for f in 0..d {
+                let ar = pa.add(f * n + ia + q);
+                let br = pb.add(f * m + ib + q);
+                for l in 0..4 {
+                    let av = _mm512_loadu_pd(ar.add(8 * l));
+                    let t0 = _mm512_sub_pd(av, _mm512_loadu_pd(br.add(8 * l)));
+                    let t1 = _mm512_sub_pd(av, _mm512_loadu_pd(br.add(8 * l).sub(1)));
+                    x[l] = _mm512_fmadd_pd(t0, t0, x[l]);
+                    y[l] = _mm512_fmadd_pd(t1, t1, y[l]);
+                }
+            }
+            for l in 0..4 {
+                _mm512_storeu_pd(o0.add(q + 8 * l), fin(x[l]));
+                _mm512_storeu_pd(o1.add(q + 8 * l), fin(y[l]));
+            }
+            q += 32;
+        }
+        while q < w {
+            let left = w - q;
+            let mask: __mmask8 = if left >= 8 { 0xff } else { (1u8 << left) - 1 };
+            let mut x = _mm512_setzero_pd();
+            let mut y = _mm512_setzero_pd();
+            for f in 0..d {
+                let ar = pa.add(f * n + ia + q);
+                let br = pb.add(f * m + ib + q);
+                let av = _mm512_maskz_loadu_pd(mask, ar);
+                let t0 = _mm512_sub_pd(av, _mm512_maskz_loadu_pd(mask, br));
+                let t1 = _mm512_sub_pd(av, _mm512_maskz_loadu_pd(mask, br.sub(1)));
+                x = _mm512_fmadd_pd(t0, t0, x);
+                y = _mm512_fmadd_pd(t1, t1, y);
+            }
+            _mm512_mask_storeu_pd(o0.add(q), mask, fin(x));
+            _mm512_mask_storeu_pd(o1.add(q), mask, fin(y));
+            q += 8;
+        }
+    }
+}
+
 impl Dtw {
     pub fn new(cost: LocalCost) -> Self {
         Self { cost, band: None }
@@ -323,6 +469,13 @@ impl Dtw {
     /// time: the cells of an anti-diagonal depend only on the two previous ones, so both the
     /// local costs and the recurrence vectorise. Each cell gets exactly the same arithmetic
     /// as in [`Dtw::align`], so the two agree bit for bit.
+    ///
+    /// Cache blocking: the local costs of [`STRIP`] consecutive anti-diagonals are computed
+    /// first, block of [`BLOCK`] rows by block, into a strip buffer, and the recurrence then
+    /// sweeps the strip's diagonals. A block touches `BLOCK` frames of `a` and
+    /// `BLOCK + STRIP` frames of `b`, which stay in L1 for all of the strip's diagonals; a
+    /// sweep that computed each diagonal's costs on its own would stream both sequences from
+    /// L2 once per diagonal (the bound of the previous version, see docs/benchmarks.md).
     pub fn distance(&self, a: &Matrix, b: &Matrix) -> Result<f64, DtwError> {
         check_seq(0, a, None)?;
         check_seq(1, b, Some(a.cols()))?;
@@ -343,65 +496,138 @@ impl Dtw {
             None => (n + m, n + m),
             Some(r) => (r + n.saturating_sub(m), r + m.saturating_sub(n)),
         };
-        let sqrt = self.cost == LocalCost::Euclidean;
-        let fma = has_avx2_fma();
-        let inf = f64::INFINITY;
-        // Diagonals k − 2, k − 1, k; buffer index i + 1 holds row i, index 0 the row −1.
-        let mut d2 = vec![inf; n + 2];
-        let mut d1 = vec![inf; n + 2];
-        let mut d0 = vec![inf; n + 2];
-        d2[0] = 0.0; // A(−1, −1) = 0 lies on diagonal −2.
-        let mut cost = vec![0.0; n];
-        for k in 0..n + m - 1 {
-            // Rows of diagonal k inside the matrix and inside the band −below ≤ j − i ≤ above
-            // (j − i = k − 2i).
+        // Rows of diagonal k inside the matrix and inside the band −below ≤ j − i ≤ above
+        // (j − i = k − 2i); empty when lo > hi (a narrow band skips every other diagonal).
+        let rows_of = |k: usize| -> (usize, usize) {
             let lo = (k + 1).saturating_sub(m).max(if k > above {
                 (k - above).div_ceil(2)
             } else {
                 0
             });
             let hi = (n - 1).min(k).min((k + below) / 2);
-            if lo <= hi {
-                let w = hi + 1 - lo;
-                diag_costs(
-                    fma,
-                    &at,
-                    n,
-                    &brev,
-                    m,
-                    d,
-                    lo,
-                    lo + m - 1 - k,
-                    w,
-                    sqrt,
-                    &mut cost,
-                );
-                let out = &mut d0[lo + 1..hi + 2];
-                let diag = &d2[lo..hi + 1];
-                let up = &d1[lo..hi + 1];
-                let left = &d1[lo + 1..hi + 2];
-                for ((((o, &c), &x), &y), &z) in
-                    out.iter_mut().zip(&cost[..w]).zip(diag).zip(up).zip(left)
-                {
-                    // A(i, j) = c + min(A(i−1, j−1), A(i−1, j), A(i, j−1)).
-                    let m1 = if y < x { y } else { x };
-                    let m2 = if z < m1 { z } else { m1 };
-                    *o = c + m2;
+            (lo, hi)
+        };
+        let sqrt = self.cost == LocalCost::Euclidean;
+        let kernel = CostKernel::detect();
+        let inf = f64::INFINITY;
+        let n_diag = n + m - 1;
+        // Longest diagonal: the strip buffer holds STRIP diagonals of at most this many cells.
+        let stride = (0..n_diag)
+            .map(|k| {
+                let (lo, hi) = rows_of(k);
+                (hi + 1).saturating_sub(lo)
+            })
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let mut strip = vec![0.0; STRIP * stride];
+        // Diagonals k − 2, k − 1, k; buffer index i + 1 holds row i, index 0 the row −1.
+        let mut d2 = vec![inf; n + 2];
+        let mut d1 = vec![inf; n + 2];
+        let mut d0 = vec![inf; n + 2];
+        d2[0] = 0.0; // A(−1, −1) = 0 lies on diagonal −2.
+        let cost_ctx = DiagCosts {
+            at: &at,
+            n,
+            brev: &brev,
+            m,
+            d,
+            sqrt,
+            kernel,
+        };
+        for k0 in (0..n_diag).step_by(STRIP) {
+            let k1 = (k0 + STRIP).min(n_diag);
+            let ranges: Vec<(usize, usize)> = (k0..k1).map(rows_of).collect();
+            // Local costs of the strip, BLOCK rows at a time, two diagonals per kernel call.
+            let first = ranges.iter().map(|r| r.0).min().unwrap_or(0);
+            let last = ranges.iter().map(|r| r.1).max().unwrap_or(0);
+            let mut i0 = first;
+            while i0 <= last {
+                let i1 = (i0 + BLOCK - 1).min(last);
+                let mut q = 0;
+                while q < k1 - k0 {
+                    let k = k0 + q;
+                    let clip = |(lo, hi): (usize, usize)| (lo.max(i0), hi.min(i1));
+                    let (s0, e0) = clip(ranges[q]);
+                    if q + 1 < k1 - k0 {
+                        let (s1, e1) = clip(ranges[q + 1]);
+                        let (s, e) = (s0.max(s1), e0.min(e1));
+                        if s <= e {
+                            let (lo0, lo1) = (ranges[q].0, ranges[q + 1].0);
+                            let (out0, out1) =
+                                strip[q * stride..(q + 2) * stride].split_at_mut(stride);
+                            cost_ctx.pair(
+                                s,
+                                s + m - 1 - k,
+                                e + 1 - s,
+                                &mut out0[s - lo0..],
+                                &mut out1[s - lo1..],
+                            );
+                            // The cells of either diagonal outside the common rows.
+                            for (qq, lo, s_, e_) in [(q, lo0, s0, e0), (q + 1, lo1, s1, e1)] {
+                                let kk = k0 + qq;
+                                let out = &mut strip[qq * stride..(qq + 1) * stride];
+                                if s_ < s {
+                                    cost_ctx.single(
+                                        s_,
+                                        s_ + m - 1 - kk,
+                                        s - s_,
+                                        &mut out[s_ - lo..],
+                                    );
+                                }
+                                if e_ > e {
+                                    cost_ctx.single(
+                                        e + 1,
+                                        e + 1 + m - 1 - kk,
+                                        e_ - e,
+                                        &mut out[e + 1 - lo..],
+                                    );
+                                }
+                            }
+                            q += 2;
+                            continue;
+                        }
+                    }
+                    if s0 <= e0 {
+                        let lo = ranges[q].0;
+                        let out = &mut strip[q * stride..(q + 1) * stride];
+                        cost_ctx.single(s0, s0 + m - 1 - k, e0 + 1 - s0, &mut out[s0 - lo..]);
+                    }
+                    q += 1;
                 }
-                // Sentinels for the next two diagonals' reads just outside this range.
-                d0[lo] = inf;
-                if hi + 2 <= n + 1 {
-                    d0[hi + 2] = inf;
-                }
-            } else {
-                // An empty diagonal (a narrow band skips every other one): clear the cells the
-                // next diagonals read.
-                for v in &mut d0[hi + 1..=(lo + 1).min(n + 1)] {
-                    *v = inf;
-                }
+                i0 += BLOCK;
             }
-            std::mem::swap(&mut d2, &mut d1);
-            std::mem::swap(&mut d1, &mut d0);
+            // The recurrence over the strip's diagonals.
+            for (q, &(lo, hi)) in ranges.iter().enumerate() {
+                if lo <= hi {
+                    let w = hi + 1 - lo;
+                    let cost = &strip[q * stride..q * stride + w];
+                    let out = &mut d0[lo + 1..hi + 2];
+                    let diag = &d2[lo..hi + 1];
+                    let up = &d1[lo..hi + 1];
+                    let left = &d1[lo + 1..hi + 2];
+                    for ((((o, &c), &x), &y), &z) in
+                        out.iter_mut().zip(cost).zip(diag).zip(up).zip(left)
+                    {
+                        // A(i, j) = c + min(A(i−1, j−1), A(i−1, j), A(i, j−1)).
+                        let m1 = if y < x { y } else { x };
+                        let m2 = if z < m1 { z } else { m1 };
+                        *o = c + m2;
+                    }
+                    // Sentinels for the next two diagonals' reads just outside this range.
+                    d0[lo] = inf;
+                    if hi + 2 <= n + 1 {
+                        d0[hi + 2] = inf;
+                    }
+                } else {
+                    // An empty diagonal: clear the cells the next diagonals read.
+                    for v in &mut d0[hi + 1..=(lo + 1).min(n + 1)] {
+                        *v = inf;
+                    }
+                }
+                std::mem::swap(&mut d2, &mut d1);
+                std::mem::swap(&mut d1, &mut d0);
+            }
         }
         // Cell (n − 1, m − 1) is on the last diagonal, now in d1.
         Ok(self.finish(d1[n]))

@@ -338,6 +338,12 @@ impl Gmr {
     }
 
     /// Evaluates one chunk; `Err(local row)` when a query's responsibilities all underflow.
+    ///
+    /// Queries are evaluated [`LANES`] at a time with one query per lane, looping over the
+    /// components: every step is the same operation on `LANES` independent queries, so the
+    /// loops vectorise without horizontal sums. The last group is padded by repeating its
+    /// last query; padded lanes are computed and discarded. Scratch buffers are allocated
+    /// once per chunk.
     #[inline(always)]
     fn predict_chunk_impl<M: MulAdd>(
         &self,
@@ -346,114 +352,155 @@ impl Gmr {
         ms: &mut [f64],
         cs: &mut [f64],
     ) -> Result<(), usize> {
+        const G: usize = LANES;
         let (di, dout, k) = (self.inputs.len(), self.outputs.len(), p.k);
-        let mut dt = vec![0.0; di * k];
-        let mut beta = vec![0.0; k];
-        let mut y = vec![0.0; di];
-        let mut mk = vec![0.0; dout * k];
-        let mut dev = vec![0.0; dout * k];
-        let mut tmp = vec![0.0; k];
-        for (r, ((t, m), c)) in qs
-            .chunks_exact(di)
-            .zip(ms.chunks_exact_mut(dout))
-            .zip(cs.chunks_exact_mut(dout * dout))
-            .enumerate()
-        {
-            // t − μ_t,ₖ for every input and component.
-            for i in 0..di {
-                let ti = t[i];
-                for (v, &mu) in dt[i * k..(i + 1) * k]
-                    .iter_mut()
-                    .zip(&p.mean_in[i * k..(i + 1) * k])
-                {
-                    *v = ti - mu;
+        let nq = qs.len() / di;
+        // dt[(kk·di + i)·G + g] = t_g,i − μ_t,ₖ,i
+        let mut dt = vec![0.0; k * di * G];
+        // logb then β, [kk·G + g]
+        let mut beta = vec![0.0; k * G];
+        // μ̂ₖ − μ̂ per output: dev[(o·K + kk)·G + g]
+        let mut dev = vec![0.0; dout * k * G];
+        let mut tq = vec![0.0; di * G];
+        let mut y = vec![0.0; di * G];
+        for g0 in (0..nq).step_by(G) {
+            let gn = (nq - g0).min(G);
+            // Query inputs, lane-major: tq[i·G + g].
+            for g in 0..G {
+                let r = g0 + g.min(gn - 1);
+                for i in 0..di {
+                    tq[i * G + g] = qs[r * di + i];
                 }
             }
             // log βₖ up to a constant: ln πₖ + ln 𝒩(t | μ_t, Σ_t) = log_const − ½ ‖L_t⁻¹ (t − μ_t)‖².
-            if di == 1 {
-                for (kk, (b, &lc)) in beta.iter_mut().zip(&p.log_const).enumerate() {
-                    let v = self.components[kk].inv_chol_in[0] * dt[kk];
-                    *b = M::madd(-0.5 * v, v, lc);
-                }
-            } else {
-                for (kk, b) in beta.iter_mut().enumerate() {
-                    let w = &self.components[kk].inv_chol_in;
-                    for (i, yi) in y.iter_mut().enumerate() {
-                        *yi = dt[i * k + kk];
-                    }
-                    let mut maha = 0.0;
-                    for j in 0..di {
-                        let v: f64 = w[j * di..j * di + j + 1]
-                            .iter()
-                            .zip(&y)
-                            .map(|(a, b)| a * b)
-                            .sum();
-                        maha += v * v;
-                    }
-                    *b = p.log_const[kk] - 0.5 * maha;
-                }
-            }
-            let mx = beta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            if !mx.is_finite() {
-                return Err(r);
-            }
-            for b in beta.iter_mut() {
-                *b = exp_nonpositive::<M>(*b - mx);
-            }
-            let inv = 1.0 / beta.iter().sum::<f64>();
-            beta.iter_mut().for_each(|b| *b *= inv);
-            // μ̂ₖ = μ_s,ₖ + Aₖ (t − μ_t,ₖ), then μ̂ = Σ βₖ μ̂ₖ.
-            for o in 0..dout {
-                let row = &mut mk[o * k..(o + 1) * k];
-                row.copy_from_slice(&p.mean_out[o * k..(o + 1) * k]);
+            for kk in 0..k {
+                let w = &self.components[kk].inv_chol_in;
                 for i in 0..di {
-                    let a = &p.regression[(o * di + i) * k..(o * di + i + 1) * k];
-                    for ((v, &aa), &x) in row.iter_mut().zip(a).zip(&dt[i * k..(i + 1) * k]) {
-                        *v = M::madd(aa, x, *v);
+                    let mu = p.mean_in[i * k + kk];
+                    let dst = &mut dt[(kk * di + i) * G..(kk * di + i + 1) * G];
+                    for (v, &t) in dst.iter_mut().zip(&tq[i * G..(i + 1) * G]) {
+                        *v = t - mu;
                     }
                 }
-                m[o] = M::dot(&beta, row);
-                for (dv, &v) in dev[o * k..(o + 1) * k].iter_mut().zip(row.iter()) {
-                    *dv = v - m[o];
+                let lb = &mut beta[kk * G..(kk + 1) * G];
+                lb.fill(p.log_const[kk]);
+                let dk = &dt[kk * di * G..(kk + 1) * di * G];
+                for j in 0..di {
+                    // v = (L_t⁻¹ (t − μ_t))_j, lanes over queries
+                    let v = &mut y[..G];
+                    v.fill(0.0);
+                    for l in 0..=j {
+                        let c = w[j * di + l];
+                        for (vv, &x) in v.iter_mut().zip(&dk[l * G..(l + 1) * G]) {
+                            *vv = M::madd(c, x, *vv);
+                        }
+                    }
+                    for (b, &vv) in lb.iter_mut().zip(v.iter()) {
+                        *b = M::madd(-0.5 * vv, vv, *b);
+                    }
+                }
+            }
+            let mut mx = [f64::NEG_INFINITY; G];
+            for kk in 0..k {
+                for (x, &b) in mx.iter_mut().zip(&beta[kk * G..(kk + 1) * G]) {
+                    *x = if b > *x { b } else { *x };
+                }
+            }
+            if let Some(g) = mx[..gn].iter().position(|x| !x.is_finite()) {
+                return Err(g0 + g);
+            }
+            let mut sum = [0.0; G];
+            for kk in 0..k {
+                for ((b, s), &x) in beta[kk * G..(kk + 1) * G]
+                    .iter_mut()
+                    .zip(sum.iter_mut())
+                    .zip(&mx)
+                {
+                    *b = exp_nonpositive::<M>(*b - x);
+                    *s += *b;
+                }
+            }
+            let inv: [f64; G] = std::array::from_fn(|g| 1.0 / sum[g]);
+            for kk in 0..k {
+                for (b, &s) in beta[kk * G..(kk + 1) * G].iter_mut().zip(&inv) {
+                    *b *= s;
+                }
+            }
+            // μ̂ₖ = μ_s,ₖ + Aₖ (t − μ_t,ₖ), then μ̂ = Σ βₖ μ̂ₖ and the deviations μ̂ₖ − μ̂.
+            for o in 0..dout {
+                let dv = &mut dev[o * k * G..(o + 1) * k * G];
+                let mut mean = [0.0; G];
+                for kk in 0..k {
+                    let row = &mut dv[kk * G..(kk + 1) * G];
+                    row.fill(p.mean_out[o * k + kk]);
+                    for i in 0..di {
+                        let a = p.regression[(o * di + i) * k + kk];
+                        for (v, &x) in row
+                            .iter_mut()
+                            .zip(&dt[(kk * di + i) * G..(kk * di + i + 1) * G])
+                        {
+                            *v = M::madd(a, x, *v);
+                        }
+                    }
+                    for ((mm, &v), &b) in mean
+                        .iter_mut()
+                        .zip(row.iter())
+                        .zip(&beta[kk * G..(kk + 1) * G])
+                    {
+                        *mm = M::madd(b, v, *mm);
+                    }
+                }
+                for kk in 0..k {
+                    for (v, &mm) in dv[kk * G..(kk + 1) * G].iter_mut().zip(&mean) {
+                        *v -= mm;
+                    }
+                }
+                for g in 0..gn {
+                    ms[(g0 + g) * dout + o] = mean[g];
                 }
             }
             let mut tri = 0;
-            match self.covariance {
-                MixtureCovariance::MomentMatched => {
-                    // Σ βₖ (Σ̂ₖ + (μ̂ₖ − μ̂)(μ̂ₖ − μ̂)ᵀ)
-                    for a in 0..dout {
-                        for e in 0..=a {
-                            let da = &dev[a * k..(a + 1) * k];
-                            let de = &dev[e * k..(e + 1) * k];
-                            let cc = &p.cond[tri * k..(tri + 1) * k];
-                            for (((v, &x), &z), &s) in tmp.iter_mut().zip(da).zip(de).zip(cc) {
-                                *v = M::madd(x, z, s);
+            for a in 0..dout {
+                for e in 0..=a {
+                    let cc = &p.cond[tri * k..(tri + 1) * k];
+                    let mut acc = [0.0; G];
+                    match self.covariance {
+                        MixtureCovariance::MomentMatched => {
+                            // Σ βₖ (Σ̂ₖ + (μ̂ₖ − μ̂)(μ̂ₖ − μ̂)ᵀ)
+                            for kk in 0..k {
+                                let da = &dev[(a * k + kk) * G..(a * k + kk + 1) * G];
+                                let de = &dev[(e * k + kk) * G..(e * k + kk + 1) * G];
+                                let b = &beta[kk * G..(kk + 1) * G];
+                                for g in 0..G {
+                                    acc[g] = M::madd(b[g], M::madd(da[g], de[g], cc[kk]), acc[g]);
+                                }
                             }
-                            let v = M::dot(&beta, &tmp);
-                            c[a * dout + e] = v;
-                            c[e * dout + a] = v;
-                            tri += 1;
+                        }
+                        MixtureCovariance::PaperApproximation => {
+                            // Σ βₖ² Σ̂ₖ
+                            for kk in 0..k {
+                                let b = &beta[kk * G..(kk + 1) * G];
+                                for g in 0..G {
+                                    acc[g] = M::madd(b[g] * b[g], cc[kk], acc[g]);
+                                }
+                            }
                         }
                     }
-                }
-                MixtureCovariance::PaperApproximation => {
-                    for (v, &b) in tmp.iter_mut().zip(&beta) {
-                        *v = b * b;
+                    for g in 0..gn {
+                        let c = &mut cs[(g0 + g) * dout * dout..(g0 + g + 1) * dout * dout];
+                        c[a * dout + e] = acc[g];
+                        c[e * dout + a] = acc[g];
                     }
-                    for a in 0..dout {
-                        for e in 0..=a {
-                            let v = M::dot(&tmp, &p.cond[tri * k..(tri + 1) * k]);
-                            c[a * dout + e] = v;
-                            c[e * dout + a] = v;
-                            tri += 1;
-                        }
-                    }
+                    tri += 1;
                 }
             }
         }
         Ok(())
     }
 }
+
+/// Queries evaluated together, one per SIMD lane (two AVX2 vectors of f64).
+const LANES: usize = 8;
 
 /// Component-minor copies of the per-component quantities (see [`Gmr::packed`]).
 struct Packed {
