@@ -300,6 +300,11 @@ fn diag_costs(
     diag_costs_impl::<Unfused>(at, n, brev, m, d, ia, ib, w, sqrt, out)
 }
 
+/// Backtrack directions stored by [`Dtw::align`].
+const DIR_DIAG: u8 = 0;
+const DIR_UP: u8 = 1;
+const DIR_LEFT: u8 = 2;
+
 /// Anti-diagonals per strip in [`Dtw::distance`].
 const STRIP: usize = 32;
 /// Rows per block in [`Dtw::distance`]: a block reads `BLOCK` frames of a and
@@ -633,9 +638,10 @@ impl Dtw {
         Ok(self.finish(d1[n]))
     }
 
-    /// DTW distance and warping path. Stores the accumulated costs inside the band
-    /// (n × band width values). Among equal predecessors the diagonal is preferred, then
-    /// (i − 1, j), then (i, j − 1) (as dtaidistance's `best_path` and tslearn do).
+    /// DTW distance and warping path. Stores one backtrack direction byte per cell inside the
+    /// band (n × band width bytes) and two rows of accumulated costs. Among equal predecessors
+    /// the diagonal is preferred, then (i − 1, j), then (i, j − 1) (as dtaidistance's
+    /// `best_path` and tslearn do).
     pub fn align(&self, a: &Matrix, b: &Matrix) -> Result<Alignment, DtwError> {
         check_seq(0, a, None)?;
         check_seq(1, b, Some(a.cols()))?;
@@ -649,44 +655,47 @@ impl Dtw {
         for &(lo, hi) in &ranges {
             offsets.push(offsets.last().copied().unwrap_or(0) + hi + 1 - lo);
         }
-        let mut acc = vec![0.0; offsets[n]];
-        let get = |acc: &[f64], i: usize, j: usize| -> f64 {
-            let (lo, hi) = ranges[i];
-            if j < lo || j > hi {
-                f64::INFINITY
-            } else {
-                acc[offsets[i] + j - lo]
-            }
-        };
+        // One byte per cell for the backtrack (which predecessor was the minimum), two rows of
+        // accumulated costs: 1/8 of the memory of the full cost matrix. The direction is chosen
+        // with the backtrack's tie rule on the same three values, so the path is the one a
+        // backtrack over the stored matrix would take.
+        let inf = f64::INFINITY;
+        let mut dirs = vec![DIR_DIAG; offsets[n]];
+        // Rows i − 1 and i over all m columns; cells outside a row's band hold +∞.
+        let mut prev = vec![inf; m];
+        let mut cur = vec![inf; m];
         let mut cost = vec![0.0; m];
         for i in 0..n {
             let (lo, hi) = ranges[i];
+            // `cur` held row i − 2: clear its band before writing row i.
+            if i >= 2 {
+                let (plo, phi) = ranges[i - 2];
+                cur[plo..=phi].fill(inf);
+            }
             cost_row(fma, a.row(i), &bt, m, lo, hi, sqrt, &mut cost);
+            let row_dirs = &mut dirs[offsets[i]..offsets[i + 1]];
             for j in lo..=hi {
                 let best = if i == 0 && j == 0 {
                     0.0
                 } else {
-                    let diag = if i > 0 && j > 0 {
-                        get(&acc, i - 1, j - 1)
+                    let diag = if i > 0 && j > 0 { prev[j - 1] } else { inf };
+                    let up = if i > 0 { prev[j] } else { inf };
+                    let left = if j > lo { cur[j - 1] } else { inf };
+                    // Among equal predecessors: diagonal, then up, then left.
+                    row_dirs[j - lo] = if diag <= up && diag <= left {
+                        DIR_DIAG
+                    } else if up <= left {
+                        DIR_UP
                     } else {
-                        f64::INFINITY
-                    };
-                    let up = if i > 0 {
-                        get(&acc, i - 1, j)
-                    } else {
-                        f64::INFINITY
-                    };
-                    let left = if j > lo {
-                        acc[offsets[i] + j - 1 - lo]
-                    } else {
-                        f64::INFINITY
+                        DIR_LEFT
                     };
                     diag.min(up).min(left)
                 };
-                acc[offsets[i] + j - lo] = cost[j - lo] + best;
+                cur[j] = cost[j - lo] + best;
             }
+            std::mem::swap(&mut prev, &mut cur);
         }
-        let total = get(&acc, n - 1, m - 1);
+        let total = prev[m - 1];
         // Backtrack from the end cell.
         let mut path = Vec::with_capacity(n + m);
         let (mut i, mut j) = (n - 1, m - 1);
@@ -697,16 +706,13 @@ impl Dtw {
             } else if j == 0 {
                 i -= 1;
             } else {
-                let diag = get(&acc, i - 1, j - 1);
-                let up = get(&acc, i - 1, j);
-                let left = get(&acc, i, j - 1);
-                if diag <= up && diag <= left {
-                    i -= 1;
-                    j -= 1;
-                } else if up <= left {
-                    i -= 1;
-                } else {
-                    j -= 1;
+                match dirs[offsets[i] + j - ranges[i].0] {
+                    DIR_DIAG => {
+                        i -= 1;
+                        j -= 1;
+                    }
+                    DIR_UP => i -= 1,
+                    _ => j -= 1,
                 }
             }
             path.push((i, j));
