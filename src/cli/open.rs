@@ -27,6 +27,10 @@ pub struct OpenArgs {
     /// fsync'd journal at once either way; Ctrl-s saves immediately).
     #[arg(long, default_value_t = 1000)]
     pub save_delay_ms: u64,
+    /// Start with automatic retraining on: stale models are retrained at start, and a quick retrain runs
+    /// after edits (debounced). The `toggle_auto_retrain` key (Ctrl-a) switches it.
+    #[arg(long)]
+    pub auto_retrain: bool,
 }
 
 /// The annotator name: `--annotator`, else `$USER`, else `annotator`.
@@ -52,6 +56,8 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
         annotator,
         reaction_ns: i64::from(args.reaction_ms) * 1_000_000,
         save_delay: std::time::Duration::from_millis(args.save_delay_ms),
+        dataset: crate::tui::ml::find_dataset(&paths),
+        auto_retrain: args.auto_retrain,
     };
     let app = App::new(keymap, Theme::from_env(), vocab, config, files);
     let loader: LoadFn = Arc::new(|path, progress| {

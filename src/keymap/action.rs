@@ -115,6 +115,17 @@ actions! {
     SpeedDown = "speed_down", "slower", "Play slower (0.25× … 4×)";
     ReactionMore = "reaction_more", "react+", "Lengthen the reaction-time offset by 50 ms";
     ReactionLess = "reaction_less", "react-", "Shorten the reaction-time offset by 50 ms";
+    // Models and review (issue #5).
+    RetrainAll = "retrain_all", "retrain", "Retrain every model from scratch in the background (force states, segmentation)";
+    RetrainQuick = "retrain_quick", "quick retrain", "Retrain only what the annotation edits changed (cached per-gesture parts are reused)";
+    CancelJob = "cancel_job", "cancel job", "Cancel the running training job";
+    ToggleAutoRetrain = "toggle_auto_retrain", "auto retrain", "Turn automatic quick retraining after edits on or off (debounced)";
+    AcceptSegment = "accept_segment", "accept", "Copy the automatic segment under the cursor into the manual track (undoable)";
+    AcceptAll = "accept_all", "accept all", "Replace the manual track by all automatic segments (undoable)";
+    ToggleReview = "toggle_review", "review", "Show or hide the review panel (agreement scores, confusion matrix)";
+    NextDisagreement = "next_disagreement", "next diff", "Jump to the next span where the automatic and the manual track disagree";
+    PrevDisagreement = "prev_disagreement", "prev diff", "Jump to the previous span where the automatic and the manual track disagree";
+    ToggleOverlay = "toggle_overlay", "GMR", "Cycle the GMR reproduction overlay: DTW-GMR, no-DTW GMR, off";
     // Lists (pickers, session list, help).
     ListUp = "list_up", "up", "Move the selection up";
     ListDown = "list_down", "down", "Move the selection down";

@@ -67,7 +67,7 @@ impl App {
             .unwrap_or(1)
     }
 
-    fn move_cursor_to(&mut self, t: i64) {
+    pub(crate) fn move_cursor_to(&mut self, t: i64) {
         let cols = self.columns();
         if let Some(d) = self.doc_mut() {
             d.view.cursor = t.clamp(d.start, d.end - 1);
@@ -107,6 +107,7 @@ impl App {
             generation: d.save.generation,
             now: false,
         });
+        self.ml_changed(fx);
     }
 
     /// The editable track actions apply to: the marker's while marking, else the active one.
@@ -846,7 +847,17 @@ impl App {
                     self.config.reaction_ns / 1_000_000
                 ));
             }
+            Action::AcceptSegment
+            | Action::AcceptAll
+            | Action::NextDisagreement
+            | Action::PrevDisagreement
+            | Action::ToggleOverlay => self.ml_action(a, fx),
             // Handled by App::act before a document is needed.
+            Action::RetrainAll
+            | Action::RetrainQuick
+            | Action::CancelJob
+            | Action::ToggleAutoRetrain
+            | Action::ToggleReview => {}
             Action::Quit
             | Action::ToggleHelp
             | Action::SaveNow

@@ -12,7 +12,9 @@ use crate::annotate::{
 use crate::keymap::{Action, Key, Keymap, Lookup, Mode};
 use crate::session::decimate::MinMaxIndex;
 use crate::session::{Arm, ChannelRef, Group, Session};
+use crate::train::job::JobEvent;
 use crate::tui::mark::{Marker, Playback};
+use crate::tui::ml::{MlState, RetrainDone, RetrainRequest};
 use crate::tui::picker::{PickItem, Picker};
 use crate::tui::theme::Theme;
 use crate::tui::view;
@@ -44,6 +46,12 @@ pub enum Event {
     },
     /// A panic or failure on a background thread, shown in the status bar.
     BackgroundError(String),
+    /// Progress or the result of a training job.
+    Job(JobEvent<Box<RetrainDone>>),
+    /// The auto-retrain debounce timer scheduled after edit number `edits` fired.
+    RetrainDue {
+        edits: u64,
+    },
 }
 
 /// Work for the runtime.
@@ -71,6 +79,15 @@ pub enum Effect {
     },
     /// Start or stop the playback timer.
     SetTicking(bool),
+    /// Run a retrain job (see `tui::ml`); its events come back as `Event::Job`.
+    StartRetrain(RetrainRequest),
+    /// Cancel the running training job.
+    CancelJob,
+    /// Send `Event::RetrainDue { edits }` after `delay` (the auto-retrain debounce).
+    ScheduleRetrain {
+        edits: u64,
+        delay: std::time::Duration,
+    },
 }
 
 /// A session as the loader hands it over.
@@ -399,6 +416,10 @@ pub struct Config {
     pub reaction_ns: i64,
     /// Autosaves wait this long for more edits before writing (the journal has every edit meanwhile).
     pub save_delay: std::time::Duration,
+    /// The dataset folder (with `manifest.json`) models are trained on and saved to, if any.
+    pub dataset: Option<PathBuf>,
+    /// Retrain stale models at start without asking.
+    pub auto_retrain: bool,
 }
 
 impl Default for Config {
@@ -407,6 +428,8 @@ impl Default for Config {
             annotator: "annotator".into(),
             reaction_ns: 250_000_000,
             save_delay: std::time::Duration::from_millis(1000),
+            dataset: None,
+            auto_retrain: false,
         }
     }
 }
@@ -434,6 +457,8 @@ pub struct App {
     pub last_tick: Option<Instant>,
     /// Set when something changed since the last frame; the runtime clears it after drawing.
     pub dirty: bool,
+    /// Models: jobs, automatic tracks, review, GMR overlay (`tui::ml`).
+    pub ml: MlState,
 }
 
 impl App {
@@ -444,6 +469,7 @@ impl App {
         config: Config,
         paths: Vec<PathBuf>,
     ) -> App {
+        let auto_retrain_at_start = config.auto_retrain;
         let sessions: Vec<SessionEntry> = paths
             .into_iter()
             .map(|path| SessionEntry {
@@ -471,11 +497,25 @@ impl App {
             jobs: Vec::new(),
             last_tick: None,
             dirty: true,
+            ml: MlState {
+                auto_retrain: auto_retrain_at_start,
+                ..MlState::new()
+            },
         }
     }
 
-    /// The effects to run at start: with one session, open it right away.
+    /// The effects to run at start: with one session, open it right away; with a dataset, reload its models.
     pub fn start(&mut self) -> Vec<Effect> {
+        let mut fx = Vec::new();
+        if self.config.dataset.is_some() {
+            let stale = self.config.auto_retrain;
+            self.start_job(crate::tui::ml::RetrainKind::LoadSaved, stale, &mut fx);
+        }
+        fx.extend(self.start_sessions());
+        fx
+    }
+
+    fn start_sessions(&mut self) -> Vec<Effect> {
         if self.sessions.len() == 1 {
             self.open_session(0)
         } else {
@@ -602,6 +642,8 @@ impl App {
                 }
             }
             Event::BackgroundError(e) => self.error(format!("background: {e}")),
+            Event::Job(ev) => self.on_job(ev, &mut fx),
+            Event::RetrainDue { edits } => self.on_retrain_due(edits, &mut fx),
         }
         fx
     }
@@ -622,6 +664,9 @@ impl App {
                     doc.save.generation = 1;
                 }
                 entry.state = LoadState::Ready(Box::new(doc));
+                self.attach_auto(session);
+                self.refresh_overlays();
+                self.refresh_review();
                 let mut text: Vec<String> = Vec::new();
                 if restored > 0 {
                     text.push(format!("restored {restored} edits from the journal (the last session ended without saving)"));
@@ -736,6 +781,11 @@ impl App {
                     picker.clear_query();
                 }
             }
+            Action::RetrainAll
+            | Action::RetrainQuick
+            | Action::CancelJob
+            | Action::ToggleAutoRetrain
+            | Action::ToggleReview => self.ml_action(action, fx),
             a => {
                 if self.doc().is_none() {
                     let loading = self

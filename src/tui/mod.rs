@@ -18,6 +18,7 @@ pub mod actions;
 pub mod app;
 pub mod load;
 pub mod mark;
+pub mod ml;
 pub mod picker;
 pub mod runtime;
 pub mod theme;

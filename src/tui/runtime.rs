@@ -10,16 +10,18 @@
 use crate::annotate::Workspace;
 use crate::annotate::journal::JournalOp;
 use crate::annotate::store::{SaveJob, Saved};
+use crate::train::job::{JobError, JobEvent, JobHandle, JobId, JobOptions, spawn_job};
 use crate::tui::app::{App, Effect, Event};
 use crate::tui::load::{self, LoadFn};
+use crate::tui::ml::{RetrainKind, RetrainRequest, TrainerState, run_retrain};
 use crate::tui::view;
 use crossterm::event::{DisableMouseCapture, EnableMouseCapture};
 use std::collections::{BTreeMap, HashMap};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
@@ -162,6 +164,9 @@ fn spawn_saver(
 /// Everything the runtime owns besides the App.
 struct Runtime {
     tx: Sender<Msg>,
+    /// The dataset's sessions and the retrainer with its caches, shared with job threads.
+    trainer: Arc<Mutex<TrainerState>>,
+    job: Option<JobHandle>,
     loader: LoadFn,
     ticking: Arc<AtomicBool>,
     saver: Option<Sender<SaveRequest>>,
@@ -187,6 +192,36 @@ impl Runtime {
             Effect::Quit => self.quit = true,
             Effect::SetTicking(on) => self.ticking.store(on, Ordering::Relaxed),
             Effect::Load { session, path } => self.spawn_load(app, session, path),
+            Effect::StartRetrain(req) => {
+                if let Err(e) = self.spawn_retrain(req) {
+                    return app.update(Event::Job(JobEvent::Finished {
+                        id: JobId(0),
+                        name: "retrain".into(),
+                        elapsed: Duration::ZERO,
+                        outcome: Err(JobError::Failed(format!("cannot start a job thread: {e}"))),
+                    }));
+                }
+            }
+            Effect::CancelJob => {
+                if let Some(j) = &self.job {
+                    j.cancel();
+                }
+            }
+            Effect::ScheduleRetrain { edits, delay } => {
+                let tx = self.tx.clone();
+                let spawned =
+                    thread::Builder::new()
+                        .name("retrain-timer".into())
+                        .spawn(move || {
+                            thread::sleep(delay);
+                            let _ = tx.send(Msg::App(Event::RetrainDue { edits }));
+                        });
+                if let Err(e) = spawned {
+                    return app.update(Event::BackgroundError(format!(
+                        "cannot start the retrain timer: {e}"
+                    )));
+                }
+            }
             Effect::Journal { session, op } => {
                 if let Some(ws) = self.workspaces.get_mut(&session) {
                     let r = match op {
@@ -235,6 +270,40 @@ impl Runtime {
             },
         }
         Vec::new()
+    }
+
+    /// Run a retrain on a `train::job` thread; the trainer state is locked for the job's duration (the App
+    /// starts one job at a time).
+    fn spawn_retrain(&mut self, req: RetrainRequest) -> std::io::Result<()> {
+        let tx = self.tx.clone();
+        let trainer = Arc::clone(&self.trainer);
+        let name = match req.kind {
+            RetrainKind::LoadSaved => "models",
+            RetrainKind::Quick => "quick-retrain",
+            RetrainKind::Full => "retrain",
+        };
+        let handle = spawn_job(
+            name,
+            JobOptions::default(),
+            move |ev| {
+                let _ = tx.send(Msg::App(Event::Job(ev)));
+            },
+            move |ctx| {
+                let mut state = match trainer.lock() {
+                    Ok(s) => s,
+                    // A panic in an earlier job: its caches may be half-updated; start afresh.
+                    Err(poisoned) => {
+                        let mut s = poisoned.into_inner();
+                        let (d, a, v) = (s.dataset.clone(), s.annotator.clone(), s.vocab.clone());
+                        *s = TrainerState::new(d, &a, v);
+                        s
+                    }
+                };
+                run_retrain(&mut state, &req, ctx)
+            },
+        )?;
+        self.job = Some(handle);
+        Ok(())
     }
 
     fn spawn_load(&mut self, app: &App, session: usize, path: PathBuf) {
@@ -324,6 +393,9 @@ impl Runtime {
         app: &mut App,
     ) -> Vec<String> {
         self.saver = None;
+        if let Some(j) = &self.job {
+            j.cancel();
+        }
         if let Some(h) = saver {
             let _ = h.join();
         }
@@ -361,8 +433,15 @@ pub fn run(mut app: App, loader: LoadFn) -> anyhow::Result<()> {
     let _ = crossterm::execute!(std::io::stdout(), EnableMouseCapture);
     spawn_input(tx.clone());
 
+    let trainer = Arc::new(Mutex::new(TrainerState::new(
+        app.config.dataset.clone(),
+        &app.config.annotator,
+        app.vocab.clone(),
+    )));
     let mut rt = Runtime {
         tx,
+        trainer,
+        job: None,
         loader,
         ticking,
         saver: Some(save_tx),

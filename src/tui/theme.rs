@@ -82,6 +82,18 @@ impl Theme {
         )
     }
 
+    /// Columns of an automatic track that disagree with its reference: vermillion, bold (reverse + bold
+    /// without colour).
+    pub fn disagreement(&self) -> Style {
+        self.pick(
+            Style::new()
+                .bg(Color::Indexed(OKABE_ITO[5]))
+                .fg(Color::Indexed(231))
+                .add_modifier(Modifier::BOLD),
+            Style::new().add_modifier(Modifier::REVERSED | Modifier::BOLD),
+        )
+    }
+
     /// The cursor column in plots and tracks.
     pub fn cursor(&self) -> Style {
         self.pick(

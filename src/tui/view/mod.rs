@@ -7,6 +7,7 @@
 pub mod help;
 pub mod picker;
 pub mod plot;
+pub mod review;
 pub mod sessions;
 pub mod status;
 pub mod tracks;
@@ -162,7 +163,9 @@ fn annotate_screen(app: &App, d: &Doc, area: Rect, buf: &mut Buffer) {
         d.view.focus.saturating_sub(fit - 1).min(np - fit.min(np))
     };
     let mut y = area.y;
-    if np == 0 {
+    if app.ml.review_open {
+        review::ReviewPanel { app }.render(Rect::new(area.x, area.y, area.width, plots_h), buf);
+    } else if np == 0 {
         if plots_h > 0 {
             buf.set_stringn(
                 area.x + GUTTER,
@@ -213,7 +216,13 @@ fn annotate_screen(app: &App, d: &Doc, area: Rect, buf: &mut Buffer) {
         .enumerate()
         .map(|(i, tr)| (Some(i), tr));
     let ro = d.read_only_tracks.iter().map(|tr| (None, tr));
+    let pairs = crate::tui::ml::pairs(d);
     for (i, tr) in all.chain(ro).take(shown_tracks) {
+        let spans = pairs
+            .iter()
+            .find(|(a, _)| std::ptr::eq(*a, tr))
+            .map(|(a, r)| crate::tui::ml::disagreement_spans(r, a))
+            .unwrap_or_default();
         let active = i == Some(d.view.active_track);
         let pending = if marker_track == Some(tr.name.as_str()) {
             d.marker
@@ -232,6 +241,7 @@ fn annotate_screen(app: &App, d: &Doc, area: Rect, buf: &mut Buffer) {
             window,
             active,
             pending,
+            disagreements: &spans,
             theme: t,
         }
         .render(Rect::new(area.x, ty, area.width, 1), buf);

@@ -16,6 +16,8 @@ pub struct TrackView<'a> {
     pub active: bool,
     /// A segment being made (begin mark or open marker segment), drawn as pending: `[start, end)`.
     pub pending: Option<(i64, i64)>,
+    /// Spans `[start, end)` where this (automatic) track disagrees with its reference, marked `×` on the band.
+    pub disagreements: &'a [(i64, i64)],
     pub theme: &'a Theme,
 }
 
@@ -71,6 +73,22 @@ impl Widget for TrackView<'_> {
                 buf.set_stringn(gx + c0 as u16, area.y, &text, width, style);
             } else {
                 buf[(gx + c0 as u16, area.y)].set_char('▏').set_style(style);
+            }
+        }
+        // Disagreements with the reference: every column they touch, in the disagreement style, `×` where the
+        // band has no label text.
+        for &(a, b) in self.disagreements {
+            let (a, b) = (a.max(w.t0), b.min(w.t1));
+            if a >= b {
+                continue;
+            }
+            let (c0, c1) = (col(a), col(b).max(col(a) + 1).min(cols));
+            for c in c0..c1 {
+                let cell = &mut buf[(gx + c as u16, area.y)];
+                if cell.symbol() == " " {
+                    cell.set_char('×');
+                }
+                cell.set_style(t.disagreement());
             }
         }
         // The segment being made is drawn over what it will replace (inserts are exclusive).

@@ -1,0 +1,1041 @@
+//! Models in the TUI (issue #5): background retraining, automatic tracks, accepting automatic segments,
+//! disagreements, the review panel and the GMR overlay. Part of [`App::update`]: the state lives in
+//! [`MlState`]; the work runs on a `train::job` thread started by the runtime from
+//! [`Effect::StartRetrain`], whose events come back as [`Event::Job`].
+
+use super::app::{App, Doc, Effect, LoadState, Overlay};
+use crate::annotate::{Annotation, Edit, FORCE_TRACK, SURGEME_TRACK, Segment, Track, TrackKind};
+use crate::keymap::Action;
+use crate::pipeline::generative::{Reproduction, SurgemeModel};
+use crate::pipeline::labels::{LabelSet, frame_labels};
+use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review, review};
+use crate::train::job::{JobContext, JobError, JobEvent, JobProgress};
+use crate::train::retrain::{
+    self, Report, RetrainMode, RetrainParams, RetrainReport, Retrainer, SavedState, TrainItem,
+};
+use crate::train::store::ModelCache;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Suffix of automatic track names (`surgemes (auto)`, `force_states PSM1 (auto)`).
+pub const AUTO_SUFFIX: &str = " (auto)";
+
+/// What a retrain job does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RetrainKind {
+    /// At start: load the dataset and the saved models; retrain what is stale only if asked to.
+    LoadSaved,
+    Quick,
+    Full,
+}
+
+/// Everything a retrain job needs from the App (a snapshot: the job never touches the App).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RetrainRequest {
+    pub kind: RetrainKind,
+    /// The annotator's current annotation of each open session, by session id.
+    pub manual: Vec<(String, Annotation)>,
+    /// With `LoadSaved`: retrain stale models at once (auto-retrain on).
+    pub retrain_stale: bool,
+}
+
+/// The result of a retrain job.
+#[derive(Debug, Default)]
+pub struct RetrainDone {
+    pub kind: Option<RetrainKind>,
+    pub report: Option<RetrainReport>,
+    /// Automatic tracks per session id, for every session of the dataset with a model.
+    pub auto: HashMap<String, Vec<Track>>,
+    /// Tasks whose saved model is stale or missing (LoadSaved without retraining).
+    pub stale: Vec<String>,
+    pub notes: Vec<String>,
+    /// GMR reproductions (DTW, no-DTW) by task.
+    pub reproductions: HashMap<String, Vec<Reproduction>>,
+}
+
+/// The GMR overlay's mode (cycled by `toggle_overlay`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OverlayMode {
+    #[default]
+    Off,
+    Dtw,
+    NoDtw,
+}
+
+/// A job the App started and has not seen finish.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunningJob {
+    pub kind: RetrainKind,
+    pub progress: Option<JobProgress>,
+    pub cancel_requested: bool,
+}
+
+/// Model state of the TUI.
+#[derive(Debug, Default)]
+pub struct MlState {
+    pub auto_retrain: bool,
+    /// Quiet time after the last edit before an automatic quick retrain.
+    pub retrain_delay: Duration,
+    pub review_open: bool,
+    pub overlay: OverlayMode,
+    pub running: Option<RunningJob>,
+    /// A retrain asked for while one runs: started when it ends.
+    pub queued: Option<RetrainKind>,
+    /// Annotation changes so far (the debounce compares it).
+    pub edits: u64,
+    /// Latest automatic tracks per session id.
+    pub auto_tracks: HashMap<String, Vec<Track>>,
+    /// GMR reproductions by task (both variants when available).
+    pub reproductions: HashMap<String, Vec<Reproduction>>,
+    /// The review panel's text (refreshed by `update` while the panel is open).
+    pub review: Vec<String>,
+    /// One line about the last finished job.
+    pub last_job: Option<(String, bool)>,
+}
+
+impl MlState {
+    pub fn new() -> Self {
+        MlState {
+            retrain_delay: Duration::from_millis(1500),
+            ..Default::default()
+        }
+    }
+}
+
+/// Is this the name of an automatic track?
+pub fn is_auto(t: &Track) -> bool {
+    t.read_only && t.name.ends_with(AUTO_SUFFIX)
+}
+
+/// The track an automatic track is compared with on this session: the annotator's own track of the same
+/// name (if it has segments), else another file's read-only track of that name (the ground truth of a
+/// simulated dataset, `simulator:surgemes`). Force-state tracks of PSM1 may be called `force_states`.
+pub fn reference_for<'a>(d: &'a Doc, auto: &Track) -> Option<&'a Track> {
+    let base = auto.name.strip_suffix(AUTO_SUFFIX)?;
+    let mut names = vec![base.to_string()];
+    if base == format!("{FORCE_TRACK} PSM1") {
+        names.push(FORCE_TRACK.to_string());
+    }
+    if let Some(t) = d
+        .annotation
+        .tracks
+        .iter()
+        .find(|t| names.contains(&t.name) && !t.segments.is_empty())
+    {
+        return Some(t);
+    }
+    d.read_only_tracks.iter().find(|t| {
+        !is_auto(t)
+            && !t.segments.is_empty()
+            && t.name
+                .split_once(':')
+                .is_some_and(|(_, n)| names.iter().any(|x| x == n))
+    })
+}
+
+/// `(auto track, its reference)` pairs of a session.
+pub fn pairs(d: &Doc) -> Vec<(&Track, &Track)> {
+    d.read_only_tracks
+        .iter()
+        .filter(|t| is_auto(t))
+        .filter_map(|a| reference_for(d, a).map(|r| (a, r)))
+        .collect()
+}
+
+/// Spans `[start, end)` where `other` disagrees with `reference` (reference labelled, other unlabelled
+/// or labelled differently), from the segments' boundaries.
+pub fn disagreement_spans(reference: &Track, other: &Track) -> Vec<(i64, i64)> {
+    let mut b: Vec<i64> = reference
+        .segments
+        .iter()
+        .chain(&other.segments)
+        .flat_map(|s| [s.start_ns, s.end_ns])
+        .collect();
+    b.sort_unstable();
+    b.dedup();
+    fn label(t: &Track, x: i64) -> Option<&str> {
+        t.segment_at(x).map(|i| t.segments[i].label.as_str())
+    }
+    let mut out: Vec<(i64, i64)> = Vec::new();
+    for w in b.windows(2) {
+        let (a, e) = (w[0], w[1]);
+        let r = label(reference, a);
+        if r.is_some() && r != label(other, a) {
+            match out.last_mut() {
+                Some(last) if last.1 == a => last.1 = e,
+                _ => out.push((a, e)),
+            }
+        }
+    }
+    out
+}
+
+/// The pair the disagreement keys and the accept keys use: the one whose reference or automatic track
+/// has the kind of the active track (the active one itself when it is a reference), else the first.
+fn active_pair(d: &Doc) -> Option<(&Track, &Track)> {
+    let ps = pairs(d);
+    let active = d
+        .annotation
+        .tracks
+        .get(d.view.active_track)
+        .map(|t| (t.name.clone(), t.kind));
+    if let Some((name, kind)) = active {
+        if let Some(p) = ps.iter().find(|(_, r)| r.name == name) {
+            return Some(*p);
+        }
+        if let Some(p) = ps.iter().find(|(a, _)| a.kind == kind) {
+            return Some(*p);
+        }
+    }
+    ps.first().copied()
+}
+
+/// The editable track automatic segments of `auto` are accepted into: the annotator's track of the
+/// same base name (`surgemes`; `force_states` for PSM1 when there is no per-arm track).
+fn manual_target(d: &Doc, auto: &Track) -> Option<String> {
+    let base = auto.name.strip_suffix(AUTO_SUFFIX)?;
+    let editable = |n: &str| {
+        d.annotation
+            .tracks
+            .iter()
+            .any(|t| t.name == n && !t.read_only)
+    };
+    if editable(base) {
+        return Some(base.to_string());
+    }
+    if base == format!("{FORCE_TRACK} PSM1") && editable(FORCE_TRACK) {
+        return Some(FORCE_TRACK.to_string());
+    }
+    None
+}
+
+/// Frames at 10 Hz over a session, for scoring two tracks.
+fn review_times(d: &Doc) -> Vec<i64> {
+    let step = 100_000_000;
+    (0..)
+        .map(|k| d.start + k * step)
+        .take_while(|t| *t < d.end)
+        .collect()
+}
+
+/// Build the review text: per comparison (automatic vs manual, another annotator vs this one), the
+/// scores of every loaded session, pooled and averaged, per-class F1 and the confusion matrix.
+pub fn review_text(app: &App) -> Vec<String> {
+    let docs: Vec<&Doc> = app
+        .sessions
+        .iter()
+        .filter_map(|e| match &e.state {
+            LoadState::Ready(d) => Some(d.as_ref()),
+            _ => None,
+        })
+        .collect();
+    // Comparison name → (reference description, trials with their tracks).
+    let mut groups: Vec<(String, Vec<(&Doc, &Track, &Track)>)> = Vec::new();
+    for d in &docs {
+        for (a, r) in pairs(d) {
+            let key = format!("automatic {} vs {}", a.name, ref_desc(r));
+            push_group(&mut groups, key, d, r, a);
+        }
+        // Other annotators' files against this annotator's own tracks.
+        for o in d.read_only_tracks.iter().filter(|t| !is_auto(t)) {
+            let Some((who, name)) = o.name.split_once(':') else {
+                continue;
+            };
+            if who == "auto" || o.segments.is_empty() {
+                continue;
+            }
+            if let Some(mine) = d
+                .annotation
+                .tracks
+                .iter()
+                .find(|t| t.name == name && !t.segments.is_empty())
+            {
+                let key = format!("{who}'s {name} vs {}'s", app.config.annotator);
+                push_group(&mut groups, key, d, mine, o);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    if groups.is_empty() {
+        out.push("Nothing to compare yet.".to_string());
+        out.push(String::new());
+        out.push(
+            "Automatic tracks appear after a retrain (r quick, R all); other annotators' files are compared"
+                .to_string(),
+        );
+        out.push("with this annotator's tracks once both have segments.".to_string());
+        return out;
+    }
+    let config = ReviewConfig::default();
+    for (key, trials) in groups {
+        let labels = LabelSet::from_tracks(trials.iter().flat_map(|(_, r, o)| [*r, *o]));
+        let rt: Vec<ReviewTrial> = trials
+            .iter()
+            .map(|(d, r, o)| {
+                let times = review_times(d);
+                ReviewTrial {
+                    session: d.session.meta.id.clone(),
+                    reference: frame_labels(&times, r, &labels),
+                    other: frame_labels(&times, o, &labels),
+                    rate_hz: 10.0,
+                }
+            })
+            .collect();
+        let n = rt.len();
+        out.push(format!(
+            "{key} — {n} loaded session{}",
+            if n == 1 { "" } else { "s" }
+        ));
+        out.push(
+            " rows: per session · POOLED: counts summed over sessions · MEAN: per-session average · 10 Hz frames"
+                .to_string(),
+        );
+        match review(&rt, &labels, &config) {
+            Ok(r) => out.extend(
+                format_review("", &r)
+                    .lines()
+                    .skip(1)
+                    .map(|l| format!(" {l}")),
+            ),
+            Err(e) => out.push(format!(" {e}")),
+        }
+        out.push(String::new());
+    }
+    out
+}
+
+fn ref_desc(r: &Track) -> String {
+    if r.read_only {
+        format!("{} (another file)", r.name)
+    } else {
+        format!("manual {}", r.name)
+    }
+}
+
+fn push_group<'a>(
+    groups: &mut Vec<(String, Vec<(&'a Doc, &'a Track, &'a Track)>)>,
+    key: String,
+    d: &'a Doc,
+    r: &'a Track,
+    o: &'a Track,
+) {
+    match groups.iter_mut().find(|(k, _)| *k == key) {
+        Some((_, v)) => v.push((d, r, o)),
+        None => groups.push((key, vec![(d, r, o)])),
+    }
+}
+
+impl App {
+    /// Carry out a model action.
+    pub(crate) fn ml_action(&mut self, a: Action, fx: &mut Vec<Effect>) {
+        match a {
+            Action::RetrainAll => self.request_retrain(RetrainKind::Full, fx),
+            Action::RetrainQuick => self.request_retrain(RetrainKind::Quick, fx),
+            Action::CancelJob => match &mut self.ml.running {
+                Some(j) => {
+                    j.cancel_requested = true;
+                    self.ml.queued = None;
+                    fx.push(Effect::CancelJob);
+                    self.info("cancelling the training job");
+                }
+                None => self.info("no training job is running"),
+            },
+            Action::ToggleAutoRetrain => {
+                self.ml.auto_retrain = !self.ml.auto_retrain;
+                let text = if self.ml.auto_retrain {
+                    format!(
+                        "auto retrain on: a quick retrain runs {:.1} s after the last edit",
+                        self.ml.retrain_delay.as_secs_f64()
+                    )
+                } else {
+                    "auto retrain off".to_string()
+                };
+                self.info(text);
+            }
+            Action::ToggleReview => {
+                self.ml.review_open = !self.ml.review_open;
+                self.refresh_review();
+            }
+            Action::ToggleOverlay => {
+                self.ml.overlay = match self.ml.overlay {
+                    OverlayMode::Off => OverlayMode::Dtw,
+                    OverlayMode::Dtw => OverlayMode::NoDtw,
+                    OverlayMode::NoDtw => OverlayMode::Off,
+                };
+                let n = self.refresh_overlays();
+                let text = match self.ml.overlay {
+                    OverlayMode::Off => "GMR overlay off".to_string(),
+                    m if n == 0 => format!(
+                        "GMR overlay {}: no reproduction for this session's task and plotted channels yet",
+                        if m == OverlayMode::Dtw {
+                            "DTW"
+                        } else {
+                            "no-DTW"
+                        }
+                    ),
+                    m => format!(
+                        "GMR overlay {}: mean ±1σ ±2σ on {n} channels",
+                        if m == OverlayMode::Dtw {
+                            "DTW"
+                        } else {
+                            "no-DTW"
+                        }
+                    ),
+                };
+                self.info(text);
+            }
+            Action::AcceptSegment | Action::AcceptAll => self.accept(a == Action::AcceptAll, fx),
+            Action::NextDisagreement | Action::PrevDisagreement => {
+                self.jump_disagreement(a == Action::NextDisagreement)
+            }
+            _ => {}
+        }
+    }
+
+    fn request_retrain(&mut self, kind: RetrainKind, fx: &mut Vec<Effect>) {
+        if self.ml.running.is_some() {
+            self.ml.queued = Some(match (self.ml.queued, kind) {
+                (Some(RetrainKind::Full), _) | (_, RetrainKind::Full) => RetrainKind::Full,
+                _ => RetrainKind::Quick,
+            });
+            self.info("a training job is running; the retrain starts when it ends (K cancels)");
+            return;
+        }
+        self.start_job(kind, false, fx);
+    }
+
+    /// Start a retrain job now (the App never runs two at once).
+    pub(crate) fn start_job(
+        &mut self,
+        kind: RetrainKind,
+        retrain_stale: bool,
+        fx: &mut Vec<Effect>,
+    ) {
+        let manual: Vec<(String, Annotation)> = self
+            .sessions
+            .iter()
+            .filter_map(|e| match &e.state {
+                LoadState::Ready(d) => Some((d.session.meta.id.clone(), d.annotation.clone())),
+                _ => None,
+            })
+            .collect();
+        self.ml.running = Some(RunningJob {
+            kind,
+            progress: None,
+            cancel_requested: false,
+        });
+        self.sync_jobs();
+        fx.push(Effect::StartRetrain(RetrainRequest {
+            kind,
+            manual,
+            retrain_stale,
+        }));
+    }
+
+    /// After an annotation change: count it and, with auto retrain on, schedule the debounced retrain.
+    pub(crate) fn ml_changed(&mut self, fx: &mut Vec<Effect>) {
+        self.ml.edits += 1;
+        if self.ml.auto_retrain {
+            fx.push(Effect::ScheduleRetrain {
+                edits: self.ml.edits,
+                delay: self.ml.retrain_delay,
+            });
+        }
+        if self.ml.review_open {
+            self.refresh_review();
+        }
+    }
+
+    /// The debounce timer fired: retrain if no edit came after the one that scheduled it.
+    pub(crate) fn on_retrain_due(&mut self, edits: u64, fx: &mut Vec<Effect>) {
+        if !self.ml.auto_retrain || edits != self.ml.edits {
+            return;
+        }
+        self.request_retrain(RetrainKind::Quick, fx);
+    }
+
+    /// A job event.
+    pub(crate) fn on_job(&mut self, ev: JobEvent<Box<RetrainDone>>, fx: &mut Vec<Effect>) {
+        self.dirty = true;
+        match ev {
+            JobEvent::Progress { progress, .. } => {
+                if let Some(j) = &mut self.ml.running {
+                    j.progress = Some(progress);
+                }
+            }
+            JobEvent::Finished {
+                name,
+                elapsed,
+                outcome,
+                ..
+            } => {
+                self.ml.running = None;
+                match outcome {
+                    Ok(done) => self.apply_done(*done, elapsed),
+                    Err(JobError::Cancelled) => {
+                        self.ml.last_job = Some((format!("{name}: cancelled"), false));
+                        self.info("training cancelled; the previous models stay");
+                    }
+                    Err(e) => {
+                        let text = format!("{name} failed: {e}");
+                        self.ml.last_job = Some((text.clone(), false));
+                        self.error(text);
+                    }
+                }
+                if let Some(k) = self.ml.queued.take() {
+                    self.start_job(k, false, fx);
+                }
+            }
+        }
+        self.sync_jobs();
+    }
+
+    fn apply_done(&mut self, done: RetrainDone, elapsed: Duration) {
+        for (task, reps) in done.reproductions {
+            self.ml.reproductions.insert(task, reps);
+        }
+        for (id, tracks) in done.auto {
+            self.ml.auto_tracks.insert(id, tracks);
+        }
+        for i in 0..self.sessions.len() {
+            self.attach_auto(i);
+        }
+        let mut text = match (&done.report, done.kind) {
+            (Some(r), _) => r.summary(),
+            (None, Some(RetrainKind::LoadSaved)) => format!(
+                "models loaded from .surgemark/models in {:.2} s",
+                elapsed.as_secs_f64()
+            ),
+            _ => format!("done in {:.2} s", elapsed.as_secs_f64()),
+        };
+        if !done.stale.is_empty() {
+            text.push_str(&format!(
+                "; stale or missing: {} — r retrains",
+                done.stale.join(", ")
+            ));
+        }
+        for n in done.notes.iter().take(2) {
+            text.push_str("; ");
+            text.push_str(n);
+        }
+        self.ml.last_job = Some((text.clone(), true));
+        self.info(text);
+        self.refresh_review();
+        self.refresh_overlays();
+    }
+
+    /// Put the latest automatic tracks of session `i` under its manual tracks (replacing older ones).
+    pub(crate) fn attach_auto(&mut self, i: usize) {
+        let Some(e) = self.sessions.get_mut(i) else {
+            return;
+        };
+        let LoadState::Ready(d) = &mut e.state else {
+            return;
+        };
+        let Some(tracks) = self.ml.auto_tracks.get(&d.session.meta.id) else {
+            return;
+        };
+        d.read_only_tracks.retain(|t| !is_auto(t));
+        for (k, t) in tracks.iter().enumerate() {
+            d.read_only_tracks.insert(k, t.clone());
+        }
+    }
+
+    /// The status-bar job line from the running job.
+    fn sync_jobs(&mut self) {
+        self.jobs.clear();
+        if let Some(j) = &self.ml.running {
+            let (fraction, detail) = match &j.progress {
+                Some(p) => (p.part.map(|(i, n)| i as f64 / n.max(1) as f64), p.summary()),
+                None => (None, "starting".to_string()),
+            };
+            let detail = if j.cancel_requested {
+                format!("{detail} · cancelling")
+            } else {
+                detail
+            };
+            self.jobs.push(super::app::JobStatus {
+                name: match j.kind {
+                    RetrainKind::LoadSaved => "models".to_string(),
+                    RetrainKind::Quick => "quick retrain".to_string(),
+                    RetrainKind::Full => "retrain".to_string(),
+                },
+                fraction,
+                detail,
+            });
+        }
+    }
+
+    pub(crate) fn refresh_review(&mut self) {
+        if self.ml.review_open {
+            self.ml.review = review_text(self);
+        }
+    }
+
+    /// Rebuild the GMR overlays of every loaded session; returns how many channels the current one has.
+    pub(crate) fn refresh_overlays(&mut self) -> usize {
+        let mode = self.ml.overlay;
+        let vocab = self.vocab.clone();
+        for e in &mut self.sessions {
+            if let LoadState::Ready(d) = &mut e.state {
+                d.overlays.retain(|o| !o.name.starts_with("GMR"));
+                if mode == OverlayMode::Off {
+                    continue;
+                }
+                let task = super::actions::session_task(&d.session.meta, &vocab);
+                let Some(reps) = task.and_then(|t| self.ml.reproductions.get(&t)) else {
+                    continue;
+                };
+                let want_dtw = mode == OverlayMode::Dtw;
+                if let Some(r) = reps.iter().find(|r| r.dtw == want_dtw) {
+                    let ov = gmr_overlays(d, r);
+                    d.overlays.extend(ov);
+                }
+            }
+        }
+        self.doc()
+            .map(|d| {
+                d.overlays
+                    .iter()
+                    .filter(|o| o.name.starts_with("GMR"))
+                    .count()
+            })
+            .unwrap_or(0)
+    }
+
+    fn accept(&mut self, all: bool, fx: &mut Vec<Effect>) {
+        let Some(d) = self.doc() else { return };
+        let cursor = d.view.cursor;
+        // The automatic track of the active track's kind (or the active track itself if automatic).
+        let active = d.read_only_tracks.iter().find(|t| {
+            is_auto(t)
+                && d.annotation
+                    .tracks
+                    .get(d.view.active_track)
+                    .is_some_and(|m| {
+                        m.kind == t.kind && manual_target(d, t).as_deref() == Some(&m.name)
+                    })
+        });
+        let auto = active
+            .or_else(|| active_pair(d).map(|(a, _)| a))
+            .or_else(|| d.read_only_tracks.iter().find(|t| is_auto(t)));
+        let Some(auto) = auto else {
+            self.error("no automatic track yet: r retrains the models");
+            return;
+        };
+        let Some(target) = manual_target(d, auto) else {
+            let msg = format!("no manual track to accept {} into", auto.name);
+            self.error(msg);
+            return;
+        };
+        let (edit, msg) = if all {
+            let n = auto.segments.len();
+            (
+                Edit::ReplaceSegments {
+                    track: target.clone(),
+                    segments: auto.segments.clone(),
+                },
+                format!("accepted all {n} automatic segments into {target} (u undoes)"),
+            )
+        } else {
+            let Some(i) = auto.segment_at(cursor) else {
+                let msg = format!("no automatic segment of {} at the cursor", auto.name);
+                self.error(msg);
+                return;
+            };
+            let s: Segment = auto.segments[i].clone();
+            let msg = format!(
+                "accepted {} {:.3}–{:.3} s into {target} (u undoes)",
+                s.label,
+                d.rel_s(s.start_ns),
+                d.rel_s(s.end_ns)
+            );
+            (
+                Edit::Insert {
+                    track: target.clone(),
+                    segment: s,
+                },
+                msg,
+            )
+        };
+        if self.apply_edit(edit, fx) {
+            self.info(msg);
+        }
+    }
+
+    fn jump_disagreement(&mut self, forward: bool) {
+        let Some(d) = self.doc() else { return };
+        let Some((a, r)) = active_pair(d) else {
+            self.error("no automatic track with a reference to compare: r retrains the models");
+            return;
+        };
+        let spans = disagreement_spans(r, a);
+        let c = d.view.cursor;
+        let to = if forward {
+            spans.iter().find(|s| s.0 > c).map(|s| s.0)
+        } else {
+            spans.iter().rev().find(|s| s.0 < c).map(|s| s.0)
+        };
+        let n = spans.len();
+        match to {
+            Some(t) => {
+                let k = spans.iter().position(|s| s.0 == t).unwrap_or(0) + 1;
+                let msg = format!("disagreement {k}/{n} of {} with {}", a.name, r.name);
+                self.move_cursor_to(t);
+                self.info(msg);
+            }
+            None => {
+                let msg = if n == 0 {
+                    format!("{} agrees with {} everywhere", a.name, r.name)
+                } else {
+                    format!(
+                        "no {} disagreement ({n} in all)",
+                        if forward { "later" } else { "earlier" }
+                    )
+                };
+                self.info(msg);
+            }
+        }
+    }
+}
+
+/// GMR overlays of one reproduction on a session: for every reproduction channel the session has, the mean and
+/// the ±1σ / ±2σ bands, time-normalised per surgeme — the reproduction's surgeme h (between
+/// `boundaries_s[h]` and `boundaries_s[h + 1]`) stretched linearly onto the session segment that
+/// `template_align` maps to template slot h of the reference surgeme track. Slots the session does not
+/// supply are left out.
+pub fn gmr_overlays(d: &Doc, r: &crate::pipeline::generative::Reproduction) -> Vec<Overlay> {
+    use crate::pipeline::template_align::{SegmentRef, align_to_template};
+    let Some(track) = d
+        .annotation
+        .track(SURGEME_TRACK)
+        .filter(|t| !t.segments.is_empty())
+        .or_else(|| {
+            d.read_only_tracks
+                .iter()
+                .find(|t| !is_auto(t) && t.kind == TrackKind::Surgeme && !t.segments.is_empty())
+        })
+    else {
+        return Vec::new();
+    };
+    let segs: Vec<SegmentRef> = track
+        .segments
+        .iter()
+        .map(|s| SegmentRef {
+            label: &s.label,
+            start_ns: s.start_ns,
+            end_ns: s.end_ns,
+        })
+        .collect();
+    let template: Vec<&str> = r.labels.iter().map(String::as_str).collect();
+    let mapping = align_to_template(&template, &segs);
+    // Reproduction row → session time, per slot.
+    let mut rows: Vec<(usize, i64)> = Vec::new();
+    for (h, slot) in mapping.slots.iter().enumerate() {
+        let (Some(si), Some(b0), Some(b1)) =
+            (slot, r.boundaries_s.get(h), r.boundaries_s.get(h + 1))
+        else {
+            continue;
+        };
+        let (s0, s1) = (track.segments[*si].start_ns, track.segments[*si].end_ns);
+        if *b1 <= *b0 {
+            continue;
+        }
+        for (k, &t) in r.time_s.iter().enumerate() {
+            let last = h + 2 == r.boundaries_s.len();
+            if t >= *b0 && (t < *b1 || (last && t <= *b1)) {
+                let f = (t - b0) / (b1 - b0);
+                rows.push((k, s0 + ((s1 - s0) as f64 * f) as i64));
+            }
+        }
+    }
+    if rows.is_empty() {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for (ci, name) in r.channels.iter().enumerate() {
+        let Some(channel) = find_channel(&d.session, name) else {
+            continue;
+        };
+        if ci >= r.mean.cols() || ci >= r.std.cols() {
+            continue;
+        }
+        let mut o = Overlay {
+            name: format!("GMR{} {name}", if r.dtw { "" } else { " no-DTW" }),
+            channel,
+            t_ns: Vec::with_capacity(rows.len()),
+            mean: Vec::with_capacity(rows.len()),
+            band1_lo: Vec::new(),
+            band1_hi: Vec::new(),
+            band2_lo: Vec::new(),
+            band2_hi: Vec::new(),
+        };
+        for &(k, t) in &rows {
+            if k >= r.mean.rows() || k >= r.std.rows() {
+                continue;
+            }
+            let m = r.mean.row(k)[ci];
+            let s = r.std.row(k)[ci];
+            o.t_ns.push(t);
+            o.mean.push(m);
+            o.band1_lo.push(m - s);
+            o.band1_hi.push(m + s);
+            o.band2_lo.push(m - 2.0 * s);
+            o.band2_hi.push(m + 2.0 * s);
+        }
+        out.push(o);
+    }
+    out
+}
+
+fn find_channel(s: &crate::session::Session, full: &str) -> Option<crate::session::ChannelRef> {
+    for (si, st) in s.streams.iter().enumerate() {
+        for (ci, c) in st.channels.iter().enumerate() {
+            if st.full_name(c) == full {
+                return Some(crate::session::ChannelRef {
+                    stream: si,
+                    channel: ci,
+                });
+            }
+        }
+    }
+    None
+}
+
+/// The runtime's side of retraining: the dataset's sessions (loaded once) and the [`Retrainer`] with its caches,
+/// shared with the job threads.
+#[derive(Debug)]
+pub struct TrainerState {
+    pub dataset: Option<PathBuf>,
+    pub annotator: String,
+    pub vocab: crate::annotate::vocab::Vocabularies,
+    pub retrainer: Retrainer,
+    /// The dataset's sessions with their ground truth, loaded by the first job.
+    pub items: Option<Vec<TrainItem>>,
+    /// Per-surgeme GMR parts of the DTW and the no-DTW generative model.
+    pub gmr_cache: [ModelCache<SurgemeModel>; 2],
+    /// Fingerprint of the generative models' training data per task, and their reproductions.
+    pub reproductions: HashMap<String, (crate::train::Fingerprint, Vec<Reproduction>)>,
+}
+
+impl TrainerState {
+    pub fn new(
+        dataset: Option<PathBuf>,
+        annotator: &str,
+        vocab: crate::annotate::vocab::Vocabularies,
+    ) -> Self {
+        TrainerState {
+            retrainer: Retrainer::new(dataset.clone(), RetrainParams::default()),
+            dataset,
+            annotator: annotator.to_string(),
+            vocab,
+            items: None,
+            gmr_cache: [ModelCache::new(), ModelCache::new()],
+            reproductions: HashMap::new(),
+        }
+    }
+}
+
+/// Fit (or take from the caches) the DTW and no-DTW generative models (paper 000) of every task with a
+/// template, on its expert training trials with a manual surgeme track; returns the reproductions by task.
+fn fit_reproductions(
+    state: &mut TrainerState,
+    items: &[TrainItem],
+    ctx: &mut JobContext<Box<RetrainDone>>,
+    notes: &mut Vec<String>,
+) -> Result<HashMap<String, Vec<Reproduction>>, JobError> {
+    use crate::pipeline::generative::{GenTrial, GenerativeParams, default_groups, fit_generative};
+    let mut out = HashMap::new();
+    for task in retrain::tasks_of(items) {
+        let Some(tpl) = state.vocab.template_for_task(&task) else {
+            continue;
+        };
+        let template: Vec<String> = tpl.sequence().iter().map(|s| s.to_string()).collect();
+        let experts: Vec<&TrainItem> = retrain::train_items(items, &task)
+            .into_iter()
+            .filter(|i| i.session.meta.skill == Some(crate::session::Skill::Expert))
+            .filter(|i| {
+                i.truth
+                    .as_ref()
+                    .and_then(retrain::surgeme_track)
+                    .is_some_and(|t| !t.segments.is_empty())
+            })
+            .collect();
+        if experts.is_empty() {
+            continue;
+        }
+        let fp = retrain::fingerprint_items(
+            retrain::ModelKind::Segmentation,
+            &("generative", &template, GenerativeParams::default()),
+            &experts,
+            TrackKind::Surgeme,
+        );
+        if let Some((f, reps)) = state.reproductions.get(&task)
+            && *f == fp
+        {
+            out.insert(task.clone(), reps.clone());
+            continue;
+        }
+        let _ = Report::stage(ctx, &format!("{task}: surgeme GMR"));
+        let mut trials = Vec::new();
+        for i in &experts {
+            let truth = i.truth.as_ref().expect("filtered above");
+            match GenTrial::from_session(&i.session, truth, &default_groups()) {
+                Ok(t) => trials.push(t),
+                Err(e) => notes.push(format!("{}: {e}", i.info.id)),
+            }
+        }
+        let tpl_refs: Vec<&str> = template.iter().map(String::as_str).collect();
+        let mut reps = Vec::new();
+        for (k, params) in [
+            GenerativeParams::default(),
+            GenerativeParams::default().without_dtw(),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let _ = Report::part(ctx, k + 1, 2);
+            let cache = &mut state.gmr_cache[k];
+            match fit_generative(&trials, &tpl_refs, &params, Some(cache), &mut |p| {
+                ctx.fit(p)
+            }) {
+                Ok(m) => reps.push(m.reproduction),
+                Err(crate::pipeline::generative::GenerativeError::Cancelled) => {
+                    return Err(JobError::Cancelled);
+                }
+                Err(e) => notes.push(format!("{task} GMR: {e}")),
+            }
+        }
+        state.reproductions.insert(task.clone(), (fp, reps.clone()));
+        out.insert(task, reps);
+    }
+    Ok(out)
+}
+
+/// The annotator's annotation of an item: the open session's (from the request), else its file next to the
+/// recording when there is one.
+fn manual_of(item: &TrainItem, annotator: &str, req: &RetrainRequest) -> Option<Annotation> {
+    if let Some((_, a)) = req.manual.iter().find(|(id, _)| *id == item.info.id) {
+        return Some(a.clone());
+    }
+    if item.path.as_os_str().is_empty() {
+        return None;
+    }
+    let p = crate::annotate::store::annotation_path(&item.path, annotator);
+    if !p.exists() {
+        return None;
+    }
+    crate::annotate::store::load(&p, &Default::default())
+        .ok()
+        .map(|l| l.annotation)
+}
+
+/// The body of a retrain job (run by the runtime on a `train::job` thread).
+pub fn run_retrain(
+    state: &mut TrainerState,
+    req: &RetrainRequest,
+    ctx: &mut JobContext<Box<RetrainDone>>,
+) -> Result<Box<RetrainDone>, JobError> {
+    let Some(root) = state.dataset.clone() else {
+        return Err(JobError::Failed(
+            "no dataset: retraining needs a folder with manifest.json (open the dataset folder, e.g. `surgemark open sample_sessions`)"
+                .to_string(),
+        ));
+    };
+    if state.items.is_none() {
+        let _ = Report::stage(ctx, "loading sessions");
+        let loaded = retrain::load_dataset(&root, None, &mut |i, n| Report::part(ctx, i, n))
+            .map_err(|e| match e {
+                retrain::RetrainError::Cancelled => JobError::Cancelled,
+                e => JobError::Failed(e.to_string()),
+            })?;
+        state.items = Some(loaded.items);
+    }
+    let base = state.items.as_ref().expect("loaded above");
+    // The annotator's edits over the dataset's ground truth.
+    let items: Vec<TrainItem> = base
+        .iter()
+        .map(|i| {
+            let mut i = i.clone();
+            if let Some(m) = manual_of(&i, &state.annotator, req) {
+                i.truth = Some(retrain::with_manual_tracks(i.truth.as_ref(), &m));
+            }
+            i
+        })
+        .collect();
+    let mut done = RetrainDone {
+        kind: Some(req.kind),
+        ..Default::default()
+    };
+    let mode = match req.kind {
+        RetrainKind::Full => Some(RetrainMode::Full),
+        RetrainKind::Quick => Some(RetrainMode::Quick),
+        RetrainKind::LoadSaved => {
+            let _ = Report::stage(ctx, "loading models");
+            for (task, s) in state.retrainer.load_saved(&items) {
+                match s {
+                    SavedState::Fresh => {}
+                    SavedState::Error(e) => {
+                        done.notes.push(e);
+                        done.stale.push(task);
+                    }
+                    _ => done.stale.push(task),
+                }
+            }
+            (req.retrain_stale && !done.stale.is_empty()).then_some(RetrainMode::Quick)
+        }
+    };
+    if let Some(mode) = mode {
+        let report = state
+            .retrainer
+            .retrain(&items, mode, ctx)
+            .map_err(|e| match e {
+                retrain::RetrainError::Cancelled => JobError::Cancelled,
+                e => JobError::Failed(e.to_string()),
+            })?;
+        done.stale.clear();
+        done.report = Some(report);
+    }
+    ctx.check()?;
+    let mut notes = Vec::new();
+    done.reproductions = fit_reproductions(state, &items, ctx, &mut notes)?;
+    done.notes.extend(notes);
+    let _ = Report::stage(ctx, "automatic tracks");
+    let n = items.len();
+    for (k, i) in items.iter().enumerate() {
+        if Report::part(ctx, k + 1, n).is_break() {
+            return Err(JobError::Cancelled);
+        }
+        let Some(m) = state.retrainer.model(&i.task) else {
+            continue;
+        };
+        match retrain::auto_tracks(&m.model, &i.session) {
+            Ok(t) => {
+                done.auto.insert(i.info.id.clone(), t);
+            }
+            Err(e) => done.notes.push(format!("{}: {e}", i.info.id)),
+        }
+    }
+    Ok(Box::new(done))
+}
+
+/// Find the dataset folder of the paths given to `surgemark open`: a given folder with `manifest.json`, or
+/// the nearest ancestor of a given file or folder that has one.
+pub fn find_dataset(paths: &[PathBuf]) -> Option<PathBuf> {
+    for p in paths {
+        let start: &Path = if p.is_dir() {
+            p
+        } else {
+            p.parent().unwrap_or(p)
+        };
+        let mut cur = Some(start);
+        while let Some(dir) = cur {
+            if dir.join("manifest.json").is_file() {
+                return Some(dir.to_path_buf());
+            }
+            cur = dir.parent();
+        }
+    }
+    None
+}
