@@ -1,0 +1,432 @@
+//! Models in the TUI: keys through the real default keymap into `App::update`, retrain jobs run for real on
+//! `train::job` threads (simulated knot-tying trials, seed 1) with their events fed back as `Event::Job`.
+
+mod tui_support;
+
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use std::sync::Arc;
+use std::sync::mpsc;
+use surgemark::annotate::vocab::Vocabularies;
+use surgemark::annotate::{SURGEME_TRACK, Track};
+use surgemark::keymap::Keymap;
+use surgemark::pipeline::protocol::{Role, TrialInfo};
+use surgemark::session::dataset::Split;
+use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::train::job::{JobError, JobEvent, JobOptions, spawn_job};
+use surgemark::train::retrain::{AUTO_SURGEME_TRACK, RetrainReport, TrainItem};
+use surgemark::tui::app::{App, Config, Effect, Event, MessageKind, Opened};
+use surgemark::tui::ml::{
+    RetrainDone, RetrainKind, RetrainRequest, TrainerState, disagreement_spans, run_retrain,
+};
+use surgemark::tui::theme::Theme;
+use surgemark::tui::view;
+use tui_support::press;
+
+/// Simulated knot-tying trials of the sample protocol with their ground truth.
+fn items() -> Vec<TrainItem> {
+    protocol::plan(protocol::Protocol::Sample, 1)
+        .into_iter()
+        .filter(|p| p.spec.task == Task::KnotTying)
+        .map(|p| {
+            let sim = simulate::simulate(&p.spec);
+            let mut session = sim.session;
+            session.groups = surgemark::session::groups::find_groups(&session.streams);
+            session.meta.content_hash = format!("test-{}", session.meta.id);
+            TrainItem {
+                info: TrialInfo {
+                    id: session.meta.id.clone(),
+                    surgeon: Some(p.spec.surgeon.id.clone()),
+                    role: Some(match p.split {
+                        Split::Train => Role::Train,
+                        Split::Evaluation => Role::Evaluation,
+                    }),
+                },
+                task: p.spec.task.name().to_string(),
+                session: Arc::new(session),
+                truth: Some(sim.annotation),
+                path: Default::default(),
+            }
+        })
+        .collect()
+}
+
+struct Fixture {
+    app: App,
+    state: TrainerState,
+    _dir: tempfile::TempDir,
+}
+
+/// An App showing the first training trial (its ground truth as the read-only `simulator:surgemes` track,
+/// the manual track empty) and a trainer holding all trials, saving models to a temporary dataset folder.
+fn fixture(w: u16, h: u16) -> Fixture {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let its = items();
+    let train = its
+        .iter()
+        .find(|i| i.info.role == Some(Role::Train))
+        .expect("a training trial");
+    let config = Config {
+        annotator: "tester".into(),
+        dataset: Some(dir.path().to_path_buf()),
+        ..Config::default()
+    };
+    let mut app = App::new(
+        Keymap::default_keymap(),
+        Theme::colored(),
+        Vocabularies::builtin(),
+        config,
+        vec![format!("{}.mcap", train.info.id).into()],
+    );
+    app.update(Event::Resize(w, h));
+    let fx = app.start();
+    // With a dataset, the saved models are reloaded first.
+    assert!(
+        matches!(
+            fx.first(),
+            Some(Effect::StartRetrain(RetrainRequest {
+                kind: RetrainKind::LoadSaved,
+                ..
+            }))
+        ),
+        "{fx:?}"
+    );
+    let mut opened = Opened::new((*train.session).clone(), "tester");
+    let mut gt = train
+        .truth
+        .as_ref()
+        .and_then(|a| a.track(SURGEME_TRACK))
+        .expect("ground truth")
+        .clone();
+    gt.name = format!("simulator:{SURGEME_TRACK}");
+    gt.read_only = true;
+    opened.read_only_tracks.push(gt);
+    app.update(Event::Loaded {
+        session: 0,
+        result: Ok(Box::new(opened)),
+    });
+    let mut state = TrainerState::new(
+        Some(dir.path().to_path_buf()),
+        "tester",
+        Vocabularies::builtin(),
+    );
+    state.items = Some(its);
+    let mut f = Fixture {
+        app,
+        state,
+        _dir: dir,
+    };
+    // Finish the start-up job (nothing saved yet: models missing).
+    let req = match fx.into_iter().next() {
+        Some(Effect::StartRetrain(r)) => r,
+        _ => unreachable!(),
+    };
+    let (report, _) = run_job(&mut f, req);
+    assert!(report.is_none());
+    assert!(
+        message(&f.app).contains("stale or missing"),
+        "{}",
+        message(&f.app)
+    );
+    f
+}
+
+fn message(app: &App) -> String {
+    app.message
+        .as_ref()
+        .map(|m| m.text.clone())
+        .unwrap_or_default()
+}
+
+/// Run a retrain job on a real job thread, feeding its events to the App as the runtime does. Returns the
+/// report and the number of progress events.
+fn run_job(f: &mut Fixture, req: RetrainRequest) -> (Option<RetrainReport>, usize) {
+    let (tx, rx) = mpsc::channel();
+    let state = std::mem::replace(
+        &mut f.state,
+        TrainerState::new(None, "tester", Vocabularies::builtin()),
+    );
+    let (stx, srx) = mpsc::channel();
+    let handle = spawn_job(
+        "retrain",
+        JobOptions::default(),
+        move |ev| {
+            let _ = tx.send(ev);
+        },
+        move |ctx| {
+            let mut state = state;
+            let r = run_retrain(&mut state, &req, ctx);
+            let _ = stx.send(state);
+            r
+        },
+    )
+    .expect("job thread");
+    let mut progress = 0;
+    let mut report = None;
+    for ev in rx {
+        let last = matches!(ev, JobEvent::Finished { .. });
+        if let JobEvent::Finished {
+            outcome: Ok(done), ..
+        } = &ev
+        {
+            report = done.report.clone();
+        } else if !last {
+            progress += 1;
+        }
+        f.app.update(Event::Job(ev));
+        if !last {
+            assert!(!f.app.jobs.is_empty(), "the status bar shows the job");
+        }
+        if last {
+            break;
+        }
+    }
+    handle.join();
+    f.state = srx.recv().expect("state back");
+    assert!(f.app.jobs.is_empty());
+    (report, progress)
+}
+
+fn start_request(fx: Vec<Effect>) -> RetrainRequest {
+    fx.into_iter()
+        .find_map(|e| match e {
+            Effect::StartRetrain(r) => Some(r),
+            _ => None,
+        })
+        .expect("a StartRetrain effect")
+}
+
+fn doc_track<'a>(app: &'a App, name: &str) -> &'a Track {
+    let d = app.doc().expect("doc");
+    d.annotation
+        .tracks
+        .iter()
+        .chain(&d.read_only_tracks)
+        .find(|t| t.name == name)
+        .unwrap_or_else(|| panic!("no track {name}"))
+}
+
+#[test]
+fn retrain_accept_undo_disagreements_and_quick_retrain_refits_only_changed_parts() {
+    let mut f = fixture(120, 40);
+    // R: retrain everything in the background; the automatic track appears read-only under the manual ones.
+    let req = start_request(press(&mut f.app, "R"));
+    assert_eq!(req.kind, RetrainKind::Full);
+    assert_eq!(
+        req.manual.len(),
+        1,
+        "the open session's annotation goes along"
+    );
+    let (report, progress) = run_job(&mut f, req);
+    let full = report.expect("a report");
+    assert!(progress >= 2, "progress events: {progress}");
+    let all = full.parts_fitted();
+    assert!(all > 20, "{full:?}");
+    assert!(
+        message(&f.app).contains("tasks refitted"),
+        "{}",
+        message(&f.app)
+    );
+    let auto = doc_track(&f.app, AUTO_SURGEME_TRACK).clone();
+    assert!(auto.read_only);
+    assert!(auto.segments.len() >= 3);
+    {
+        let d = f.app.doc().expect("doc");
+        assert_eq!(
+            d.read_only_tracks[0].name, AUTO_SURGEME_TRACK,
+            "first under the manual tracks"
+        );
+    }
+
+    // d: the next disagreement with the reference (the ground truth: the manual track is empty).
+    let gt = doc_track(&f.app, &format!("simulator:{SURGEME_TRACK}")).clone();
+    let spans = disagreement_spans(&gt, &auto);
+    assert!(!spans.is_empty(), "a trained model disagrees somewhere");
+    press(&mut f.app, "<Home>");
+    let start = f.app.doc().expect("doc").view.cursor;
+    press(&mut f.app, "d");
+    let first = spans.iter().find(|s| s.0 > start).expect("a span").0;
+    assert_eq!(f.app.doc().expect("doc").view.cursor, first);
+    assert!(
+        message(&f.app).contains("disagreement 1/"),
+        "{}",
+        message(&f.app)
+    );
+    if spans.len() > 1 {
+        press(&mut f.app, "d");
+        assert_eq!(f.app.doc().expect("doc").view.cursor, spans[1].0);
+        press(&mut f.app, "D");
+        assert_eq!(f.app.doc().expect("doc").view.cursor, first);
+    }
+
+    // a: accept the automatic segment under the cursor into the manual track, journalled; u undoes it.
+    let mid = auto.segments[auto.segments.len() / 2].clone();
+    f.app.doc_mut().expect("doc").view.cursor = mid.start_ns + (mid.end_ns - mid.start_ns) / 2;
+    let fx = press(&mut f.app, "a");
+    assert!(
+        fx.iter().any(|e| matches!(e, Effect::Journal { .. })),
+        "{fx:?}"
+    );
+    let manual = doc_track(&f.app, SURGEME_TRACK);
+    assert_eq!(manual.segments.len(), 1);
+    assert_eq!(manual.segments[0], mid);
+    press(&mut f.app, "u");
+    assert!(doc_track(&f.app, SURGEME_TRACK).segments.is_empty());
+
+    // A: accept all; then the manual track (now the automatic segmentation) replaces the ground truth of this
+    // training trial, and a quick retrain refits only the parts whose frames changed.
+    press(&mut f.app, "A");
+    assert_eq!(doc_track(&f.app, SURGEME_TRACK).segments, auto.segments);
+    let req = start_request(press(&mut f.app, "r"));
+    assert_eq!(req.kind, RetrainKind::Quick);
+    let (report, _) = run_job(&mut f, req);
+    let quick = report.expect("a report");
+    let t = &quick.tasks[0];
+    assert!(t.refitted);
+    assert!(
+        t.parts_fitted > 0 && t.parts_fitted < all,
+        "quick retrain fitted {} of {all}",
+        t.parts_fitted
+    );
+    assert!(t.parts_reused > 0);
+    eprintln!("full retrain: {all} parts; quick after accept-all: {t:?}");
+
+    // Nothing changed since: a quick retrain refits nothing.
+    let req = start_request(press(&mut f.app, "r"));
+    let (report, _) = run_job(&mut f, req);
+    assert_eq!(report.expect("report").parts_fitted(), 0);
+}
+
+#[test]
+fn auto_retrain_is_debounced_and_failed_or_cancelled_jobs_are_messages() {
+    let mut f = fixture(120, 40);
+    // Ctrl-a turns auto retrain on; an edit schedules a retrain; only the newest schedule starts it.
+    press(&mut f.app, "<C-a>");
+    assert!(f.app.ml.auto_retrain);
+    press(&mut f.app, "2");
+    tui_support::cursor_at(&mut f.app, 5.0);
+    press(&mut f.app, "[");
+    tui_support::cursor_at(&mut f.app, 8.0);
+    let fx = press(&mut f.app, "]");
+    let edits = fx
+        .iter()
+        .find_map(|e| match e {
+            Effect::ScheduleRetrain { edits, .. } => Some(*edits),
+            _ => None,
+        })
+        .expect("an edit schedules a retrain");
+    tui_support::cursor_at(&mut f.app, 6.5);
+    let fx = press(&mut f.app, "s");
+    assert!(
+        fx.iter()
+            .any(|e| matches!(e, Effect::ScheduleRetrain { .. }))
+    );
+    assert!(
+        f.app.update(Event::RetrainDue { edits }).is_empty(),
+        "a later edit came"
+    );
+    let fx = f.app.update(Event::RetrainDue { edits: edits + 1 });
+    assert_eq!(start_request(fx).kind, RetrainKind::Quick);
+    // While it runs, another retrain key queues; K cancels.
+    let fx = press(&mut f.app, "R");
+    assert!(!fx.iter().any(|e| matches!(e, Effect::StartRetrain(_))));
+    let fx = press(&mut f.app, "K");
+    assert_eq!(fx, vec![Effect::CancelJob]);
+    let (tx, rx) = mpsc::channel();
+    let h = spawn_job(
+        "quick-retrain",
+        JobOptions::default(),
+        move |ev| {
+            let _ = tx.send(ev);
+        },
+        |ctx: &mut surgemark::train::JobContext<Box<RetrainDone>>| {
+            for _ in 0..1000 {
+                ctx.check()?;
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            Ok(Box::default())
+        },
+    )
+    .expect("job");
+    h.cancel();
+    for ev in rx {
+        let last = matches!(ev, JobEvent::Finished { .. });
+        f.app.update(Event::Job(ev));
+        if last {
+            break;
+        }
+    }
+    h.join();
+    assert!(message(&f.app).contains("cancelled"), "{}", message(&f.app));
+    assert!(f.app.ml.running.is_none());
+    // A panicking job is an error in the status area; the App keeps working.
+    let fx = press(&mut f.app, "r");
+    let _ = start_request(fx);
+    let (tx, rx) = mpsc::channel();
+    let h = spawn_job(
+        "quick-retrain",
+        JobOptions::default(),
+        move |ev| {
+            let _ = tx.send(ev);
+        },
+        |_ctx: &mut surgemark::train::JobContext<Box<RetrainDone>>| -> Result<Box<RetrainDone>, JobError> {
+            panic!("boom in a fit")
+        },
+    )
+    .expect("job");
+    for ev in rx {
+        let last = matches!(ev, JobEvent::Finished { .. });
+        f.app.update(Event::Job(ev));
+        if last {
+            break;
+        }
+    }
+    h.join();
+    assert_eq!(
+        f.app.message.as_ref().map(|m| m.kind),
+        Some(MessageKind::Error)
+    );
+    assert!(
+        message(&f.app).contains("boom in a fit"),
+        "{}",
+        message(&f.app)
+    );
+    press(&mut f.app, "<Right>");
+    assert!(f.app.doc().is_some());
+}
+
+fn screen(app: &App) -> String {
+    let mut term = Terminal::new(TestBackend::new(app.size.0, app.size.1)).expect("terminal");
+    term.draw(|fr| view::draw(fr, app)).expect("draw");
+    let buf = term.backend().buffer().clone();
+    let mut out = String::new();
+    for y in 0..buf.area.height {
+        let mut line = String::new();
+        for x in 0..buf.area.width {
+            line.push_str(buf[(x, y)].symbol());
+        }
+        out.push_str(line.trim_end());
+        out.push('\n');
+    }
+    out
+}
+
+#[test]
+fn snapshots_of_disagreement_highlighting_and_the_review_panel() {
+    for (w, h) in [(80u16, 24u16), (120, 40)] {
+        let mut f = fixture(w, h);
+        let req = start_request(press(&mut f.app, "R"));
+        run_job(&mut f, req);
+        f.app.message = None;
+        let tracks = screen(&f.app);
+        assert!(tracks.contains('×'), "disagreements are marked:\n{tracks}");
+        insta::assert_snapshot!(format!("tracks_disagreement_{w}x{h}"), tracks);
+        press(&mut f.app, "v");
+        assert!(f.app.ml.review_open);
+        let review = screen(&f.app);
+        assert!(review.contains("POOLED"), "{review}");
+        insta::assert_snapshot!(format!("review_panel_{w}x{h}"), review);
+        // The disagreement style is on an automatic-track cell.
+        press(&mut f.app, "v");
+    }
+}
