@@ -116,7 +116,7 @@ actions! {
     ReactionMore = "reaction_more", "react+", "Lengthen the reaction-time offset by 50 ms";
     ReactionLess = "reaction_less", "react-", "Shorten the reaction-time offset by 50 ms";
     // Models and review (issue #5).
-    RetrainAll = "retrain_all", "retrain", "Retrain every model from scratch in the background (force states, segmentation)";
+    RetrainAll = "retrain_all", "retrain", "Retrain every model from scratch in the background (force states, segmentation, surgeme GMR)";
     RetrainQuick = "retrain_quick", "quick retrain", "Retrain only what the annotation edits changed (cached per-gesture parts are reused)";
     CancelJob = "cancel_job", "cancel job", "Cancel the running training job";
     ToggleAutoRetrain = "toggle_auto_retrain", "auto retrain", "Turn automatic quick retraining after edits on or off (debounced)";
