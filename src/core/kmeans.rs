@@ -437,9 +437,21 @@ fn distances_fma(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
     distances_impl::<Fused>(xs, d, cs, out)
 }
 
+/// The same loops compiled for AVX-512F (one 8-lane register per block of eight centres);
+/// per element the arithmetic is that of [`distances_fma`], so the results are identical.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn distances_avx512(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
+    distances_impl::<Fused>(xs, d, cs, out)
+}
+
 fn distances(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { distances_avx512(xs, d, cs, out) };
+        }
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
         return unsafe { distances_fma(xs, d, cs, out) };
     }
@@ -451,11 +463,11 @@ fn distances(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
 fn argmin(dist: &[f64], k: usize) -> (usize, f64) {
     let mut best = 0;
     let mut bd = dist[0];
+    // Selects instead of a branch: with well-mixed data the comparison is unpredictable.
     for (i, &v) in dist[..k].iter().enumerate().skip(1) {
-        if v < bd {
-            bd = v;
-            best = i;
-        }
+        let lt = v < bd;
+        bd = if lt { v } else { bd };
+        best = if lt { i } else { best };
     }
     (best, bd)
 }
@@ -666,6 +678,7 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
         });
     let mut pot = chunked_sum(&closest);
     let mut cum = vec![0.0; n];
+    let mut mins = vec![0.0; n * trials];
     for _ in 1..k {
         let mut acc = 0.0;
         for (c, v) in cum.iter_mut().zip(&closest) {
@@ -681,30 +694,35 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
             .collect();
         let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c).to_vec()).collect();
         let cs = Centres::new(&cand_rows, trials, d);
-        // min(D², distance to candidate t) for every candidate, sample-major (n × trials).
-        let mut mins = vec![0.0; n * trials];
-        x.as_slice()
+        // min(D², distance to candidate t) for every candidate, sample-major (n × trials), and
+        // per chunk of rows the potential of each candidate, summed in row order: the same
+        // additions, in the same order, as `chunked_sum` of each candidate's column.
+        let parts: Vec<Vec<f64>> = x
+            .as_slice()
             .par_chunks(CHUNK_ROWS * d)
             .zip(mins.par_chunks_mut(CHUNK_ROWS * trials))
             .zip(closest.par_chunks(CHUNK_ROWS))
-            .for_each_init(Vec::new, |buf, ((xs, ms), cl)| {
+            .map_init(Vec::new, |buf, ((xs, ms), cl)| {
                 buf.resize(cl.len() * cs.kp, 0.0);
                 distances(xs, d, &cs, buf);
+                let mut acc = vec![0.0; trials];
                 for ((m, row), &old) in ms
                     .chunks_exact_mut(trials)
                     .zip(buf.chunks_exact(cs.kp))
                     .zip(cl)
                 {
-                    for (mt, &v) in m.iter_mut().zip(row) {
+                    for ((mt, &v), a) in m.iter_mut().zip(row).zip(acc.iter_mut()) {
                         *mt = v.min(old);
+                        *a += *mt;
                     }
                 }
-            });
+                acc
+            })
+            .collect();
         let mut best = 0;
         let mut best_pot = f64::INFINITY;
         for t in 0..trials {
-            let col: Vec<f64> = mins.iter().skip(t).step_by(trials).copied().collect();
-            let p = chunked_sum(&col);
+            let p: f64 = parts.iter().map(|c| c[t]).sum();
             if p < best_pot {
                 best_pot = p;
                 best = t;
