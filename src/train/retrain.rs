@@ -179,6 +179,11 @@ pub fn load_dataset(
             if session.groups.is_empty() {
                 session.groups = crate::session::groups::find_groups(&session.streams);
             }
+            // The manifest's skill level and simulated flag where the recording has none.
+            if session.meta.skill.is_none() {
+                session.meta.skill = e.skill;
+            }
+            session.meta.simulated |= e.simulated || ds.manifest.simulated;
             let truth = match ds.ground_truth_path(e) {
                 Some(p) => Some(
                     crate::annotate::store::load(&p, &Default::default())
