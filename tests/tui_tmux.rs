@@ -94,6 +94,20 @@ impl Tmux {
     }
 
     /// Poll the screen until `needle` shows, or fail with the last screen after `timeout`.
+    fn wait_for_any(&self, session: &str, needles: &[&str], timeout: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            let screen = self.capture(session);
+            if needles.iter().any(|n| screen.contains(n)) {
+                return screen;
+            }
+            if start.elapsed() > timeout {
+                panic!("timed out waiting for one of {needles:?}; screen:\n{screen}");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     fn wait_for(&self, session: &str, needle: &str, timeout: Duration) -> String {
         let start = Instant::now();
         loop {
@@ -198,7 +212,13 @@ fn mark_segments_in_template_mode_quit_and_find_them_saved() {
     t.keys("main", &["C-r"]);
     t.wait_for("main", "redone", TIMEOUT);
     t.type_text("main", "q");
-    let screen = t.wait_for("main", "EXITED:", TIMEOUT);
+    // The typed command line itself contains "EXITED:", and it is back on screen as soon as the terminal is
+    // restored, before the process has exited: wait for the status line the shell prints after the exit.
+    let screen = t.wait_for_any(
+        "main",
+        &["EXITED:0", "EXITED:1", "EXITED:2", "EXITED:101"],
+        TIMEOUT,
+    );
     assert!(screen.contains("EXITED:0"), "{screen}");
     // The terminal was given back: the shell's screen, not the TUI's, is showing.
     assert!(!screen.contains("NORMAL"), "{screen}");
