@@ -71,6 +71,11 @@ pub struct SkillParams {
     pub n_states: usize,
     pub n_iter: usize,
     pub seed: u64,
+    /// Dirichlet pseudocount added to every expected emission count in each M step (additive
+    /// smoothing, hmmlearn's `emissionprob_prior − 1`): with 5 trials per level a symbol one
+    /// level never emitted would otherwise cost ln(1e-6) per window. 0 in files written before.
+    #[serde(default)]
+    pub emission_pseudocount: f64,
 }
 
 impl SkillParams {
@@ -83,6 +88,7 @@ impl SkillParams {
             n_states: 5,
             n_iter: 30,
             seed: 0,
+            emission_pseudocount: 0.0,
         }
     }
 
@@ -326,6 +332,7 @@ impl SkillParams {
                 .map_err(hmm_err)?;
             let fit = match BaumWelch::new()
                 .n_iter(self.n_iter)
+                .emission_pseudocount(self.emission_pseudocount)
                 .fit(init, &mine, &mut pass)
             {
                 Ok(f) => f,
