@@ -3,6 +3,11 @@
 //! expert trials by id), once with DTW and once without; one skill HMM per level is trained on the
 //! other trials of each level; each reproduction is classified by the maximum log-likelihood. A
 //! leave-one-user-out skill accuracy over the task's trials follows.
+//!
+//! The reproduction covers the lead-in, the template and the lead-out by default
+//! (`--reproduction full`): the skill HMMs are trained on whole trials, and a reproduction of the
+//! template alone lacks the lead-in and the G11 ending whose windows every trial has
+//! (`--reproduction template` gives the paper's 16 surgemes only).
 use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
 use crate::pipeline::features::{extract, gmr_groups};
@@ -26,13 +31,27 @@ pub struct Table1Args {
     /// Only this task.
     #[arg(long)]
     pub task: Option<String>,
-    /// Skill-classifier features: default (= speeds_lowband_log), paper, paper_normalised,
-    /// speeds, speeds_normalised_log, speeds_lowband, speeds_lowband_log; `all` compares them.
+    /// Skill-classifier features: default (= tempo), paper, paper_normalised, speeds,
+    /// speeds_normalised_log, speeds_lowband, speeds_lowband_log, tempo; `all` compares them.
     #[arg(long, default_value = "default")]
     pub skill: String,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// What the reproduction covers: `full` (lead-in + template + lead-out, like the whole
+    /// trials the skill HMMs are trained on) or `template` (the paper's 16 surgemes only).
+    #[arg(long, value_enum, default_value_t = Coverage::Full)]
+    pub reproduction: Coverage,
+}
+
+/// The part of a trial the Table I reproduction covers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Coverage {
+    /// Lead-in, the task template and lead-out (`Template::full_sequence`).
+    Full,
+    /// The task template only (`Template::sequence`; the paper's 16 suturing surgemes).
+    Template,
 }
 
 /// One Table I row.
@@ -40,6 +59,7 @@ pub struct Table1Args {
 pub struct Table1Row {
     pub task: String,
     pub skill_features: String,
+    pub reproduction: Coverage,
     pub dtw: bool,
     pub log_likelihoods: Vec<(Skill, f64)>,
     pub predicted: Skill,
@@ -102,12 +122,21 @@ pub(super) fn template_for(task: &str, full: bool) -> anyhow::Result<Vec<String>
     Ok(seq.into_iter().map(str::to_string).collect())
 }
 
-/// Fit both variants (DTW, no DTW) of the generative model of a task.
+/// Fit both variants (DTW, no DTW) of the generative model of a task (the template only).
 pub(super) fn fit_both(
     task: &str,
     trials: &[GenTrial],
 ) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
-    let template = template_for(task, false)?;
+    fit_both_over(task, trials, Coverage::Template)
+}
+
+/// [`fit_both`] over the template or the full sequence.
+pub(super) fn fit_both_over(
+    task: &str,
+    trials: &[GenTrial],
+    coverage: Coverage,
+) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
+    let template = template_for(task, coverage == Coverage::Full)?;
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let params = GenerativeParams::default();
     let bar = progress_bar(2 * tpl.len() as u64, &format!("{task} gmr"));
@@ -194,7 +223,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             continue;
         }
         let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
-        let (dtw, plain) = fit_both(&task, &gen_trials(&gmr)?)?;
+        let (dtw, plain) = fit_both_over(&task, &gen_trials(&gmr)?, a.reproduction)?;
         for l in dtw.report.lines() {
             notes.push(format!("{task}: {l}"));
         }
@@ -229,6 +258,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                 rows.push(Table1Row {
                     task: task.clone(),
                     skill_features: v.clone(),
+                    reproduction: a.reproduction,
                     dtw: r.dtw,
                     log_likelihoods: s.log_likelihoods,
                     predicted: s.predicted,
@@ -277,7 +307,11 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         }
     );
     println!(
-        "GMR: 5 expert trials per task; skill HMMs: the other trials of each level; ln P(reproduction | HMM)"
+        "GMR: 5 expert trials per task, reproduction of {}; skill HMMs: the other trials of each level; ln P(reproduction | HMM)",
+        match a.reproduction {
+            Coverage::Full => "lead-in + template + lead-out",
+            Coverage::Template => "the template only",
+        }
     );
     for v in &variants {
         println!();

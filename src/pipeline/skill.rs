@@ -14,8 +14,10 @@
 //!   transformed exactly like a trial.
 //!
 //! and the spectra can be L2-normalised per window (`SpectralConfig::normalize_spectra`: shape,
-//! not amplitude) and log-compressed. What each choice does is measured by leave-one-user-out
-//! evaluation ([`leave_one_user_out`]) and reported in README.md, not assumed.
+//! not amplitude) and log-compressed, or — variant `tempo`, the default — reduced to each
+//! window's mean speed (how fast the surgeon works, which a GMR reproduction keeps, as opposed
+//! to the speed fluctuations that averaging removes). What each choice does is measured by
+//! leave-one-user-out evaluation ([`leave_one_user_out`]) and reported in README.md, not assumed.
 
 use serde::{Deserialize, Serialize};
 
@@ -130,11 +132,30 @@ impl SkillParams {
                 p.spectral.n_bins = Some(5);
                 p
             }
-            "speeds_lowband_log" | "default" => {
+            "speeds_lowband_log" => {
                 let mut p = Self::paper();
                 p.features = SkillFeatures::Speeds;
                 p.spectral.n_bins = Some(5);
                 p.spectral.magnitude = Magnitude::Log { floor: 1e-3 };
+                p
+            }
+            // Tempo: per window only the Hann-weighted mean speed of each signal (no detrending,
+            // bin 0 alone: X₀ = Σₙ w[n] vₙ = (N/2)·v̄ for the periodic Hann window), log-compressed
+            // because tempo differences between levels are ratios. An average of aligned
+            // demonstrations (a GMR mean) keeps a window's mean speed but not its fluctuations
+            // (README: speed p99 −25 %, median speed ×10 on the simulated protocol), so this is
+            // the part of the speed profile a reproduction can be judged on. Floor 0.08 = 16 ×
+            // 5 mm/s: slower than a resting hand's drift counts as still rather than being
+            // stretched by the logarithm. Symbols, states and pseudocount by LOUO accuracy.
+            "tempo" | "default" => {
+                let mut p = Self::paper();
+                p.features = SkillFeatures::Speeds;
+                p.spectral.detrend = false;
+                p.spectral.n_bins = Some(1);
+                p.spectral.magnitude = Magnitude::Log { floor: 0.08 };
+                p.spectral.n_symbols = 16;
+                p.n_states = 3;
+                p.emission_pseudocount = 1.0;
                 p
             }
             _ => return None,
@@ -143,19 +164,21 @@ impl SkillParams {
         Some(p)
     }
 
-    pub const VARIANTS: [&'static str; 6] = [
+    pub const VARIANTS: [&'static str; 7] = [
         "paper",
         "paper_normalised",
         "speeds",
         "speeds_normalised_log",
         "speeds_lowband",
         "speeds_lowband_log",
+        "tempo",
     ];
 }
 
 impl Default for SkillParams {
-    /// `speeds_lowband_log`: the variant with the best leave-one-user-out accuracy on the
-    /// simulated paper protocol, seeds 1–3 (README.md, issue #5 section).
+    /// `tempo`: features an average of demonstrations preserves (see [`SkillParams::variant`]),
+    /// settings by leave-one-user-out accuracy on the simulated paper protocol, seeds 1–5
+    /// (README.md, issue #5 section).
     fn default() -> Self {
         Self::variant("default").expect("a known variant")
     }
