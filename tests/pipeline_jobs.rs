@@ -117,6 +117,7 @@ fn exactly_one_result_and_rate_limited_progress() {
     let (tx, rx) = mpsc::channel::<JobEvent<usize>>();
     let opts = JobOptions {
         min_progress_interval: Duration::from_millis(20),
+        ..JobOptions::default()
     };
     let handle = spawn_job(
         "counted",
@@ -168,9 +169,14 @@ fn exactly_one_result_and_rate_limited_progress() {
 #[test]
 fn error_outcome_is_reported_and_thread_is_named() {
     let (tx, rx) = mpsc::channel::<JobEvent<String>>();
+    // In the foreground the body runs on the job's own named thread (in the background, on the job
+    // pool's threads: see background_jobs_run_niced_on_their_own_pool).
     let handle = spawn_job(
         "named",
-        JobOptions::default(),
+        JobOptions {
+            background_priority: false,
+            ..JobOptions::default()
+        },
         move |e| {
             let _ = tx.send(e);
         },
@@ -193,5 +199,53 @@ fn error_outcome_is_reported_and_thread_is_named() {
             ..
         } => assert!(m.contains("surgemark-job-named")),
         other => panic!("{other:?}"),
+    }
+}
+
+/// A background job runs below the UI's priority: its thread and the pool threads its parallel work
+/// lands on are niced by JOB_NICE; with `background_priority: false` nothing changes.
+#[cfg(target_os = "linux")]
+#[test]
+fn background_jobs_run_niced_on_their_own_pool() {
+    use surgemark::train::job::{JOB_NICE, thread_nice};
+    let base = thread_nice().expect("nice readable");
+    let run = |background: bool| {
+        let (tx, rx) = mpsc::channel::<JobEvent<Vec<(String, i32)>>>();
+        let opts = JobOptions {
+            background_priority: background,
+            ..JobOptions::default()
+        };
+        let h = spawn_job(
+            "nice",
+            opts,
+            move |e| {
+                let _ = tx.send(e);
+            },
+            |_ctx| {
+                let me = |_| {
+                    let name = std::thread::current().name().unwrap_or("").to_string();
+                    (name, thread_nice().unwrap_or(i32::MIN))
+                };
+                let (a, b) = rayon::join(|| me(0), || me(1));
+                Ok(vec![me(2), a, b])
+            },
+        )
+        .expect("spawn");
+        let out = loop {
+            if let JobEvent::Finished { outcome, .. } = rx.recv().expect("finished") {
+                break outcome.expect("ok");
+            }
+        };
+        h.join();
+        out
+    };
+    let want = (base + JOB_NICE).min(19);
+    for (name, nice) in run(true) {
+        assert!(name.starts_with("surgemark-job-pool-"), "ran on {name}");
+        assert_eq!(nice, want, "{name}");
+    }
+    for (name, nice) in run(false) {
+        assert!(!name.starts_with("surgemark-job-pool-"), "ran on {name}");
+        assert_eq!(nice, base, "{name}");
     }
 }

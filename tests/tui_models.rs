@@ -430,3 +430,88 @@ fn snapshots_of_disagreement_highlighting_and_the_review_panel() {
         press(&mut f.app, "v");
     }
 }
+
+/// After a retrain the review panel starts with the skill HMMs' classification of the open session
+/// (leave-one-user-out: the fixture's trials name their surgeons) and of both reproductions, with
+/// the three log-likelihoods; the title line shows the session's HMM label; j/k scroll the panel in
+/// review mode and Esc closes it; the hint bar puts the model keys first once automatic tracks exist.
+#[test]
+fn skill_classification_in_the_review_panel_which_scrolls() {
+    let mut f = fixture(120, 40);
+    f.app.message = None;
+    let before = screen(&f.app);
+    let hint = before.lines().last().unwrap_or_default().to_string();
+    assert!(hint.contains("R retrain"), "retrain hinted: {hint}");
+    let req = start_request(press(&mut f.app, "R"));
+    run_job(&mut f, req);
+    f.app.message = None;
+    let id = f.app.doc().expect("doc").session.meta.id.clone();
+    let v = f
+        .app
+        .ml
+        .skill
+        .get("knot_tying")
+        .expect("skill view of the task")
+        .clone();
+    assert!(v.louo, "trials name their surgeons: leave-one-user-out");
+    let (level, s) = v.sessions.get(&id).expect("the open session is classified");
+    assert_eq!(*level, surgemark::session::Skill::Expert);
+    assert_eq!(s.log_likelihoods.len(), 3, "one HMM per level");
+    assert!(
+        s.log_likelihoods
+            .iter()
+            .all(|(_, l)| l.is_finite() && *l < 0.0)
+    );
+    let dtw: Vec<bool> = v.reproductions.iter().map(|(d, _)| *d).collect();
+    assert_eq!(dtw, [true, false], "both reproductions classified");
+    let screen_now = screen(&f.app);
+    let title = screen_now.lines().next().unwrap_or_default();
+    assert!(
+        title.contains(&format!("(HMM: {})", s.predicted.name())),
+        "{title}"
+    );
+    let hint = screen_now.lines().last().unwrap_or_default().to_string();
+    assert!(hint.contains("d next diff"), "model keys hinted: {hint}");
+
+    // At 80×24 the panel shows fewer lines than the review has.
+    f.app.update(Event::Resize(80, 24));
+    press(&mut f.app, "v");
+    assert_eq!(f.app.mode(), surgemark::keymap::Mode::Review);
+    let review = screen(&f.app);
+    assert!(review.contains("skill of knot_tying"), "{review}");
+    assert!(
+        review.contains(&format!(
+            "this session, labelled expert: {} (leave-one-user-out)",
+            s.predicted.name()
+        )),
+        "{review}"
+    );
+    assert!(review.contains("ln P(O | HMM): expert -"), "{review}");
+    assert!(review.contains("DTW-GMR reproduction:"), "{review}");
+    assert!(review.contains("no-DTW GMR reproduction:"), "{review}");
+    let n = f.app.ml.review.len();
+    assert!(n > 24, "more lines than the panel shows: {n}");
+    assert!(review.contains(&format!("lines 1–")), "{review}");
+    press(&mut f.app, "j");
+    press(&mut f.app, "j");
+    assert_eq!(f.app.ml.review_scroll, 2);
+    let scrolled = screen(&f.app);
+    assert!(scrolled.contains("lines 3–"), "{scrolled}");
+    assert!(
+        !scrolled.contains("skill of knot_tying"),
+        "first line scrolled away"
+    );
+    press(&mut f.app, "k");
+    assert_eq!(f.app.ml.review_scroll, 1);
+    for _ in 0..(n + 5) {
+        press(&mut f.app, "j");
+    }
+    assert_eq!(
+        f.app.ml.review_scroll,
+        n - 1,
+        "scrolling stops at the last line"
+    );
+    press(&mut f.app, "<Esc>");
+    assert!(!f.app.ml.review_open);
+    assert_eq!(f.app.mode(), surgemark::keymap::Mode::Normal);
+}

@@ -55,10 +55,12 @@ pub enum Mode {
     Help,
     /// The session list.
     Sessions,
+    /// The review panel is open (scrolls it; normal keys still apply).
+    Review,
 }
 
 impl Mode {
-    pub const ALL: [Mode; 7] = [
+    pub const ALL: [Mode; 8] = [
         Mode::Global,
         Mode::Normal,
         Mode::Template,
@@ -66,6 +68,7 @@ impl Mode {
         Mode::Picker,
         Mode::Help,
         Mode::Sessions,
+        Mode::Review,
     ];
 
     pub fn name(self) -> &'static str {
@@ -77,6 +80,7 @@ impl Mode {
             Mode::Picker => "picker",
             Mode::Help => "help",
             Mode::Sessions => "sessions",
+            Mode::Review => "review",
         }
     }
 
@@ -89,7 +93,7 @@ impl Mode {
         match self {
             Mode::Global | Mode::Picker | Mode::Help => &[],
             Mode::Normal | Mode::Sessions => &[Mode::Global],
-            Mode::Template | Mode::Playback => &[Mode::Normal, Mode::Global],
+            Mode::Template | Mode::Playback | Mode::Review => &[Mode::Normal, Mode::Global],
         }
     }
 

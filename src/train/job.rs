@@ -13,8 +13,8 @@ use std::any::Any;
 use std::fmt;
 use std::ops::ControlFlow;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -120,14 +120,85 @@ pub struct JobOptions {
     /// Minimum interval between two progress events of the same stage (a new stage or part is always
     /// sent at once). A fit reporting every EM iteration must not flood the UI's channel.
     pub min_progress_interval: Duration,
+    /// Run the body at a lower OS priority than the UI: the job thread and the threads of the
+    /// job pool (a rayon pool of its own, which the body's parallel fits use) get nice
+    /// [`JOB_NICE`] on Linux. With 2 cores, a retrain's parallel fits would otherwise take CPU
+    /// time from the UI thread while it draws; niced, they give way whenever it wakes.
+    pub background_priority: bool,
 }
 
 impl Default for JobOptions {
     fn default() -> Self {
         JobOptions {
             min_progress_interval: Duration::from_millis(50),
+            background_priority: true,
         }
     }
+}
+
+/// The nice increment of background jobs (Linux; 0 = normal, 19 = lowest).
+pub const JOB_NICE: i32 = 10;
+
+/// Lower the calling thread's scheduling priority to the process's nice value (its main thread's)
+/// plus [`JOB_NICE`], at most 19; a thread already that low stays as it is, so calling this again,
+/// or from a thread that inherited it, changes nothing. On Linux a nice value belongs to a thread:
+/// `setpriority(PRIO_PROCESS, tid, n)` changes only the thread `tid`, and new threads inherit their
+/// creator's (setpriority(2), NOTES). Lowering one's own priority needs no privilege. Elsewhere this
+/// does nothing.
+pub fn lower_thread_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain system calls on this process's and this thread's ids; no memory is shared.
+    unsafe {
+        let main = nice_of(libc::getpid() as libc::id_t);
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        if let (Some(main), Some(now)) = (main, nice_of(tid)) {
+            let want = (main + JOB_NICE).min(19);
+            if now < want {
+                let _ = libc::setpriority(libc::PRIO_PROCESS, tid, want);
+            }
+        }
+    }
+}
+
+/// The nice value of thread `tid` (Linux). getpriority may legitimately return -1, so errno is
+/// cleared first and checked after (getpriority(2)).
+#[cfg(target_os = "linux")]
+fn nice_of(tid: libc::id_t) -> Option<i32> {
+    // SAFETY: a plain system call; errno is this thread's.
+    unsafe {
+        *libc::__errno_location() = 0;
+        let p = libc::getpriority(libc::PRIO_PROCESS, tid);
+        if p == -1 && *libc::__errno_location() != 0 {
+            return None;
+        }
+        Some(p)
+    }
+}
+
+/// The calling thread's nice value (Linux), `None` where it cannot be read.
+pub fn thread_nice() -> Option<i32> {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid has no arguments and cannot fail.
+    unsafe {
+        nice_of(libc::syscall(libc::SYS_gettid) as libc::id_t)
+    }
+    #[cfg(not(target_os = "linux"))]
+    None
+}
+
+/// The pool background jobs run their parallel work on: as many threads as rayon's global pool,
+/// each at lower priority ([`lower_thread_priority`]). `None` if the threads cannot be started (the
+/// job then runs on the global pool).
+pub fn job_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: OnceLock<Option<rayon::ThreadPool>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("surgemark-job-pool-{i}"))
+            .start_handler(|_| lower_thread_priority())
+            .build()
+            .ok()
+    })
+    .as_ref()
 }
 
 type Sink<T> = Box<dyn Fn(JobEvent<T>) + Send>;
@@ -303,7 +374,20 @@ where
                 last_sent: None,
                 last_key: None,
             };
-            let result = catch_unwind(AssertUnwindSafe(|| body(&mut ctx)));
+            let background = ctx.options.background_priority;
+            let pool = if background {
+                lower_thread_priority();
+                job_pool()
+            } else {
+                None
+            };
+            // catch_unwind inside the pool: a panic of the body (or of a parallel task, which rayon
+            // re-raises in the body) becomes this job's one `Panicked` result.
+            let run = || catch_unwind(AssertUnwindSafe(|| body(&mut ctx)));
+            let result = match pool {
+                Some(pool) => pool.install(run),
+                None => run(),
+            };
             let cancelled = ctx.is_cancelled();
             let outcome = match result {
                 Ok(Ok(_)) if cancelled => Err(JobError::Cancelled),

@@ -573,6 +573,9 @@ impl App {
         if self.panel == Panel::Sessions {
             return Mode::Sessions;
         }
+        if self.ml.review_open && self.doc().is_some() {
+            return Mode::Review;
+        }
         match self.doc() {
             Some(d) if d.playback.is_some() => Mode::Playback,
             Some(d) if d.marker.as_ref().is_some_and(|m| m.template.is_some()) => Mode::Template,
@@ -816,6 +819,14 @@ impl App {
                 Action::ListDown => picker.down(),
                 _ => self.picker_accept(false, fx),
             },
+            None if self.panel == Panel::Annotate && self.ml.review_open => match action {
+                Action::ListUp => self.ml.review_scroll = self.ml.review_scroll.saturating_sub(1),
+                Action::ListDown => {
+                    let max = self.ml.review.len().saturating_sub(1);
+                    self.ml.review_scroll = (self.ml.review_scroll + 1).min(max);
+                }
+                _ => {}
+            },
             None if self.panel == Panel::Sessions => {
                 let n = self.sessions.len();
                 match action {
@@ -844,6 +855,10 @@ impl App {
             if self.doc().is_some() {
                 self.panel = Panel::Annotate;
             }
+            return;
+        }
+        if self.ml.review_open {
+            self.ml.review_open = false;
             return;
         }
         let Some(d) = self.doc_mut() else { return };

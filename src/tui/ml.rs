@@ -9,6 +9,8 @@ use crate::keymap::Action;
 use crate::pipeline::generative::{Reproduction, SurgemeModel};
 use crate::pipeline::labels::{LabelSet, frame_labels};
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review, review};
+use crate::pipeline::skill::{SkillClassifier, SkillScore};
+use crate::session::Skill;
 use crate::train::job::{JobContext, JobError, JobEvent, JobProgress};
 use crate::train::retrain::{
     self, Report, RetrainMode, RetrainParams, RetrainReport, Retrainer, SavedState, TrainItem,
@@ -52,6 +54,25 @@ pub struct RetrainDone {
     pub notes: Vec<String>,
     /// GMR reproductions (DTW, no-DTW) by task.
     pub reproductions: HashMap<String, Vec<Reproduction>>,
+    /// Skill classifications by task.
+    pub skill: HashMap<String, SkillView>,
+}
+
+/// What the skill HMMs of a task (paper 000 §III-D: one categorical HMM per level over FFT
+/// symbols, maximum log-likelihood) make of its sessions and of its GMR reproductions.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SkillView {
+    /// The feature variant (`SkillParams::variant` name).
+    pub features: String,
+    /// Trials per level of the classifier that scored the reproductions (all labelled trials of the task).
+    pub trained: Vec<(Skill, usize)>,
+    /// Per session id: its level from the metadata and its classification. Leave-one-user-out (the
+    /// session's surgeon was not in the training trials) when every trial names its surgeon and
+    /// there are at least two; else in-sample (`louo` false).
+    pub sessions: HashMap<String, (Skill, SkillScore)>,
+    pub louo: bool,
+    /// Per reproduction: DTW or not, and its classification.
+    pub reproductions: Vec<(bool, SkillScore)>,
 }
 
 /// The GMR overlay's mode (cycled by `toggle_overlay`).
@@ -88,8 +109,12 @@ pub struct MlState {
     pub auto_tracks: HashMap<String, Vec<Track>>,
     /// GMR reproductions by task (both variants when available).
     pub reproductions: HashMap<String, Vec<Reproduction>>,
+    /// Skill classifications by task (the last retrain's).
+    pub skill: HashMap<String, SkillView>,
     /// The review panel's text (refreshed by `update` while the panel is open).
     pub review: Vec<String>,
+    /// First line of the review text shown (review mode's list_up / list_down).
+    pub review_scroll: usize,
     /// One line about the last finished job.
     pub last_job: Option<(String, bool)>,
 }
@@ -256,7 +281,7 @@ pub fn review_text(app: &App) -> Vec<String> {
             }
         }
     }
-    let mut out = Vec::new();
+    let mut out = skill_lines(app);
     if groups.is_empty() {
         out.push("Nothing to compare yet.".to_string());
         out.push(String::new());
@@ -302,6 +327,66 @@ pub fn review_text(app: &App) -> Vec<String> {
         }
         out.push(String::new());
     }
+    out
+}
+
+/// ln P(O | λ) per level, on one short line.
+fn skill_lls_text(s: &SkillScore) -> String {
+    let lls: Vec<String> = s
+        .log_likelihoods
+        .iter()
+        .map(|(l, v)| format!("{} {v:.1}", l.name()))
+        .collect();
+    format!("   ln P(O | HMM): {}", lls.join("  "))
+}
+
+/// The current session's skill classification: the session itself and its task's reproductions.
+pub fn skill_lines(app: &App) -> Vec<String> {
+    let Some(d) = app.doc() else {
+        return Vec::new();
+    };
+    let Some(task) = super::actions::session_task(&d.session.meta, &app.vocab) else {
+        return Vec::new();
+    };
+    let Some(v) = app.ml.skill.get(&task) else {
+        return Vec::new();
+    };
+    let trained: Vec<String> = v
+        .trained
+        .iter()
+        .map(|(l, n)| format!("{} {n}", l.name()))
+        .collect();
+    let mut out = vec![
+        format!("skill of {task}: one HMM per level, maximum log-likelihood (paper 000 §III-D)"),
+        format!(" features {}; trials {}", v.features, trained.join(", ")),
+    ];
+    match v.sessions.get(&d.session.meta.id) {
+        Some((level, s)) => {
+            out.push(format!(
+                " this session, labelled {}: {} ({})",
+                level.name(),
+                s.predicted.name(),
+                if v.louo {
+                    "leave-one-user-out"
+                } else {
+                    "in-sample: it is a training trial"
+                }
+            ));
+            out.push(skill_lls_text(s));
+        }
+        None => {
+            out.push(" this session: no skill level in its metadata, not classified".to_string())
+        }
+    }
+    for (dtw, s) in &v.reproductions {
+        out.push(format!(
+            " {} reproduction: {}",
+            if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
+            s.predicted.name()
+        ));
+        out.push(skill_lls_text(s));
+    }
+    out.push(String::new());
     out
 }
 
@@ -495,6 +580,9 @@ impl App {
         for (task, reps) in done.reproductions {
             self.ml.reproductions.insert(task, reps);
         }
+        for (task, v) in done.skill {
+            self.ml.skill.insert(task, v);
+        }
         for (id, tracks) in done.auto {
             self.ml.auto_tracks.insert(id, tracks);
         }
@@ -570,6 +658,10 @@ impl App {
     pub(crate) fn refresh_review(&mut self) {
         if self.ml.review_open {
             self.ml.review = review_text(self);
+            self.ml.review_scroll = self
+                .ml
+                .review_scroll
+                .min(self.ml.review.len().saturating_sub(1));
         }
     }
 
@@ -817,6 +909,19 @@ pub struct TrainerState {
     pub gmr_cache: [ModelCache<SurgemeModel>; 2],
     /// Fingerprint of the generative models' training data per task, and their reproductions.
     pub reproductions: HashMap<String, (crate::train::Fingerprint, Vec<Reproduction>)>,
+    /// Skill classifiers per task with the fingerprint of their trials (sessions and levels: the
+    /// annotation plays no part, so edits never refit them; a full retrain does).
+    pub skill: HashMap<String, (crate::train::Fingerprint, SkillFit)>,
+}
+
+/// The fitted skill models of a task: the classifier on all labelled trials, and the sessions'
+/// leave-one-user-out (or in-sample) classifications.
+#[derive(Debug, Clone)]
+pub struct SkillFit {
+    pub classifier: SkillClassifier,
+    pub channels: Vec<String>,
+    pub sessions: HashMap<String, (Skill, SkillScore)>,
+    pub louo: bool,
 }
 
 impl TrainerState {
@@ -833,6 +938,7 @@ impl TrainerState {
             items: None,
             gmr_cache: [ModelCache::new(), ModelCache::new()],
             reproductions: HashMap::new(),
+            skill: HashMap::new(),
         }
     }
 }
@@ -911,6 +1017,144 @@ fn fit_reproductions(
         out.insert(task, reps);
     }
     Ok(out)
+}
+
+/// Fit (or take from the cache) the skill HMMs of every task with labelled kinematic trials and
+/// classify its sessions and its reproductions (paper 000 §III-D; `SkillParams::default()`).
+fn fit_skill(
+    state: &mut TrainerState,
+    items: &[TrainItem],
+    reproductions: &HashMap<String, Vec<Reproduction>>,
+    full: bool,
+    ctx: &mut JobContext<Box<RetrainDone>>,
+    notes: &mut Vec<String>,
+) -> Result<HashMap<String, SkillView>, JobError> {
+    use crate::pipeline::features::{extract, gmr_groups};
+    use crate::pipeline::skill::{SkillParams, SkillTrial, leave_one_user_out};
+    let params = SkillParams::default();
+    let features = "default (as `surgemark table1`)".to_string();
+    let mut out = HashMap::new();
+    for task in retrain::tasks_of(items) {
+        let its: Vec<&TrainItem> = items
+            .iter()
+            .filter(|i| i.task == task && i.session.meta.skill.is_some())
+            .collect();
+        if its.is_empty() || retrain::is_force_task(&its) {
+            continue;
+        }
+        let mut f = crate::train::store::Fingerprinter::new("skill");
+        f.json(&params);
+        for i in &its {
+            f.str(&i.info.id).str(&i.session.meta.content_hash);
+            f.str(i.session.meta.skill.map(|s| s.name()).unwrap_or(""));
+            f.str(i.info.surgeon.as_deref().unwrap_or(""));
+        }
+        let fp = f.finish();
+        let cached = state
+            .skill
+            .get(&task)
+            .filter(|(f, _)| !full && *f == fp)
+            .map(|(_, s)| s.clone());
+        let fit = match cached {
+            Some(s) => s,
+            None => {
+                let _ = Report::stage(ctx, &format!("{task}: skill HMMs"));
+                let mut trials = Vec::new();
+                let mut channels = Vec::new();
+                for i in &its {
+                    match extract(&i.session, &gmr_groups()) {
+                        Ok(x) => {
+                            channels = x.names.clone();
+                            trials.push(SkillTrial {
+                                id: i.info.id.clone(),
+                                surgeon: i.info.surgeon.clone(),
+                                skill: i.session.meta.skill.expect("filtered above"),
+                                data: x.data,
+                                rate_hz: x.rate_hz,
+                            });
+                        }
+                        Err(e) => notes.push(format!("{}: skill features: {e}", i.info.id)),
+                    }
+                }
+                if trials.is_empty() {
+                    continue;
+                }
+                let refs: Vec<&SkillTrial> = trials.iter().collect();
+                let cancel = |e: crate::pipeline::skill::SkillError| match e {
+                    crate::pipeline::skill::SkillError::Cancelled => JobError::Cancelled,
+                    e => JobError::Failed(format!("{task} skill HMMs: {e}")),
+                };
+                let classifier = params
+                    .fit(&refs, &channels, &mut |p| ctx.fit(p))
+                    .map_err(cancel)?;
+                let mut users: Vec<&str> =
+                    trials.iter().filter_map(|t| t.surgeon.as_deref()).collect();
+                users.sort_unstable();
+                users.dedup();
+                let louo = trials.iter().all(|t| t.surgeon.is_some()) && users.len() >= 2;
+                let mut sessions = HashMap::new();
+                if louo {
+                    let r = leave_one_user_out(&trials, &channels, &params, &mut |p| ctx.fit(p))
+                        .map_err(cancel)?;
+                    for (id, level, s) in r.trials {
+                        sessions.insert(id, (level, s));
+                    }
+                } else {
+                    for t in &trials {
+                        if let Ok(s) = classifier.classify(&t.id, &t.data, t.rate_hz) {
+                            sessions.insert(t.id.clone(), (t.skill, s));
+                        }
+                    }
+                }
+                let fit = SkillFit {
+                    classifier,
+                    channels,
+                    sessions,
+                    louo,
+                };
+                state.skill.insert(task.clone(), (fp, fit.clone()));
+                fit
+            }
+        };
+        let mut view = SkillView {
+            features: features.clone(),
+            trained: fit
+                .classifier
+                .levels
+                .iter()
+                .copied()
+                .zip(fit.classifier.n_trials.iter().copied())
+                .collect(),
+            sessions: fit.sessions.clone(),
+            louo: fit.louo,
+            reproductions: Vec::new(),
+        };
+        for r in reproductions.get(&task).into_iter().flatten() {
+            if r.channels != fit.channels {
+                notes.push(format!(
+                    "{task}: the reproduction's channels differ from the skill HMMs'; not classified"
+                ));
+                continue;
+            }
+            match fit
+                .classifier
+                .classify("reproduction", &r.mean, reproduction_rate(r))
+            {
+                Ok(s) => view.reproductions.push((r.dtw, s)),
+                Err(e) => notes.push(format!("{task} reproduction skill: {e}")),
+            }
+        }
+        out.insert(task, view);
+    }
+    Ok(out)
+}
+
+/// Sample rate of a reproduction's time axis (its rows are evenly spaced).
+pub fn reproduction_rate(r: &Reproduction) -> f64 {
+    match r.time_s.as_slice() {
+        [a, b, ..] if b > a => 1.0 / (b - a),
+        _ => 30.0,
+    }
 }
 
 /// The annotator's annotation of an item: the open session's (from the request), else its file next to the
@@ -1000,6 +1244,8 @@ pub fn run_retrain(
     ctx.check()?;
     let mut notes = Vec::new();
     done.reproductions = fit_reproductions(state, &items, ctx, &mut notes)?;
+    let full = req.kind == RetrainKind::Full;
+    done.skill = fit_skill(state, &items, &done.reproductions, full, ctx, &mut notes)?;
     done.notes.extend(notes);
     let _ = Report::stage(ctx, "automatic tracks");
     let n = items.len();

@@ -18,7 +18,18 @@ impl Widget for ReviewPanel<'_> {
             return;
         }
         let t = &self.app.theme;
-        let title = " review · boundary tolerance 1 s · v closes ";
+        let ml = &self.app.ml;
+        let (h, n) = ((area.height - 2) as usize, ml.review.len());
+        let first = ml.review_scroll.min(n.saturating_sub(1));
+        let title = if n > h {
+            format!(
+                " review · lines {}–{} of {n} · j/k scroll · boundary tolerance 1 s · v closes ",
+                first + 1,
+                (first + h).min(n)
+            )
+        } else {
+            " review · boundary tolerance 1 s · v closes ".to_string()
+        };
         let block = Block::default()
             .borders(Borders::ALL)
             .border_style(t.axis())
@@ -27,11 +38,10 @@ impl Widget for ReviewPanel<'_> {
         let inner = block.inner(area);
         block.render(area, buf);
         let w = inner.width as usize;
-        for (k, line) in self
-            .app
-            .ml
+        for (k, line) in ml
             .review
             .iter()
+            .skip(first)
             .take(inner.height as usize)
             .enumerate()
         {

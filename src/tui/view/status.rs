@@ -21,6 +21,12 @@ pub fn title_line(app: &App, area: Rect, buf: &mut Buffer) {
         if let Some(skill) = m.skill {
             s.push_str(&format!(" · {skill}"));
         }
+        if let Some((_, score)) = crate::tui::actions::session_task(m, &app.vocab)
+            .and_then(|task| app.ml.skill.get(&task))
+            .and_then(|v| v.sessions.get(&m.id))
+        {
+            s.push_str(&format!(" (HMM: {})", score.predicted.name()));
+        }
         s.push_str(&format!(
             " · {:.1} s · view {:.1}–{:.1} s",
             d.session.duration_s(),
@@ -150,6 +156,37 @@ impl Widget for StatusBar<'_> {
     }
 }
 
+/// The actions worth a hint now, in order of importance: the mode's, with the model keys first
+/// while a job runs or when the open session has automatic tracks, and retrain early when there is
+/// a dataset to train on but no models yet.
+fn hints(app: &App, mode: Mode) -> Vec<Action> {
+    use Action::*;
+    let base = hint_actions(mode);
+    if !matches!(mode, Mode::Normal | Mode::Global) {
+        return base.to_vec();
+    }
+    let has_auto = app
+        .doc()
+        .is_some_and(|d| d.read_only_tracks.iter().any(crate::tui::ml::is_auto));
+    let (first, rest) = base.split_at(2.min(base.len()));
+    let mut out = first.to_vec();
+    if app.ml.running.is_some() {
+        out.push(CancelJob);
+    }
+    if has_auto {
+        out.extend([NextDisagreement, AcceptSegment, ToggleReview, RetrainQuick]);
+        out.extend_from_slice(rest);
+        out.push(ToggleOverlay);
+    } else if app.config.dataset.is_some() {
+        // A dataset to train on and no models yet.
+        out.push(RetrainAll);
+        out.extend_from_slice(rest);
+    } else {
+        out.extend_from_slice(rest);
+    }
+    out
+}
+
 /// The actions worth a hint in each mode, in order of importance.
 fn hint_actions(mode: Mode) -> &'static [Action] {
     use Action::*;
@@ -198,6 +235,15 @@ fn hint_actions(mode: Mode) -> &'static [Action] {
         ],
         Mode::Help => &[ListDown, ListUp, ToggleHelp],
         Mode::Sessions => &[ListAccept, ListDown, ListUp, ToggleHelp, Quit],
+        Mode::Review => &[
+            ListDown,
+            ListUp,
+            ToggleReview,
+            NextDisagreement,
+            PrevDisagreement,
+            AcceptSegment,
+            ToggleHelp,
+        ],
     }
 }
 
@@ -226,8 +272,8 @@ impl Widget for HintBar<'_> {
         let mode = app.mode();
         let mut x = area.x + 1;
         let end = area.x + area.width;
-        for a in hint_actions(mode) {
-            let Some(chord) = app.keymap.chord_for(mode, a) else {
+        for a in hints(app, mode) {
+            let Some(chord) = app.keymap.chord_for(mode, &a) else {
                 continue;
             };
             let k = chord.to_string();
