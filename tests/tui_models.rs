@@ -515,3 +515,73 @@ fn skill_classification_in_the_review_panel_which_scrolls() {
     assert!(!f.app.ml.review_open);
     assert_eq!(f.app.mode(), surgemark::keymap::Mode::Normal);
 }
+
+/// The GMR reproductions and the skill HMMs are saved beside the other models and reloaded by the
+/// next start's LoadSaved job without fitting (no "surgeme GMR" or "skill HMMs" stage); a full
+/// retrain fits them again.
+#[test]
+fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
+    let f = fixture(80, 24);
+    let dir = f._dir.path().to_path_buf();
+    for name in ["knot_tying-surgeme_gmr.json", "knot_tying-skill_hmm.json"] {
+        let p = dir.join(".surgemark").join("models").join(name);
+        assert!(p.is_file(), "{} saved", p.display());
+    }
+    let run = |kind: RetrainKind| {
+        let mut state = TrainerState::new(Some(dir.clone()), "tester", Vocabularies::builtin());
+        state.items = f.state.items.clone();
+        let (tx, rx) = mpsc::channel();
+        let h = spawn_job(
+            "retrain",
+            JobOptions {
+                min_progress_interval: std::time::Duration::ZERO,
+                ..JobOptions::default()
+            },
+            move |ev| {
+                let _ = tx.send(ev);
+            },
+            move |ctx| {
+                let req = RetrainRequest {
+                    kind,
+                    manual: Vec::new(),
+                    retrain_stale: false,
+                };
+                run_retrain(&mut state, &req, ctx)
+            },
+        )
+        .expect("job");
+        let mut stages = Vec::new();
+        let done = loop {
+            match rx.recv().expect("events") {
+                JobEvent::Progress { progress, .. } => stages.push(progress.stage.clone()),
+                JobEvent::Finished { outcome, .. } => break outcome.expect("retrain ok"),
+                _ => {}
+            }
+        };
+        h.join();
+        (done, stages)
+    };
+    let (again, stages) = run(RetrainKind::LoadSaved);
+    assert!(
+        !stages
+            .iter()
+            .any(|s| s.contains("surgeme GMR") || s.contains("skill HMMs")),
+        "{stages:?}"
+    );
+    let reps = &f.app.ml.reproductions["knot_tying"];
+    assert_eq!(&again.reproductions["knot_tying"], reps);
+    assert_eq!(again.skill["knot_tying"], f.app.ml.skill["knot_tying"]);
+    let (full, stages) = run(RetrainKind::Full);
+    assert!(
+        stages.iter().any(|s| s.contains("knot_tying: surgeme GMR")),
+        "{stages:?}"
+    );
+    assert!(
+        stages.iter().any(|s| s.contains("knot_tying: skill HMMs")),
+        "{stages:?}"
+    );
+    assert_eq!(
+        &full.reproductions["knot_tying"], reps,
+        "same data, same fit"
+    );
+}

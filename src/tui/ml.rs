@@ -15,7 +15,7 @@ use crate::train::job::{JobContext, JobError, JobEvent, JobProgress};
 use crate::train::retrain::{
     self, Report, RetrainMode, RetrainParams, RetrainReport, Retrainer, SavedState, TrainItem,
 };
-use crate::train::store::ModelCache;
+use crate::train::store::{ModelCache, ModelFile, load_model, save_model};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -915,8 +915,8 @@ pub struct TrainerState {
 }
 
 /// The fitted skill models of a task: the classifier on all labelled trials, and the sessions'
-/// leave-one-user-out (or in-sample) classifications.
-#[derive(Debug, Clone)]
+/// leave-one-user-out (or in-sample) classifications. Saved as `<task>-skill_hmm.json`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SkillFit {
     pub classifier: SkillClassifier,
     pub channels: Vec<String>,
@@ -945,13 +945,20 @@ impl TrainerState {
 
 /// Fit (or take from the caches) the DTW and no-DTW generative models (paper 000) of every task with a
 /// template, on its expert training trials with a manual surgeme track; returns the reproductions by task.
+/// A full retrain (`full`) starts from nothing: no cached parts, no saved reproductions. Otherwise a
+/// saved `<task>-surgeme_gmr.json` with the same fingerprint is used as it is.
 fn fit_reproductions(
     state: &mut TrainerState,
     items: &[TrainItem],
+    full: bool,
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, Vec<Reproduction>>, JobError> {
     use crate::pipeline::generative::{GenTrial, GenerativeParams, default_groups, fit_generative};
+    if full {
+        state.gmr_cache = [ModelCache::new(), ModelCache::new()];
+        state.reproductions.clear();
+    }
     let mut out = HashMap::new();
     for task in retrain::tasks_of(items) {
         let Some(tpl) = state.vocab.template_for_task(&task) else {
@@ -981,6 +988,15 @@ fn fit_reproductions(
             && *f == fp
         {
             out.insert(task.clone(), reps.clone());
+            continue;
+        }
+        let name = format!("{task}-surgeme_gmr");
+        if !full
+            && let Some(root) = &state.dataset
+            && let Some(reps) = load_saved::<Vec<Reproduction>>(root, &name, &fp, notes)
+        {
+            state.reproductions.insert(task.clone(), (fp, reps.clone()));
+            out.insert(task, reps);
             continue;
         }
         let _ = Report::stage(ctx, &format!("{task}: surgeme GMR"));
@@ -1013,10 +1029,40 @@ fn fit_reproductions(
                 Err(e) => notes.push(format!("{task} GMR: {e}")),
             }
         }
+        if let Some(root) = &state.dataset {
+            let ids = experts.iter().map(|i| i.info.id.clone()).collect();
+            let file = ModelFile::new(
+                "surgeme_gmr",
+                fp.clone(),
+                &GenerativeParams::default(),
+                ids,
+                &reps,
+            );
+            if let Err(e) = save_model(root, &name, &file) {
+                notes.push(format!("{task} GMR not saved: {e}"));
+            }
+        }
         state.reproductions.insert(task.clone(), (fp, reps.clone()));
         out.insert(task, reps);
     }
     Ok(out)
+}
+
+/// A saved model of this fingerprint, if there is one; a file that cannot be read is a note.
+fn load_saved<M: serde::de::DeserializeOwned>(
+    root: &Path,
+    name: &str,
+    fp: &crate::train::Fingerprint,
+    notes: &mut Vec<String>,
+) -> Option<M> {
+    match load_model::<M>(root, name) {
+        Ok(Some(f)) if f.fingerprint == *fp => Some(f.model),
+        Ok(_) => None,
+        Err(e) => {
+            notes.push(format!("{name}: {e}"));
+            None
+        }
+    }
 }
 
 /// Fit (or take from the cache) the skill HMMs of every task with labelled kinematic trials and
@@ -1050,11 +1096,20 @@ fn fit_skill(
             f.str(i.info.surgeon.as_deref().unwrap_or(""));
         }
         let fp = f.finish();
-        let cached = state
-            .skill
-            .get(&task)
-            .filter(|(f, _)| !full && *f == fp)
-            .map(|(_, s)| s.clone());
+        let name = format!("{task}-skill_hmm");
+        let cached = if full {
+            None
+        } else {
+            state
+                .skill
+                .get(&task)
+                .filter(|(f, _)| *f == fp)
+                .map(|(_, s)| s.clone())
+                .or_else(|| {
+                    let root = state.dataset.as_ref()?;
+                    load_saved::<SkillFit>(root, &name, &fp, notes)
+                })
+        };
         let fit = match cached {
             Some(s) => s,
             None => {
@@ -1112,10 +1167,17 @@ fn fit_skill(
                     sessions,
                     louo,
                 };
-                state.skill.insert(task.clone(), (fp, fit.clone()));
+                if let Some(root) = &state.dataset {
+                    let ids = trials.iter().map(|t| t.id.clone()).collect();
+                    let file = ModelFile::new("skill_hmm", fp.clone(), &params, ids, &fit);
+                    if let Err(e) = save_model(root, &name, &file) {
+                        notes.push(format!("{task} skill HMMs not saved: {e}"));
+                    }
+                }
                 fit
             }
         };
+        state.skill.insert(task.clone(), (fp, fit.clone()));
         let mut view = SkillView {
             features: features.clone(),
             trained: fit
@@ -1243,8 +1305,8 @@ pub fn run_retrain(
     }
     ctx.check()?;
     let mut notes = Vec::new();
-    done.reproductions = fit_reproductions(state, &items, ctx, &mut notes)?;
     let full = req.kind == RetrainKind::Full;
+    done.reproductions = fit_reproductions(state, &items, full, ctx, &mut notes)?;
     done.skill = fit_skill(state, &items, &done.reproductions, full, ctx, &mut notes)?;
     done.notes.extend(notes);
     let _ = Report::stage(ctx, "automatic tracks");
