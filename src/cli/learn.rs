@@ -239,8 +239,7 @@ fn evaluate_segmentation(
         .map(|i| seg_trial(i, &labels))
         .collect::<Result<_, _>>()?;
     let params = SegmentationParams::default();
-    let mut review_trials = Vec::new();
-    let mut fold_results = Vec::new();
+    let mut folds = FoldScores::new(&labels, config);
     let bar = progress_bar(fs.len() as u64, "segmentation");
     for f in fs {
         let train: Vec<SegTrial> = f
@@ -264,33 +263,80 @@ fn evaluate_segmentation(
                 rate_hz: t.rate_hz,
             });
         }
-        if !fold_trials.is_empty() {
-            let r = review(&fold_trials, &labels, config)?;
-            fold_results.push(FoldResult {
-                fold: f.name.clone(),
-                n_train: train.len(),
-                n_test: fold_trials.len(),
-                scores: Scores::from_agreement(&r.pooled),
-                emission_weight: Some(model.emission_weight),
-            });
-            review_trials.extend(fold_trials);
-        }
+        folds.add(
+            &f.name,
+            train.len(),
+            fold_trials,
+            Some(model.emission_weight),
+        )?;
         bar.inc(1);
     }
     bar.finish_and_clear();
-    if review_trials.is_empty() {
-        return Ok(Vec::new());
+    folds.finish(task, "grammar_hmm", protocol)
+}
+
+/// One method's cross-validation: the scores of each fold and every test trial, pooled at the end.
+struct FoldScores<'a> {
+    labels: &'a LabelSet,
+    config: &'a ReviewConfig,
+    folds: Vec<FoldResult>,
+    trials: Vec<ReviewTrial>,
+}
+
+impl<'a> FoldScores<'a> {
+    fn new(labels: &'a LabelSet, config: &'a ReviewConfig) -> Self {
+        FoldScores {
+            labels,
+            config,
+            folds: Vec::new(),
+            trials: Vec::new(),
+        }
     }
-    let r = review(&review_trials, &labels, config)?;
-    Ok(vec![MethodResult {
-        task: task.to_string(),
-        method: "grammar_hmm".to_string(),
-        protocol: protocol.name().to_string(),
-        pooled: Scores::from_agreement(&r.pooled),
-        mean_per_session: Scores::from_agreement(&r.mean_per_session),
-        folds: fold_results,
-        review: Some(r),
-    }])
+
+    /// Score a fold's test trials (nothing for a fold without any).
+    fn add(
+        &mut self,
+        fold: &str,
+        n_train: usize,
+        trials: Vec<ReviewTrial>,
+        emission_weight: Option<f64>,
+    ) -> anyhow::Result<()> {
+        if trials.is_empty() {
+            return Ok(());
+        }
+        let r = review(&trials, self.labels, self.config)?;
+        self.folds.push(FoldResult {
+            fold: fold.to_string(),
+            n_train,
+            n_test: trials.len(),
+            scores: Scores::from_agreement(&r.pooled),
+            emission_weight,
+        });
+        self.trials.extend(trials);
+        Ok(())
+    }
+
+    /// The method's result over all folds' test trials (none if no fold had any).
+    fn finish(
+        self,
+        task: &str,
+        method: &str,
+        protocol: Protocol,
+    ) -> anyhow::Result<Vec<MethodResult>> {
+        if self.trials.is_empty() {
+            return Ok(Vec::new());
+        }
+        let r = review(&self.trials, self.labels, self.config)?;
+        Ok(vec![MethodResult {
+            task: task.to_string(),
+            method: method.to_string(),
+            protocol: protocol.name().to_string(),
+            pooled: Scores::from_agreement(&r.pooled),
+            mean_per_session: Scores::from_agreement(&r.mean_per_session),
+            folds: self.folds,
+            review: Some(r),
+        }])
+    }
 }
 
 /// Issue #5 part 5, second method: DTW-align each test trial to the DTW-GMR reproduction of the
@@ -330,8 +376,7 @@ fn evaluate_transfer(
         .collect::<anyhow::Result<_>>()?;
     let template = super::table1::template_for(task, true)?;
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
-    let mut review_trials = Vec::new();
-    let mut fold_results = Vec::new();
+    let mut folds = FoldScores::new(&labels, config);
     let bar = progress_bar(fs.len() as u64, "dtw-gmr transfer");
     for f in fs {
         let annotated: Vec<usize> = f
@@ -385,33 +430,11 @@ fn evaluate_transfer(
                 rate_hz: g.rate_hz(),
             });
         }
-        if !fold_trials.is_empty() {
-            let r = review(&fold_trials, &labels, config)?;
-            fold_results.push(FoldResult {
-                fold: f.name.clone(),
-                n_train: train.len(),
-                n_test: fold_trials.len(),
-                scores: Scores::from_agreement(&r.pooled),
-                emission_weight: None,
-            });
-            review_trials.extend(fold_trials);
-        }
+        folds.add(&f.name, train.len(), fold_trials, None)?;
         bar.inc(1);
     }
     bar.finish_and_clear();
-    if review_trials.is_empty() {
-        return Ok(Vec::new());
-    }
-    let r = review(&review_trials, &labels, config)?;
-    Ok(vec![MethodResult {
-        task: task.to_string(),
-        method: "dtw-gmr-transfer".to_string(),
-        protocol: protocol.name().to_string(),
-        pooled: Scores::from_agreement(&r.pooled),
-        mean_per_session: Scores::from_agreement(&r.mean_per_session),
-        folds: fold_results,
-        review: Some(r),
-    }])
+    folds.finish(task, "dtw-gmr-transfer", protocol)
 }
 
 /// Label names sorted G1 < G2 < … < G10 (prefix, then the number).
