@@ -333,3 +333,51 @@ fn simulated_suturing_experts_dtw_and_ablation() {
     let back: GenerativeModel = serde_json::from_str(&json).expect("deserialise");
     assert_eq!(back.reproduction, dtw.reproduction);
 }
+
+#[test]
+fn centring_keeps_workspace_offsets_out_of_the_mean_and_in_the_spread() {
+    // Five identical demonstrations held at different offsets (a surgeon's workspace offset):
+    // centred, the GMR mean is the shared shape plus the mean offset (0 here), and the GMR
+    // standard deviation keeps the offsets' spread, √0.08 ≈ 0.283.
+    let l = ["A", "B", "C"];
+    let offsets = [0.0, 0.4, -0.4, 0.2, -0.2];
+    let trials: Vec<GenTrial> = offsets
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let mut t = trial(&format!("t{k}"), &l, &[2.0, 2.0, 2.0], 1.0, 0.0);
+            for i in 0..t.data.rows() {
+                t.data.row_mut(i).iter_mut().for_each(|v| *v += o);
+            }
+            t
+        })
+        .collect();
+    let params = GenerativeParams {
+        dtw: false,
+        centre_instances: true,
+        ..fixed(4)
+    };
+    let m = fit_generative(&trials, &l, &params, None, &mut quiet).expect("fit");
+    let r = &m.reproduction;
+    let b = &r.boundaries_s;
+    let mut checked = 0;
+    for (i, &t) in r.time_s.iter().enumerate() {
+        let h = (0..3).find(|&h| t >= b[h] && t < b[h + 1]).unwrap_or(2);
+        let tau = (t - b[h]) / (b[h + 1] - b[h]);
+        if !(0.15..=0.85).contains(&tau) {
+            continue;
+        }
+        for c in 0..2 {
+            let e = shape(h, c, tau);
+            assert!(
+                (r.mean.get(i, c) - e).abs() < 0.03,
+                "t {t} c {c}: {} vs {e}",
+                r.mean.get(i, c)
+            );
+            let sd = r.std.get(i, c);
+            assert!((0.27..0.33).contains(&sd), "t {t} c {c}: std {sd}");
+        }
+        checked += 1;
+    }
+    assert!(checked > 60);
+}

@@ -208,7 +208,26 @@ fn table1_cli_on_the_sample_sessions() {
     let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
     assert_eq!(v["simulated"], true);
     assert_eq!(v["table1"].as_array().map(Vec::len), Some(2));
+    assert_eq!(v["table1"][0]["reproduction"], "full");
+    assert_eq!(v["table1"][0]["skill_features"], "default");
     assert_eq!(v["louo"][0]["total"], 7);
+    let t = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args([
+            "table1",
+            "--json",
+            "--reproduction",
+            "template",
+            "--task",
+            "knot_tying",
+            "sample_sessions",
+        ])
+        .output()
+        .expect("run");
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&t.stdout).expect("json");
+    assert_eq!(v["table1"][1]["reproduction"], "template");
+    assert_eq!(v["table1"][1]["dtw"], false);
     let bad = Command::cargo_bin("surgemark")
         .expect("binary")
         .args(["table1", "--skill", "nope", "sample_sessions"])
@@ -216,4 +235,64 @@ fn table1_cli_on_the_sample_sessions() {
         .expect("run");
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown --skill nope"));
+}
+
+#[test]
+fn tempo_features_are_the_log_of_each_windows_mean_speed() {
+    // A straight line at 0.01 m/s on PSM1, PSM2 still, both jaws still: every full window's
+    // feature is ln(X₀ + 0.08) with X₀ = Σₙ w[n]·v = (N/2)·v for the periodic Hann window.
+    let names: Vec<String> = [
+        "/PSM1/measured_cp/pose.position.x",
+        "/PSM1/measured_cp/pose.position.y",
+        "/PSM1/measured_cp/pose.position.z",
+        "/PSM2/measured_cp/pose.position.x",
+        "/PSM2/measured_cp/pose.position.y",
+        "/PSM2/measured_cp/pose.position.z",
+        "/PSM1/jaw/measured_js/position[0]",
+        "/PSM2/jaw/measured_js/position[0]",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let rate = 30.0;
+    let v = 0.01;
+    let rows: Vec<[f64; 8]> = (0..200)
+        .map(|i| {
+            let d = v * i as f64 / rate;
+            [0.6 * d, 0.8 * d, 0.0, 0.1, 0.2, 0.3, 0.5, 0.4]
+        })
+        .collect();
+    let x = surgemark::core::linalg::Matrix::from_rows(&rows).expect("rows");
+    let p = SkillParams::variant("tempo").expect("tempo");
+    assert_eq!(p, SkillParams::default());
+    let layout = ChannelLayout::from_names(&names);
+    let s = skill_signals(p.features, &layout, &x, rate);
+    let f =
+        surgemark::core::spectral::SpectralSymbols::features(&p.spectral, &s).expect("features");
+    assert_eq!(f.cols(), 4, "one value per signal");
+    assert_eq!(f.rows(), (200 - 32) / 16 + 1);
+    let n = p.spectral.window_size as f64;
+    for w in 0..f.rows() {
+        assert!((f.get(w, 0) - (n / 2.0 * v + 0.08).ln()).abs() < 1e-9);
+        for c in 1..4 {
+            assert!((f.get(w, c) - 0.08f64.ln()).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
+    let mut j = serde_json::to_value(SkillParams::default()).expect("json");
+    assert_eq!(j["emission_pseudocount"], 1.0);
+    j.as_object_mut()
+        .expect("object")
+        .remove("emission_pseudocount");
+    let p: SkillParams = serde_json::from_value(j).expect("old file");
+    assert_eq!(p.emission_pseudocount, 0.0);
+    let mut g = serde_json::to_value(GenerativeParams::default()).expect("json");
+    g.as_object_mut()
+        .expect("object")
+        .remove("centre_instances");
+    let p: GenerativeParams = serde_json::from_value(g).expect("old file");
+    assert!(!p.centre_instances);
 }

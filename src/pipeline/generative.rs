@@ -175,7 +175,7 @@ pub enum Components {
 
 /// Settings of the generative model. Defaults: DTW on, K by BIC over 2..=6, reg_covar 1e-3 (in
 /// the surgeme's standardised units), 200 EM iterations, tol 1e-4, 1 k-means start, seed 0,
-/// output at the trials' median rate, priors averaged (paper 000 §IV).
+/// output at the trials' median rate, priors averaged (paper 000 §IV), instances not centred.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GenerativeParams {
     pub dtw: bool,
@@ -190,6 +190,11 @@ pub struct GenerativeParams {
     /// Rate of the reproduction's time axis; None = median rate of the trials.
     pub rate_hz: Option<f64>,
     pub weighting: PriorWeighting,
+    /// Remove each aligned instance's own mean (its surgeon's workspace offset) before the GMM
+    /// and add the spread of those offsets back to every component's spatial covariance (see
+    /// `fit_surgeme`). False in files written before this option existed.
+    #[serde(default)]
+    pub centre_instances: bool,
 }
 
 impl Default for GenerativeParams {
@@ -205,6 +210,9 @@ impl Default for GenerativeParams {
             seed: 0,
             rate_hz: None,
             weighting: PriorWeighting::Average,
+            // Off: it brings the GMR speed profile nearer the aligned average (README) but
+            // changes no Table I label on seeds 1–5; on by choice (`centre_instances`).
+            centre_instances: false,
         }
     }
 }
@@ -257,6 +265,7 @@ impl GenerativeParams {
             self.tol,
             self.n_init,
             self.seed,
+            self.centre_instances,
         )
     }
 }
@@ -479,6 +488,55 @@ fn fit_surgeme(
         (z.iter().map(|x| resample_linear(x, n_ref)).collect(), 0.0)
     };
     let d = st.dims();
+    // Per-instance centring: with x_i(τ) = o_i + m(τ) + ε (o_i the surgeon's workspace offset), a
+    // GMM over [τ, x] of the raw instances partly clusters by who rather than when, and the GMR
+    // mean then drifts between surgeons' offsets as the τ-responsibilities change — speed where
+    // every demonstration holds still (README: median GMR speed 3–4 mm/s against 0.2–0.8 mm/s
+    // for the aligned average). Fit on x_i − o_i + ō instead, and add Σ_o = cov(o_i) to every
+    // component's spatial block: the GMR mean keeps ō, the covariance keeps the offset spread
+    // (Σ_o does not depend on τ, so the regression slopes Σ_xτ Σ_ττ⁻¹ are unchanged).
+    let (aligned, offset_cov) = if params.centre_instances && aligned.len() > 1 {
+        let offsets: Vec<Vec<f64>> = aligned
+            .iter()
+            .map(|w| {
+                let mut o = vec![0.0; d];
+                for r in w.iter_rows() {
+                    o.iter_mut().zip(r).for_each(|(a, v)| *a += v);
+                }
+                o.iter_mut().for_each(|a| *a /= w.rows().max(1) as f64);
+                o
+            })
+            .collect();
+        let n_inst = offsets.len() as f64;
+        let mean_o: Vec<f64> = (0..d)
+            .map(|c| offsets.iter().map(|o| o[c]).sum::<f64>() / n_inst)
+            .collect();
+        let mut cov = Matrix::zeros(d, d);
+        for o in &offsets {
+            for i in 0..d {
+                for j in 0..d {
+                    let v = cov.get(i, j) + (o[i] - mean_o[i]) * (o[j] - mean_o[j]) / n_inst;
+                    cov.set(i, j, v);
+                }
+            }
+        }
+        let centred: Vec<Matrix> = aligned
+            .iter()
+            .zip(&offsets)
+            .map(|(w, o)| {
+                let mut m = w.clone();
+                for i in 0..m.rows() {
+                    for (c, v) in m.row_mut(i).iter_mut().enumerate() {
+                        *v += mean_o[c] - o[c];
+                    }
+                }
+                m
+            })
+            .collect();
+        (centred, Some(cov))
+    } else {
+        (aligned, None)
+    };
     let mut rows = Vec::with_capacity(aligned.len() * n_ref * (d + 1));
     for w in &aligned {
         for i in 0..w.rows() {
@@ -549,7 +607,11 @@ fn fit_surgeme(
             let mut o = c.clone();
             for i in 0..d + 1 {
                 for j in 0..d + 1 {
-                    o.set(i, j, (scale[i] * scale[j]) * c.get(i, j));
+                    let off = match (&offset_cov, i, j) {
+                        (Some(oc), 1.., 1..) => oc.get(i - 1, j - 1),
+                        _ => 0.0,
+                    };
+                    o.set(i, j, (scale[i] * scale[j]) * (c.get(i, j) + off));
                 }
             }
             o
