@@ -590,7 +590,11 @@ impl App {
             self.attach_auto(i);
         }
         let mut text = match (&done.report, done.kind) {
-            (Some(r), _) => r.summary(),
+            (Some(r), _) => format!(
+                "{}; whole job {:.2} s (with GMR, skill HMMs, automatic tracks)",
+                r.summary(),
+                elapsed.as_secs_f64()
+            ),
             (None, Some(RetrainKind::LoadSaved)) => format!(
                 "models loaded from .surgemark/models in {:.2} s",
                 elapsed.as_secs_f64()
