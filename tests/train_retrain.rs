@@ -1,41 +1,16 @@
 //! `train::retrain`: the orchestration the CLI and the TUI share — quick retrain refits only the
 //! parts whose training data changed, saved models reload fresh or stale, cancel stops it.
 //! Data: the simulated sample protocol (seed 1), knot tying and the force-state task.
+mod sim_items;
+
 use std::ops::ControlFlow;
-use std::sync::Arc;
 use surgemark::annotate::{SURGEME_TRACK, Track};
 use surgemark::core::progress::Progress;
-use surgemark::pipeline::protocol::{Role, TrialInfo};
-use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::pipeline::protocol::Role;
+use surgemark::session::simulate::Task;
 use surgemark::train::retrain::*;
 
-fn items(seed: u64, tasks: &[Task]) -> Vec<TrainItem> {
-    protocol::plan(protocol::Protocol::Sample, seed)
-        .into_iter()
-        .filter(|p| tasks.contains(&p.spec.task))
-        .map(|p| {
-            let sim = simulate::simulate(&p.spec);
-            let mut session = sim.session;
-            session.groups = surgemark::session::groups::find_groups(&session.streams);
-            session.meta.content_hash = format!("test-{}", session.meta.id);
-            TrainItem {
-                info: TrialInfo {
-                    id: session.meta.id.clone(),
-                    surgeon: Some(p.spec.surgeon.id.clone()),
-                    role: Some(match p.split {
-                        Split::Train => Role::Train,
-                        Split::Evaluation => Role::Evaluation,
-                    }),
-                },
-                task: p.spec.task.name().to_string(),
-                session: Arc::new(session),
-                truth: Some(sim.annotation),
-                path: Default::default(),
-            }
-        })
-        .collect()
-}
+use sim_items::items;
 
 /// Move the boundary between segments `k` and `k + 1` of the first training trial's surgeme track
 /// by `shift_ns`.

@@ -1,18 +1,17 @@
 //! Models in the TUI: keys through the real default keymap into `App::update`, retrain jobs run for real on
 //! `train::job` threads (simulated knot-tying trials, seed 1) with their events fed back as `Event::Job`.
 
+mod sim_items;
 mod tui_support;
 
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
-use std::sync::Arc;
 use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::annotate::{SURGEME_TRACK, Track};
 use surgemark::keymap::Keymap;
-use surgemark::pipeline::protocol::{Role, TrialInfo};
-use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::pipeline::protocol::Role;
+use surgemark::session::simulate::Task;
 use surgemark::train::job::{JobError, JobEvent, JobOptions, spawn_job};
 use surgemark::train::retrain::{AUTO_SURGEME_TRACK, RetrainReport, TrainItem};
 use surgemark::tui::app::{App, Config, Effect, Event, MessageKind, Opened};
@@ -25,30 +24,7 @@ use tui_support::press;
 
 /// Simulated knot-tying trials of the sample protocol with their ground truth.
 fn items() -> Vec<TrainItem> {
-    protocol::plan(protocol::Protocol::Sample, 1)
-        .into_iter()
-        .filter(|p| p.spec.task == Task::KnotTying)
-        .map(|p| {
-            let sim = simulate::simulate(&p.spec);
-            let mut session = sim.session;
-            session.groups = surgemark::session::groups::find_groups(&session.streams);
-            session.meta.content_hash = format!("test-{}", session.meta.id);
-            TrainItem {
-                info: TrialInfo {
-                    id: session.meta.id.clone(),
-                    surgeon: Some(p.spec.surgeon.id.clone()),
-                    role: Some(match p.split {
-                        Split::Train => Role::Train,
-                        Split::Evaluation => Role::Evaluation,
-                    }),
-                },
-                task: p.spec.task.name().to_string(),
-                session: Arc::new(session),
-                truth: Some(sim.annotation),
-                path: Default::default(),
-            }
-        })
-        .collect()
+    sim_items::items(1, &[Task::KnotTying])
 }
 
 struct Fixture {
@@ -555,7 +531,6 @@ fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
             match rx.recv().expect("events") {
                 JobEvent::Progress { progress, .. } => stages.push(progress.stage.clone()),
                 JobEvent::Finished { outcome, .. } => break outcome.expect("retrain ok"),
-                _ => {}
             }
         };
         h.join();
