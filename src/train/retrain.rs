@@ -558,41 +558,43 @@ impl Retrainer {
             let its = train_items(items, &task);
             let (kind, fp) = self.kind_and_fingerprint(&its);
             let name = model_name(&task, kind);
-            let state = match kind {
-                ModelKind::ForceStates => match load_model::<ForceStateModel>(&root, &name) {
-                    Ok(Some(f)) if f.fingerprint == fp => {
-                        self.models.insert(
-                            task.clone(),
-                            TrainedTask {
-                                task: task.clone(),
-                                model: TaskModel::ForceStates(Arc::new(f.model)),
-                                fingerprint: fp,
-                                trained_on: f.trained_on,
-                            },
-                        );
-                        SavedState::Fresh
-                    }
-                    Ok(Some(_)) => SavedState::Stale,
-                    Ok(None) => SavedState::Missing,
-                    Err(e) => SavedState::Error(e.to_string()),
-                },
-                ModelKind::Segmentation => match load_model::<Segmenter>(&root, &name) {
-                    Ok(Some(f)) if f.fingerprint == fp => {
-                        self.models.insert(
-                            task.clone(),
-                            TrainedTask {
-                                task: task.clone(),
-                                model: TaskModel::Segmenter(Arc::new(f.model)),
-                                fingerprint: fp,
-                                trained_on: f.trained_on,
-                            },
-                        );
-                        SavedState::Fresh
-                    }
-                    Ok(Some(_)) => SavedState::Stale,
-                    Ok(None) => SavedState::Missing,
-                    Err(e) => SavedState::Error(e.to_string()),
-                },
+            // The saved file of this task's model kind, as a TaskModel; fresh if its fingerprint matches.
+            let loaded = match kind {
+                ModelKind::ForceStates => load_model::<ForceStateModel>(&root, &name).map(|f| {
+                    f.map(|f| {
+                        (
+                            f.fingerprint,
+                            f.trained_on,
+                            TaskModel::ForceStates(Arc::new(f.model)),
+                        )
+                    })
+                }),
+                ModelKind::Segmentation => load_model::<Segmenter>(&root, &name).map(|f| {
+                    f.map(|f| {
+                        (
+                            f.fingerprint,
+                            f.trained_on,
+                            TaskModel::Segmenter(Arc::new(f.model)),
+                        )
+                    })
+                }),
+            };
+            let state = match loaded {
+                Ok(Some((saved, trained_on, model))) if saved == fp => {
+                    self.models.insert(
+                        task.clone(),
+                        TrainedTask {
+                            task: task.clone(),
+                            model,
+                            fingerprint: fp,
+                            trained_on,
+                        },
+                    );
+                    SavedState::Fresh
+                }
+                Ok(Some(_)) => SavedState::Stale,
+                Ok(None) => SavedState::Missing,
+                Err(e) => SavedState::Error(e.to_string()),
             };
             out.push((task, state));
         }
