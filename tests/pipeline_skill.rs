@@ -296,3 +296,34 @@ fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
     let p: GenerativeParams = serde_json::from_value(g).expect("old file");
     assert!(!p.centre_instances);
 }
+
+#[test]
+fn more_baum_welch_starts_never_fit_the_training_trials_worse() {
+    let set = knot_tying(2);
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let one = SkillParams::default();
+    let four = SkillParams {
+        n_init: 4,
+        ..one.clone()
+    };
+    let a = one.fit(&refs, &set.channels, &mut never).expect("fit");
+    let b = four.fit(&refs, &set.channels, &mut never).expect("fit");
+    assert_eq!(
+        a.symbols, b.symbols,
+        "the codebook does not depend on n_init"
+    );
+    for (k, level) in a.levels.iter().enumerate() {
+        let total = |c: &SkillClassifier| -> f64 {
+            set.eval
+                .iter()
+                .filter(|t| t.skill == *level)
+                .map(|t| {
+                    let s = skill_signals(c.params.features, &c.layout, &t.data, t.rate_hz);
+                    let seq = c.symbols.transform(&s).expect("symbols");
+                    c.hmms[k].score(&seq).expect("score")
+                })
+                .sum()
+        };
+        assert!(total(&b) >= total(&a) - 1e-9, "{level:?}");
+    }
+}

@@ -78,6 +78,14 @@ pub struct SkillParams {
     /// level never emitted would otherwise cost ln(1e-6) per window. 0 in files written before.
     #[serde(default)]
     pub emission_pseudocount: f64,
+    /// Random starts of Baum-Welch per level; the best training log-likelihood is kept. 1 in
+    /// files written before.
+    #[serde(default = "one")]
+    pub n_init: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl SkillParams {
@@ -91,6 +99,7 @@ impl SkillParams {
             n_iter: 30,
             seed: 0,
             emission_pseudocount: 0.0,
+            n_init: 1,
         }
     }
 
@@ -351,19 +360,37 @@ impl SkillParams {
                 continue;
             }
             let hmm_err = |source| SkillError::Hmm { level, source };
-            let init = CategoricalHmm::random(self.n_states, symbols.n_symbols(), self.seed)
+            // `n_init` random starts (seeds seed, seed + 1, …); the model with the highest
+            // total training log-likelihood Σ ln P(Oₛ | λ) is kept (Baum-Welch finds a local
+            // maximum only).
+            let mut best: Option<(CategoricalHmm, f64)> = None;
+            for r in 0..self.n_init.max(1) {
+                let init = CategoricalHmm::random(
+                    self.n_states,
+                    symbols.n_symbols(),
+                    self.seed.wrapping_add(r as u64),
+                )
                 .map_err(hmm_err)?;
-            let fit = match BaumWelch::new()
-                .n_iter(self.n_iter)
-                .emission_pseudocount(self.emission_pseudocount)
-                .fit(init, &mine, &mut pass)
-            {
-                Ok(f) => f,
-                Err(_) if cancelled => return Err(SkillError::Cancelled),
-                Err(e) => return Err(hmm_err(e)),
-            };
+                let fit = match BaumWelch::new()
+                    .n_iter(self.n_iter)
+                    .emission_pseudocount(self.emission_pseudocount)
+                    .fit(init, &mine, &mut pass)
+                {
+                    Ok(f) => f,
+                    Err(_) if cancelled => return Err(SkillError::Cancelled),
+                    Err(e) => return Err(hmm_err(e)),
+                };
+                let mut ll = 0.0;
+                for o in &mine {
+                    ll += fit.model.score(o).map_err(hmm_err)?;
+                }
+                if best.as_ref().is_none_or(|(_, b)| ll > *b) {
+                    best = Some((fit.model, ll));
+                }
+            }
+            let (model, _) = best.expect("at least one start");
             levels.push(level);
-            hmms.push(fit.model);
+            hmms.push(model);
             n_trials.push(mine.len());
         }
         Ok(SkillClassifier {
