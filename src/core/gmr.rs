@@ -121,8 +121,22 @@ impl GmrPrediction {
     }
 }
 
-/// Rows per parallel work item.
-const CHUNK: usize = 512;
+/// Fewest queries per parallel work item: about 0.4 ms of work at K = 8, 1 → 6 dimensions on
+/// this project's machine, far above the cost of a rayon split and steal (microseconds), so
+/// a second thread only ever takes whole slices of real work. A query's result does not
+/// depend on the chunk it is evaluated in, so the chunking is free to follow the thread count.
+const MIN_CHUNK: usize = 2048;
+
+/// Queries per parallel work item for `q` queries on `threads` threads: one chunk on one
+/// thread (no split at all), otherwise at least [`MIN_CHUNK`] and about four chunks per
+/// thread so that a thread that is descheduled on a loaded machine holds back little work.
+fn chunk_len(q: usize, threads: usize) -> usize {
+    if threads <= 1 {
+        q.max(1)
+    } else {
+        MIN_CHUNK.max(q.div_ceil(4 * threads))
+    }
+}
 
 impl Gmr {
     /// Conditions on dimension 0 (time), predicting every other dimension.
@@ -289,18 +303,25 @@ impl Gmr {
         let packed = self.packed();
         let mut means = vec![0.0; q * dout];
         let mut covs = vec![0.0; q * dout * dout];
-        let bad: Option<usize> = queries
-            .as_slice()
-            .par_chunks(CHUNK * di)
-            .zip(means.par_chunks_mut(CHUNK * dout))
-            .zip(covs.par_chunks_mut(CHUNK * dout * dout))
-            .enumerate()
-            .map(|(c, ((qs, ms), cs))| {
-                self.predict_chunk(&packed, qs, ms, cs)
-                    .err()
-                    .map(|local| c * CHUNK + local)
-            })
-            .reduce(|| None, |a, b| a.or(b));
+        let chunk = chunk_len(q, rayon::current_num_threads());
+        let bad: Option<usize> = if q <= chunk {
+            // One chunk: evaluated on the calling thread, no rayon job at all.
+            self.predict_chunk(&packed, queries.as_slice(), &mut means, &mut covs)
+                .err()
+        } else {
+            queries
+                .as_slice()
+                .par_chunks(chunk * di)
+                .zip(means.par_chunks_mut(chunk * dout))
+                .zip(covs.par_chunks_mut(chunk * dout * dout))
+                .enumerate()
+                .map(|(c, ((qs, ms), cs))| {
+                    self.predict_chunk(&packed, qs, ms, cs)
+                        .err()
+                        .map(|local| c * chunk + local)
+                })
+                .reduce(|| None, |a, b| a.or(b))
+        };
         if let Some(row) = bad {
             return Err(GmrError::QueryOutOfRange { row });
         }

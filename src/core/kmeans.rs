@@ -145,6 +145,8 @@ impl KMeans {
         self
     }
 
+    /// Checks the parameters and the data's shape (the data's finiteness is checked in the
+    /// first pass of [`KMeans::fit`]).
     fn check(&self, x: &Matrix) -> Result<(), KMeansError> {
         if self.n_clusters == 0 {
             return Err(KMeansError::NoClusters);
@@ -170,9 +172,12 @@ impl KMeans {
                 n_samples: x.rows(),
             });
         }
-        if let Some((row, col)) = x.first_non_finite() {
-            return Err(KMeansError::NonFinite { row, col });
-        }
+        Ok(())
+    }
+
+    /// Checks the initial centres (after [`KMeans::check`] and the data's finiteness, the
+    /// order in which the errors are reported).
+    fn check_init(&self, x: &Matrix) -> Result<(), KMeansError> {
         if let KMeansInit::Centres(c) = &self.init {
             if c.rows() != self.n_clusters || c.cols() != x.cols() {
                 return Err(KMeansError::InitShape {
@@ -201,17 +206,21 @@ impl KMeans {
     pub fn fit(&self, x: &Matrix, on_progress: OnProgress<'_>) -> Result<KMeansFit, KMeansError> {
         self.check(x)?;
         let (n, d, k) = (x.rows(), x.cols(), self.n_clusters);
-        // Centre the data on the column means (scikit-learn does the same), which keeps the
-        // distances accurate when the data sit far from the origin.
-        let mean = column_means(x);
-        let mut xc = x.clone();
-        for row in xc.as_mut_slice().chunks_exact_mut(d) {
-            for (v, m) in row.iter_mut().zip(&mean) {
-                *v -= m;
-            }
+        // Pass 1: column means and the finiteness check together.
+        let (mean, finite) = column_means_checked(x);
+        if !finite {
+            let (row, col) = x
+                .first_non_finite()
+                .expect("a column sum or a value was not finite");
+            return Err(KMeansError::NonFinite { row, col });
         }
+        self.check_init(x)?;
+        // Pass 2: centre the data on the column means (scikit-learn does the same, which keeps
+        // the distances accurate when the data sit far from the origin), stored block-major
+        // for the kernels, and the column variances Σ (x − x̄)² / n of the centred values.
+        let (xc, sq) = Blocked::centred(x.as_slice(), d, &mean);
         // Absolute tolerance: tol · mean of the per-feature variances.
-        let var_mean = column_variances(&xc).iter().sum::<f64>() / d as f64;
+        let var_mean = sq.iter().map(|s| s / n as f64).sum::<f64>() / d as f64;
         let tol_abs = self.tol * var_mean;
 
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
@@ -316,13 +325,8 @@ impl KMeansModel {
             .zip(labels.par_chunks_mut(CHUNK_ROWS))
             .zip(dists.par_chunks_mut(CHUNK_ROWS))
             .for_each_init(Vec::new, |buf, ((xs, ls), ds)| {
-                buf.resize(ls.len() * cs.kp, 0.0);
-                distances(xs, d, &cs, buf);
-                for ((l, dist), row) in ls.iter_mut().zip(ds).zip(buf.chunks_exact(cs.kp)) {
-                    let (best, bd) = argmin(row, k);
-                    *l = best;
-                    *dist = bd;
-                }
+                Blocked::fill(xs, d, buf);
+                nearest_chunk(buf, d, &cs, ls, ds);
             });
         Ok((labels, dists))
     }
@@ -333,51 +337,124 @@ impl KMeansModel {
     }
 }
 
-fn column_means(x: &Matrix) -> Vec<f64> {
+/// Column means, and whether every value is finite (one pass; the sums are in row order).
+fn column_means_checked(x: &Matrix) -> (Vec<f64>, bool) {
     let d = x.cols();
     let mut m = vec![0.0; d];
+    let mut finite = true;
     for row in x.iter_rows() {
         for (a, v) in m.iter_mut().zip(row) {
             *a += v;
+            // `&` without short-circuit, so the loop stays branch-free.
+            finite &= v.is_finite();
         }
     }
     let n = x.rows().max(1) as f64;
     m.iter_mut().for_each(|a| *a /= n);
-    m
+    (m, finite)
 }
 
-/// Population variances of already centred columns.
-fn column_variances(xc: &Matrix) -> Vec<f64> {
-    let d = xc.cols();
-    let mut v = vec![0.0; d];
-    for row in xc.iter_rows() {
-        for (a, x) in v.iter_mut().zip(row) {
-            *a += x * x;
+/// Rows per block of the [`Blocked`] layout: one SIMD lane per row (one AVX-512 register,
+/// two AVX2 registers of f64).
+const LANES: usize = 8;
+
+/// Rows in blocks of [`LANES`], feature-major inside a block:
+/// `data[(r / LANES) · d · LANES + j · LANES + r % LANES] = x_rj`. The last block is padded
+/// with zero rows, which are computed with and never read back. With one row per lane the
+/// distance kernel, the argmin and the k-means++ minima all vectorise over rows for any
+/// number of centres (the old row-major kernel put the centres in the lanes and left half of
+/// them empty for k-means++'s 4 candidates, and its argmin was scalar).
+struct Blocked {
+    n: usize,
+    d: usize,
+    data: Vec<f64>,
+}
+
+impl Blocked {
+    /// Block-major copy of the rows `xs` (row-major, `d` columns) minus `shift` (per column),
+    /// and the column sums of the squared shifted values, summed in row order.
+    fn centred(xs: &[f64], d: usize, shift: &[f64]) -> (Self, Vec<f64>) {
+        let n = xs.len() / d;
+        let mut data = vec![0.0; n.div_ceil(LANES) * d * LANES];
+        let mut sq = vec![0.0; d];
+        for (r, row) in xs.chunks_exact(d).enumerate() {
+            let base = (r / LANES) * d * LANES + r % LANES;
+            for (j, ((&v, &m), s)) in row.iter().zip(shift).zip(sq.iter_mut()).enumerate() {
+                let c = v - m;
+                data[base + j * LANES] = c;
+                *s += c * c;
+            }
+        }
+        (Self { n, d, data }, sq)
+    }
+
+    /// Block-major copy of the rows `xs` into `out` (resized), no shift.
+    fn fill(xs: &[f64], d: usize, out: &mut Vec<f64>) {
+        let n = xs.len() / d;
+        out.clear();
+        out.resize(n.div_ceil(LANES) * d * LANES, 0.0);
+        for (r, row) in xs.chunks_exact(d).enumerate() {
+            let base = (r / LANES) * d * LANES + r % LANES;
+            for (j, &v) in row.iter().enumerate() {
+                out[base + j * LANES] = v;
+            }
         }
     }
-    let n = xc.rows().max(1) as f64;
-    v.iter_mut().for_each(|a| *a /= n);
-    v
+
+    fn get(&self, r: usize, j: usize) -> f64 {
+        self.data[(r / LANES) * self.d * LANES + j * LANES + r % LANES]
+    }
+
+    fn row(&self, r: usize) -> Vec<f64> {
+        (0..self.d).map(|j| self.get(r, j)).collect()
+    }
+
+    /// Chunks of [`CHUNK_ROWS`] rows (a multiple of [`LANES`], so chunks hold whole blocks).
+    fn par_chunks(&self) -> rayon::slice::Chunks<'_, f64> {
+        self.data.par_chunks(CHUNK_ROWS * self.d)
+    }
 }
 
-/// Centres transposed and padded to a multiple of 8 columns (`d × kp`), the layout of
-/// [`distances`]: the padding columns are zeros and never read back as candidates.
+/// Centres in tiles of 1, 2, 4 or 8, each transposed (`tile[j · size + c]`) and padded with
+/// zero centres to its size; the kernel keeps one accumulator register per centre of a tile.
 struct Centres {
-    ct: Vec<f64>,
+    tiles: Vec<Tile>,
     k: usize,
-    kp: usize,
+}
+
+struct Tile {
+    /// Index of the tile's first centre.
+    c0: usize,
+    /// Real centres in the tile (the rest is padding).
+    real: usize,
+    /// 1, 2, 4 or 8.
+    size: usize,
+    data: Vec<f64>,
 }
 
 impl Centres {
+    /// From `k` row-major centres of `d` features.
     fn new(centres: &[f64], k: usize, d: usize) -> Self {
-        let kp = k.div_ceil(8) * 8;
-        let mut ct = vec![0.0; d * kp];
-        for c in 0..k {
-            for j in 0..d {
-                ct[j * kp + c] = centres[c * d + j];
+        let mut tiles = Vec::new();
+        let mut c0 = 0;
+        while c0 < k {
+            let real = (k - c0).min(8);
+            let size = real.next_power_of_two();
+            let mut data = vec![0.0; d * size];
+            for c in 0..real {
+                for j in 0..d {
+                    data[j * size + c] = centres[(c0 + c) * d + j];
+                }
             }
+            tiles.push(Tile {
+                c0,
+                real,
+                size,
+                data,
+            });
+            c0 += real;
         }
-        Self { ct, k, kp }
+        Self { tiles, k }
     }
 }
 
@@ -385,91 +462,64 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
-/// Squared distances of every row of `xs` (row-major, `d` columns) to every centre:
-/// `out[r · kp + c] = Σⱼ (x_rj − c_j)²`, features summed in order. Four rows and eight
-/// centres at a time, so 32 independent accumulators live in registers.
+/// Squared distances of the [`LANES`] rows of one block `xb` (`d · LANES`, feature-major) to
+/// the `CB` centres of a tile (`d · CB`, transposed): `out[c][l] = Σⱼ (x_lj − c_j)²`, features
+/// summed in order with one multiply-add each (the same arithmetic per distance as the
+/// row-major kernel this replaced, so labels and inertia are unchanged bit for bit).
 #[inline(always)]
-fn distances_impl<M: MulAdd>(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    let kp = cs.kp;
-    let ct = &cs.ct;
-    let rows = xs.len() / d;
-    let full = rows / 4 * 4;
-    let mut r = 0;
-    while r < full {
-        let x: [&[f64]; 4] = std::array::from_fn(|p| &xs[(r + p) * d..(r + p + 1) * d]);
-        for kb in (0..kp).step_by(8) {
-            let mut acc = [[0.0f64; 8]; 4];
-            for j in 0..d {
-                let c = &ct[j * kp + kb..j * kp + kb + 8];
-                for p in 0..4 {
-                    let xv = x[p][j];
-                    for l in 0..8 {
-                        let t = xv - c[l];
-                        acc[p][l] = M::madd(t, t, acc[p][l]);
-                    }
+fn tile_dist<M: MulAdd, const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+    let mut acc = [[0.0f64; LANES]; CB];
+    for (xj, cj) in xb.chunks_exact(LANES).zip(tile.chunks_exact(CB)) {
+        for (a, &c) in acc.iter_mut().zip(cj) {
+            for (al, &xl) in a.iter_mut().zip(xj) {
+                let t = xl - c;
+                *al = M::madd(t, t, *al);
+            }
+        }
+    }
+    acc
+}
+
+/// Calls `f(global centre index, distances of the block's rows to it)` for every real centre,
+/// in increasing centre order.
+#[inline(always)]
+fn for_each_centre<M: MulAdd>(xb: &[f64], cs: &Centres, mut f: impl FnMut(usize, &[f64; LANES])) {
+    for t in &cs.tiles {
+        macro_rules! run {
+            ($cb:literal) => {{
+                let acc = tile_dist::<M, $cb>(xb, &t.data);
+                for (c, a) in acc.iter().enumerate().take(t.real) {
+                    f(t.c0 + c, a);
                 }
-            }
-            for (p, a) in acc.iter().enumerate() {
-                out[(r + p) * kp + kb..(r + p) * kp + kb + 8].copy_from_slice(a);
-            }
+            }};
         }
-        r += 4;
-    }
-    for r in full..rows {
-        let x = &xs[r * d..(r + 1) * d];
-        for kb in (0..kp).step_by(8) {
-            let mut acc = [0.0f64; 8];
-            for (j, &xv) in x.iter().enumerate() {
-                let c = &ct[j * kp + kb..j * kp + kb + 8];
-                for l in 0..8 {
-                    let t = xv - c[l];
-                    acc[l] = M::madd(t, t, acc[l]);
-                }
-            }
-            out[r * kp + kb..r * kp + kb + 8].copy_from_slice(&acc);
+        match t.size {
+            8 => run!(8),
+            4 => run!(4),
+            2 => run!(2),
+            _ => run!(1),
         }
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn distances_fma(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    distances_impl::<Fused>(xs, d, cs, out)
-}
-
-/// The same loops compiled for AVX-512F (one 8-lane register per block of eight centres);
-/// per element the arithmetic is that of [`distances_fma`], so the results are identical.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-fn distances_avx512(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    distances_impl::<Fused>(xs, d, cs, out)
-}
-
-fn distances(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { distances_avx512(xs, d, cs, out) };
+/// Closest centre (ties to the lower index) and its squared distance for each row of a block.
+#[inline(always)]
+fn block_argmin<M: MulAdd>(xb: &[f64], cs: &Centres) -> ([usize; LANES], [f64; LANES]) {
+    let mut bi = [0usize; LANES];
+    let mut bd = [f64::INFINITY; LANES];
+    for_each_centre::<M>(xb, cs, |c, a| {
+        if c == 0 {
+            bd = *a;
+            return;
         }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { distances_fma(xs, d, cs, out) };
-    }
-    distances_impl::<Unfused>(xs, d, cs, out)
-}
-
-/// Index and value of the smallest of the first `k` distances (ties to the lower index).
-#[inline]
-fn argmin(dist: &[f64], k: usize) -> (usize, f64) {
-    let mut best = 0;
-    let mut bd = dist[0];
-    // Selects instead of a branch: with well-mixed data the comparison is unpredictable.
-    for (i, &v) in dist[..k].iter().enumerate().skip(1) {
-        let lt = v < bd;
-        bd = if lt { v } else { bd };
-        best = if lt { i } else { best };
-    }
-    (best, bd)
+        // Selects instead of a branch: with well-mixed data the comparison is unpredictable.
+        for ((b, i), &v) in bd.iter_mut().zip(bi.iter_mut()).zip(a) {
+            let lt = v < *b;
+            *b = if lt { v } else { *b };
+            *i = if lt { c } else { *i };
+        }
+    });
+    (bi, bd)
 }
 
 /// Per-chunk sufficient statistics of one Lloyd step.
@@ -480,37 +530,38 @@ struct ChunkStats {
     changed: bool,
 }
 
-fn assign_chunk(
+/// Assigns the rows of one chunk (`xs`: whole blocks, `labels.len()` real rows) to their
+/// closest centres; with `update` also sums the rows of each cluster (in row order).
+#[inline(always)]
+fn assign_chunk_impl<M: MulAdd>(
     xs: &[f64],
     d: usize,
     cs: &Centres,
     labels: &mut [usize],
     update: bool,
-    buf: &mut Vec<f64>,
 ) -> ChunkStats {
-    let (k, kp) = (cs.k, cs.kp);
-    let rows = xs.len() / d;
-    buf.resize(rows * kp, 0.0);
-    distances(xs, d, cs, buf);
+    let k = cs.k;
     let mut sums = if update { vec![0.0; k * d] } else { Vec::new() };
     let mut counts = vec![0usize; k];
     let mut inertia = 0.0;
     let mut changed = false;
-    for ((row, l), dist) in xs
-        .chunks_exact(d)
-        .zip(labels.iter_mut())
-        .zip(buf.chunks_exact(kp))
-    {
-        let (best, bd) = argmin(dist, k);
-        inertia += bd;
-        if *l != best {
-            changed = true;
-            *l = best;
-        }
-        counts[best] += 1;
-        if update {
-            for (s, v) in sums[best * d..(best + 1) * d].iter_mut().zip(row) {
-                *s += v;
+    for (xb, ls) in xs.chunks_exact(d * LANES).zip(labels.chunks_mut(LANES)) {
+        let (bi, bd) = block_argmin::<M>(xb, cs);
+        for (l, lab) in ls.iter_mut().enumerate() {
+            let best = bi[l];
+            inertia += bd[l];
+            if *lab != best {
+                changed = true;
+                *lab = best;
+            }
+            counts[best] += 1;
+            if update {
+                for (s, v) in sums[best * d..(best + 1) * d]
+                    .iter_mut()
+                    .zip(xb[l..].iter().step_by(LANES))
+                {
+                    *s += v;
+                }
             }
         }
     }
@@ -522,23 +573,121 @@ fn assign_chunk(
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn assign_chunk_fma(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    assign_chunk_impl::<Fused>(xs, d, cs, labels, update)
+}
+
+/// The same loops compiled for AVX-512F (one 8-lane register per centre of a tile); per
+/// element the arithmetic is that of [`assign_chunk_fma`], so the results are identical.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn assign_chunk_avx512(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    assign_chunk_impl::<Fused>(xs, d, cs, labels, update)
+}
+
+fn has_avx512f() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+fn assign_chunk(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { assign_chunk_avx512(xs, d, cs, labels, update) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { assign_chunk_fma(xs, d, cs, labels, update) };
+    }
+    assign_chunk_impl::<Unfused>(xs, d, cs, labels, update)
+}
+
+/// Closest centre and its squared distance for the rows of one block-major chunk.
+#[inline(always)]
+fn nearest_chunk_impl<M: MulAdd>(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    dists: &mut [f64],
+) {
+    for ((xb, ls), ds) in xs
+        .chunks_exact(d * LANES)
+        .zip(labels.chunks_mut(LANES))
+        .zip(dists.chunks_mut(LANES))
+    {
+        let (bi, bd) = block_argmin::<M>(xb, cs);
+        ls.copy_from_slice(&bi[..ls.len()]);
+        ds.copy_from_slice(&bd[..ds.len()]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn nearest_chunk_fma(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    nearest_chunk_impl::<Fused>(xs, d, cs, ls, ds)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn nearest_chunk_avx512(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    nearest_chunk_impl::<Fused>(xs, d, cs, ls, ds)
+}
+
+fn nearest_chunk(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { nearest_chunk_avx512(xs, d, cs, ls, ds) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { nearest_chunk_fma(xs, d, cs, ls, ds) };
+    }
+    nearest_chunk_impl::<Unfused>(xs, d, cs, ls, ds)
+}
+
 /// Assigns every row to its closest centre; returns summed statistics in chunk order.
 fn assign_all(
-    x: &Matrix,
+    x: &Blocked,
     centres: &[f64],
     k: usize,
     labels: &mut [usize],
     update: bool,
 ) -> ChunkStats {
-    let d = x.cols();
+    let d = x.d;
     let cs = Centres::new(centres, k, d);
     let parts: Vec<ChunkStats> = x
-        .as_slice()
-        .par_chunks(CHUNK_ROWS * d)
+        .par_chunks()
         .zip(labels.par_chunks_mut(CHUNK_ROWS))
-        .map_init(Vec::new, |buf, (xs, ls)| {
-            assign_chunk(xs, d, &cs, ls, update, buf)
-        })
+        .map(|(xs, ls)| assign_chunk(xs, d, &cs, ls, update))
         .collect();
     let mut total = ChunkStats {
         sums: if update { vec![0.0; k * d] } else { Vec::new() },
@@ -570,14 +719,14 @@ struct LloydRun {
 
 /// One Lloyd run from `centres` (on centred data).
 fn lloyd(
-    x: &Matrix,
+    x: &Blocked,
     mut centres: Vec<f64>,
     k: usize,
     max_iter: usize,
     tol_abs: f64,
     report: &mut dyn FnMut(f64) -> ControlFlow<()>,
 ) -> Result<LloydRun, KMeansError> {
-    let (n, d) = (x.rows(), x.cols());
+    let (n, d) = (x.n, x.d);
     // usize::MAX marks "no label yet", so the first iteration always counts as changed.
     let mut labels = vec![usize::MAX; n];
     let mut converged = false;
@@ -624,19 +773,18 @@ fn lloyd(
 /// scikit-learn's `_relocate_empty_clusters_dense`: each empty cluster takes one of the points
 /// farthest from their assigned (old) centre, in decreasing distance order; the point's
 /// coordinates move from its old cluster's sum to the empty cluster's.
-fn relocate_empty_clusters(x: &Matrix, old: &[f64], labels: &[usize], stats: &mut ChunkStats) {
-    let d = x.cols();
+fn relocate_empty_clusters(x: &Blocked, old: &[f64], labels: &[usize], stats: &mut ChunkStats) {
+    let d = x.d;
     let empty: Vec<usize> = (0..stats.counts.len())
         .filter(|&c| stats.counts[c] == 0)
         .collect();
     if empty.is_empty() {
         return;
     }
-    let mut far: Vec<(f64, usize)> = x
-        .iter_rows()
-        .zip(labels)
+    let mut far: Vec<(f64, usize)> = labels
+        .iter()
         .enumerate()
-        .map(|(i, (row, &l))| (sq_dist(row, &old[l * d..(l + 1) * d]), i))
+        .map(|(i, &l)| (sq_dist(&x.row(i), &old[l * d..(l + 1) * d]), i))
         .collect();
     // Largest distance first; ties by lower index, so the choice is deterministic.
     let m = empty.len();
@@ -655,31 +803,111 @@ fn relocate_empty_clusters(x: &Matrix, old: &[f64], labels: &[usize], stats: &mu
     }
 }
 
+/// One pass of k-means++ over a chunk: with `prev` (a one-centre tile, the centre chosen last)
+/// first lowers `closest` to the distance to it; then, for each centre of `cands`, adds
+/// `min(D(x, candidate)², closest)` over the chunk's rows in row order into `pots`.
+#[inline(always)]
+fn plus_plus_chunk_impl<M: MulAdd>(
+    xs: &[f64],
+    d: usize,
+    prev: Option<&Centres>,
+    cands: &Centres,
+    closest: &mut [f64],
+    pots: &mut [f64],
+) {
+    for (xb, cl) in xs.chunks_exact(d * LANES).zip(closest.chunks_mut(LANES)) {
+        if let Some(p) = prev {
+            for_each_centre::<M>(xb, p, |_, a| {
+                for (c, &v) in cl.iter_mut().zip(a) {
+                    *c = v.min(*c);
+                }
+            });
+        }
+        for_each_centre::<M>(xb, cands, |t, a| {
+            for (&v, &old) in a.iter().zip(cl.iter()) {
+                pots[t] += v.min(old);
+            }
+        });
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn plus_plus_chunk_fma(
+    xs: &[f64],
+    d: usize,
+    prev: Option<&Centres>,
+    cands: &Centres,
+    closest: &mut [f64],
+    pots: &mut [f64],
+) {
+    plus_plus_chunk_impl::<Fused>(xs, d, prev, cands, closest, pots)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn plus_plus_chunk_avx512(
+    xs: &[f64],
+    d: usize,
+    prev: Option<&Centres>,
+    cands: &Centres,
+    closest: &mut [f64],
+    pots: &mut [f64],
+) {
+    plus_plus_chunk_impl::<Fused>(xs, d, prev, cands, closest, pots)
+}
+
+fn plus_plus_chunk(
+    xs: &[f64],
+    d: usize,
+    prev: Option<&Centres>,
+    cands: &Centres,
+    closest: &mut [f64],
+    pots: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { plus_plus_chunk_avx512(xs, d, prev, cands, closest, pots) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { plus_plus_chunk_fma(xs, d, prev, cands, closest, pots) };
+    }
+    plus_plus_chunk_impl::<Unfused>(xs, d, prev, cands, closest, pots)
+}
+
 /// Greedy k-means++ seeding (scikit-learn's `_kmeans_plusplus`): the first centre uniformly at
 /// random; each next one the best of `2 + ⌊ln k⌋` candidates drawn with probability ∝ D(x)²,
 /// "best" meaning the lowest resulting potential Σ min D².
-fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
-    let (n, d) = (x.rows(), x.cols());
+///
+/// Each round is one parallel pass over the data: it first lowers the closest distances D²
+/// with the centre chosen in the previous round, then sums every candidate's potential per
+/// chunk (chunks added in order, so the sums do not depend on the thread count).
+fn kmeans_plus_plus(x: &Blocked, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let (n, d) = (x.n, x.d);
     let trials = 2 + (k as f64).ln().floor() as usize;
     let mut centres = Vec::with_capacity(k * d);
-    let first = rng.gen_range(0..n);
-    centres.extend_from_slice(x.row(first));
-    let cs = Centres::new(x.row(first), 1, d);
-    let mut closest = vec![0.0; n];
-    x.as_slice()
-        .par_chunks(CHUNK_ROWS * d)
+    let first = x.row(rng.gen_range(0..n));
+    centres.extend_from_slice(&first);
+    let cs = Centres::new(&first, 1, d);
+    let none = Centres::new(&[], 0, d);
+    let mut closest = vec![f64::INFINITY; n];
+    // D² to the first centre: min(D², ∞) = D².
+    x.par_chunks()
         .zip(closest.par_chunks_mut(CHUNK_ROWS))
-        .for_each_init(Vec::new, |buf, (xs, cl)| {
-            buf.resize(cl.len() * cs.kp, 0.0);
-            distances(xs, d, &cs, buf);
-            for (c, row) in cl.iter_mut().zip(buf.chunks_exact(cs.kp)) {
-                *c = row[0];
-            }
-        });
+        .for_each(|(xs, cl)| plus_plus_chunk(xs, d, Some(&cs), &none, cl, &mut []));
     let mut pot = chunked_sum(&closest);
     let mut cum = vec![0.0; n];
-    let mut mins = vec![0.0; n * trials];
+    let mut prev: Option<Centres> = None;
     for _ in 1..k {
+        // Lower D² with the previous round's choice (bit for bit the minimum the candidate
+        // pass computed for it), then the running sum for the draw.
+        if let Some(p) = &prev {
+            x.par_chunks()
+                .zip(closest.par_chunks_mut(CHUNK_ROWS))
+                .for_each(|(xs, cl)| plus_plus_chunk(xs, d, Some(p), &none, cl, &mut []));
+        }
         let mut acc = 0.0;
         for (c, v) in cum.iter_mut().zip(&closest) {
             acc += v;
@@ -692,30 +920,16 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
                 cum.partition_point(|&c| c < r).min(n - 1)
             })
             .collect();
-        let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c).to_vec()).collect();
+        let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c)).collect();
         let cs = Centres::new(&cand_rows, trials, d);
-        // min(D², distance to candidate t) for every candidate, sample-major (n × trials), and
-        // per chunk of rows the potential of each candidate, summed in row order: the same
-        // additions, in the same order, as `chunked_sum` of each candidate's column.
+        // Per chunk of rows the potential of each candidate, Σ min(D(x, cand)², D²), summed in
+        // row order.
         let parts: Vec<Vec<f64>> = x
-            .as_slice()
-            .par_chunks(CHUNK_ROWS * d)
-            .zip(mins.par_chunks_mut(CHUNK_ROWS * trials))
-            .zip(closest.par_chunks(CHUNK_ROWS))
-            .map_init(Vec::new, |buf, ((xs, ms), cl)| {
-                buf.resize(cl.len() * cs.kp, 0.0);
-                distances(xs, d, &cs, buf);
+            .par_chunks()
+            .zip(closest.par_chunks_mut(CHUNK_ROWS))
+            .map(|(xs, cl)| {
                 let mut acc = vec![0.0; trials];
-                for ((m, row), &old) in ms
-                    .chunks_exact_mut(trials)
-                    .zip(buf.chunks_exact(cs.kp))
-                    .zip(cl)
-                {
-                    for ((mt, &v), a) in m.iter_mut().zip(row).zip(acc.iter_mut()) {
-                        *mt = v.min(old);
-                        *a += *mt;
-                    }
-                }
+                plus_plus_chunk(xs, d, None, &cs, cl, &mut acc);
                 acc
             })
             .collect();
@@ -729,10 +943,9 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
             }
         }
         pot = best_pot;
-        for (c, m) in closest.iter_mut().zip(mins.chunks_exact(trials)) {
-            *c = m[best];
-        }
-        centres.extend_from_slice(x.row(candidates[best]));
+        let chosen = x.row(candidates[best]);
+        centres.extend_from_slice(&chosen);
+        prev = Some(Centres::new(&chosen, 1, d));
     }
     centres
 }
