@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::linalg::{Fused, Matrix, MulAdd, Unfused, has_avx2_fma};
+use super::linalg::{Matrix, MulAdd, Unfused, has_avx2_fma};
 use super::progress::{OnProgress, Progress};
 
 /// Rows per parallel work item. Fixed so that reductions are the same on any thread count.
@@ -377,12 +377,18 @@ impl Blocked {
         let n = xs.len() / d;
         let mut data = vec![0.0; n.div_ceil(LANES) * d * LANES];
         let mut sq = vec![0.0; d];
-        for (r, row) in xs.chunks_exact(d).enumerate() {
-            let base = (r / LANES) * d * LANES + r % LANES;
-            for (j, ((&v, &m), s)) in row.iter().zip(shift).zip(sq.iter_mut()).enumerate() {
-                let c = v - m;
-                data[base + j * LANES] = c;
-                *s += c * c;
+        for (blk, rows) in data.chunks_exact_mut(d * LANES).zip(xs.chunks(d * LANES)) {
+            for (j, (out, (&m, s))) in blk
+                .chunks_exact_mut(LANES)
+                .zip(shift.iter().zip(sq.iter_mut()))
+                .enumerate()
+            {
+                // Rows in order, so each column's Σ (x − x̄)² is added in row order.
+                for (o, &v) in out.iter_mut().zip(rows[j..].iter().step_by(d)) {
+                    let c = v - m;
+                    *o = c;
+                    *s += c * c;
+                }
             }
         }
         (Self { n, d, data }, sq)
@@ -480,14 +486,138 @@ fn tile_dist<M: MulAdd, const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LAN
     acc
 }
 
+/// A distance kernel for one block and one tile (see [`tile_dist`]).
+trait TileKernel {
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB];
+}
+
+/// [`tile_dist`] as written (autovectorised or scalar).
+struct Portable<M>(std::marker::PhantomData<M>);
+
+impl<M: MulAdd> TileKernel for Portable<M> {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        tile_dist::<M, CB>(xb, tile)
+    }
+}
+
+/// AVX-512F: one register of 8 rows per centre of the tile. Only instantiated inside
+/// functions compiled with `avx512f` that are called after checking the CPU has it.
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl TileKernel for Avx512 {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        // SAFETY: only used from `*_avx512` functions, which run after `has_avx512f()`.
+        unsafe { tile_dist_avx512::<CB>(xb, tile) }
+    }
+}
+
+/// AVX2 + FMA: two registers of 4 rows per centre, centres in groups of at most 4 so the
+/// 8 accumulators and the block's row values fit in the 16 registers.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl TileKernel for Avx2 {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        let mut out = [[0.0; LANES]; CB];
+        let mut c0 = 0;
+        while c0 < CB {
+            // SAFETY: only used from `*_fma` functions, which run after `has_avx2_fma()`.
+            if CB - c0 >= 4 {
+                unsafe { tile_dist_avx2::<4>(xb, tile, CB, c0, &mut out[c0..c0 + 4]) };
+                c0 += 4;
+            } else if CB - c0 >= 2 {
+                unsafe { tile_dist_avx2::<2>(xb, tile, CB, c0, &mut out[c0..c0 + 2]) };
+                c0 += 2;
+            } else {
+                unsafe { tile_dist_avx2::<1>(xb, tile, CB, c0, &mut out[c0..c0 + 1]) };
+                c0 += 1;
+            }
+        }
+        out
+    }
+}
+
+/// [`tile_dist`] with AVX-512F intrinsics: the same subtraction and fused multiply-add per
+/// feature, in the same order, so the same values as the FMA build.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn tile_dist_avx512<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+    use std::arch::x86_64::*;
+    let d = xb.len() / LANES;
+    let mut acc = [_mm512_setzero_pd(); CB];
+    for (j, cj) in tile.chunks_exact(CB).take(d).enumerate() {
+        // SAFETY: j < d, so j · LANES + LANES ≤ xb.len().
+        let xv = unsafe { _mm512_loadu_pd(xb.as_ptr().add(j * LANES)) };
+        for (a, &c) in acc.iter_mut().zip(cj) {
+            let t = _mm512_sub_pd(xv, _mm512_set1_pd(c));
+            *a = _mm512_fmadd_pd(t, t, *a);
+        }
+    }
+    let mut out = [[0.0; LANES]; CB];
+    for (o, a) in out.iter_mut().zip(&acc) {
+        // SAFETY: `o` holds LANES = 8 f64.
+        unsafe { _mm512_storeu_pd(o.as_mut_ptr(), *a) };
+    }
+    out
+}
+
+/// Centres `c0 .. c0 + G` of a tile of `cb` with AVX2 + FMA into `out` (G rows of LANES).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn tile_dist_avx2<const G: usize>(
+    xb: &[f64],
+    tile: &[f64],
+    cb: usize,
+    c0: usize,
+    out: &mut [[f64; LANES]],
+) {
+    use std::arch::x86_64::*;
+    let d = xb.len() / LANES;
+    let mut lo = [_mm256_setzero_pd(); G];
+    let mut hi = [_mm256_setzero_pd(); G];
+    for (j, cj) in tile.chunks_exact(cb).take(d).enumerate() {
+        // SAFETY: j < d, so j · LANES + LANES ≤ xb.len().
+        let (xl, xh) = unsafe {
+            let p = xb.as_ptr().add(j * LANES);
+            (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)))
+        };
+        for ((l, h), &c) in lo.iter_mut().zip(hi.iter_mut()).zip(&cj[c0..c0 + G]) {
+            let cv = _mm256_set1_pd(c);
+            let tl = _mm256_sub_pd(xl, cv);
+            let th = _mm256_sub_pd(xh, cv);
+            *l = _mm256_fmadd_pd(tl, tl, *l);
+            *h = _mm256_fmadd_pd(th, th, *h);
+        }
+    }
+    for ((o, l), h) in out.iter_mut().zip(&lo).zip(&hi) {
+        // SAFETY: `o` holds LANES = 8 f64.
+        unsafe {
+            _mm256_storeu_pd(o.as_mut_ptr(), *l);
+            _mm256_storeu_pd(o.as_mut_ptr().add(4), *h);
+        }
+    }
+}
+
 /// Calls `f(global centre index, distances of the block's rows to it)` for every real centre,
 /// in increasing centre order.
 #[inline(always)]
-fn for_each_centre<M: MulAdd>(xb: &[f64], cs: &Centres, mut f: impl FnMut(usize, &[f64; LANES])) {
+fn for_each_centre<K: TileKernel>(
+    xb: &[f64],
+    cs: &Centres,
+    mut f: impl FnMut(usize, &[f64; LANES]),
+) {
     for t in &cs.tiles {
         macro_rules! run {
             ($cb:literal) => {{
-                let acc = tile_dist::<M, $cb>(xb, &t.data);
+                let acc = K::tile::<$cb>(xb, &t.data);
                 for (c, a) in acc.iter().enumerate().take(t.real) {
                     f(t.c0 + c, a);
                 }
@@ -504,10 +634,10 @@ fn for_each_centre<M: MulAdd>(xb: &[f64], cs: &Centres, mut f: impl FnMut(usize,
 
 /// Closest centre (ties to the lower index) and its squared distance for each row of a block.
 #[inline(always)]
-fn block_argmin<M: MulAdd>(xb: &[f64], cs: &Centres) -> ([usize; LANES], [f64; LANES]) {
+fn block_argmin<K: TileKernel>(xb: &[f64], cs: &Centres) -> ([usize; LANES], [f64; LANES]) {
     let mut bi = [0usize; LANES];
     let mut bd = [f64::INFINITY; LANES];
-    for_each_centre::<M>(xb, cs, |c, a| {
+    for_each_centre::<K>(xb, cs, |c, a| {
         if c == 0 {
             bd = *a;
             return;
@@ -533,7 +663,7 @@ struct ChunkStats {
 /// Assigns the rows of one chunk (`xs`: whole blocks, `labels.len()` real rows) to their
 /// closest centres; with `update` also sums the rows of each cluster (in row order).
 #[inline(always)]
-fn assign_chunk_impl<M: MulAdd>(
+fn assign_chunk_impl<K: TileKernel>(
     xs: &[f64],
     d: usize,
     cs: &Centres,
@@ -546,7 +676,7 @@ fn assign_chunk_impl<M: MulAdd>(
     let mut inertia = 0.0;
     let mut changed = false;
     for (xb, ls) in xs.chunks_exact(d * LANES).zip(labels.chunks_mut(LANES)) {
-        let (bi, bd) = block_argmin::<M>(xb, cs);
+        let (bi, bd) = block_argmin::<K>(xb, cs);
         for (l, lab) in ls.iter_mut().enumerate() {
             let best = bi[l];
             inertia += bd[l];
@@ -582,7 +712,7 @@ fn assign_chunk_fma(
     labels: &mut [usize],
     update: bool,
 ) -> ChunkStats {
-    assign_chunk_impl::<Fused>(xs, d, cs, labels, update)
+    assign_chunk_impl::<Avx2>(xs, d, cs, labels, update)
 }
 
 /// The same loops compiled for AVX-512F (one 8-lane register per centre of a tile); per
@@ -596,7 +726,7 @@ fn assign_chunk_avx512(
     labels: &mut [usize],
     update: bool,
 ) -> ChunkStats {
-    assign_chunk_impl::<Fused>(xs, d, cs, labels, update)
+    assign_chunk_impl::<Avx512>(xs, d, cs, labels, update)
 }
 
 fn has_avx512f() -> bool {
@@ -626,12 +756,12 @@ fn assign_chunk(
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
         return unsafe { assign_chunk_fma(xs, d, cs, labels, update) };
     }
-    assign_chunk_impl::<Unfused>(xs, d, cs, labels, update)
+    assign_chunk_impl::<Portable<Unfused>>(xs, d, cs, labels, update)
 }
 
 /// Closest centre and its squared distance for the rows of one block-major chunk.
 #[inline(always)]
-fn nearest_chunk_impl<M: MulAdd>(
+fn nearest_chunk_impl<K: TileKernel>(
     xs: &[f64],
     d: usize,
     cs: &Centres,
@@ -643,7 +773,7 @@ fn nearest_chunk_impl<M: MulAdd>(
         .zip(labels.chunks_mut(LANES))
         .zip(dists.chunks_mut(LANES))
     {
-        let (bi, bd) = block_argmin::<M>(xb, cs);
+        let (bi, bd) = block_argmin::<K>(xb, cs);
         ls.copy_from_slice(&bi[..ls.len()]);
         ds.copy_from_slice(&bd[..ds.len()]);
     }
@@ -652,13 +782,13 @@ fn nearest_chunk_impl<M: MulAdd>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn nearest_chunk_fma(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
-    nearest_chunk_impl::<Fused>(xs, d, cs, ls, ds)
+    nearest_chunk_impl::<Avx2>(xs, d, cs, ls, ds)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
 fn nearest_chunk_avx512(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
-    nearest_chunk_impl::<Fused>(xs, d, cs, ls, ds)
+    nearest_chunk_impl::<Avx512>(xs, d, cs, ls, ds)
 }
 
 fn nearest_chunk(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
@@ -671,7 +801,7 @@ fn nearest_chunk(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut 
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
         return unsafe { nearest_chunk_fma(xs, d, cs, ls, ds) };
     }
-    nearest_chunk_impl::<Unfused>(xs, d, cs, ls, ds)
+    nearest_chunk_impl::<Portable<Unfused>>(xs, d, cs, ls, ds)
 }
 
 /// Assigns every row to its closest centre; returns summed statistics in chunk order.
@@ -731,6 +861,9 @@ fn lloyd(
     let mut labels = vec![usize::MAX; n];
     let mut converged = false;
     let mut iters = 0;
+    // The inertia of the last assignment, when the update after it left every centre
+    // exactly as it was.
+    let mut unchanged_inertia = None;
     for it in 0..max_iter {
         iters = it + 1;
         let mut stats = assign_all(x, &centres, k, &mut labels, true);
@@ -739,6 +872,7 @@ fn lloyd(
         }
         relocate_empty_clusters(x, &centres, &labels, &mut stats);
         let mut shift = 0.0;
+        let mut same = true;
         for c in 0..k {
             // After relocation every count is ≥ 1 (n ≥ k was checked).
             let cnt = stats.counts[c].max(1) as f64;
@@ -746,9 +880,11 @@ fn lloyd(
                 let new = stats.sums[c * d + j] / cnt;
                 let old = centres[c * d + j];
                 shift += (new - old) * (new - old);
+                same &= new == old;
                 centres[c * d + j] = new;
             }
         }
+        unchanged_inertia = same.then_some(stats.inertia);
         if it > 0 && !stats.changed {
             converged = true;
             break;
@@ -758,9 +894,13 @@ fn lloyd(
             break;
         }
     }
-    // The labels were computed from the centres before the last update: recompute them (on
-    // strict convergence this changes nothing: the partition, hence the centres, was stable).
-    let inertia = assign_all(x, &centres, k, &mut labels, false).inertia;
+    // The labels were computed from the centres before the last update: recompute them,
+    // unless that update left every centre bit for bit as it was (the usual end of a strict
+    // convergence), when the recomputation would repeat the last assignment exactly.
+    let inertia = match unchanged_inertia {
+        Some(inertia) => inertia,
+        None => assign_all(x, &centres, k, &mut labels, false).inertia,
+    };
     Ok(LloydRun {
         centres,
         labels,
@@ -803,29 +943,29 @@ fn relocate_empty_clusters(x: &Blocked, old: &[f64], labels: &[usize], stats: &m
     }
 }
 
-/// One pass of k-means++ over a chunk: with `prev` (a one-centre tile, the centre chosen last)
-/// first lowers `closest` to the distance to it; then, for each centre of `cands`, adds
-/// `min(D(x, candidate)², closest)` over the chunk's rows in row order into `pots`.
+/// One pass of k-means++ over a chunk: for each centre `t` of `cands`,
+/// `mins[t · rows + r] = min(D(x_r, candidate t)², closest[r])` (candidate-major inside the
+/// chunk) and `pots[t] += mins[t · rows + r]` over the chunk's rows in row order.
 #[inline(always)]
-fn plus_plus_chunk_impl<M: MulAdd>(
+fn plus_plus_chunk_impl<K: TileKernel>(
     xs: &[f64],
     d: usize,
-    prev: Option<&Centres>,
     cands: &Centres,
-    closest: &mut [f64],
+    closest: &[f64],
+    mins: &mut [f64],
     pots: &mut [f64],
 ) {
-    for (xb, cl) in xs.chunks_exact(d * LANES).zip(closest.chunks_mut(LANES)) {
-        if let Some(p) = prev {
-            for_each_centre::<M>(xb, p, |_, a| {
-                for (c, &v) in cl.iter_mut().zip(a) {
-                    *c = v.min(*c);
-                }
-            });
-        }
-        for_each_centre::<M>(xb, cands, |t, a| {
-            for (&v, &old) in a.iter().zip(cl.iter()) {
-                pots[t] += v.min(old);
+    let rows = closest.len();
+    for (b, (xb, cl)) in xs
+        .chunks_exact(d * LANES)
+        .zip(closest.chunks(LANES))
+        .enumerate()
+    {
+        for_each_centre::<K>(xb, cands, |t, a| {
+            let out = &mut mins[t * rows + b * LANES..t * rows + b * LANES + cl.len()];
+            for ((m, &v), &old) in out.iter_mut().zip(a).zip(cl) {
+                *m = v.min(old);
+                pots[t] += *m;
             }
         });
     }
@@ -836,12 +976,12 @@ fn plus_plus_chunk_impl<M: MulAdd>(
 fn plus_plus_chunk_fma(
     xs: &[f64],
     d: usize,
-    prev: Option<&Centres>,
     cands: &Centres,
-    closest: &mut [f64],
+    closest: &[f64],
+    mins: &mut [f64],
     pots: &mut [f64],
 ) {
-    plus_plus_chunk_impl::<Fused>(xs, d, prev, cands, closest, pots)
+    plus_plus_chunk_impl::<Avx2>(xs, d, cands, closest, mins, pots)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -849,65 +989,76 @@ fn plus_plus_chunk_fma(
 fn plus_plus_chunk_avx512(
     xs: &[f64],
     d: usize,
-    prev: Option<&Centres>,
     cands: &Centres,
-    closest: &mut [f64],
+    closest: &[f64],
+    mins: &mut [f64],
     pots: &mut [f64],
 ) {
-    plus_plus_chunk_impl::<Fused>(xs, d, prev, cands, closest, pots)
+    plus_plus_chunk_impl::<Avx512>(xs, d, cands, closest, mins, pots)
 }
 
 fn plus_plus_chunk(
     xs: &[f64],
     d: usize,
-    prev: Option<&Centres>,
     cands: &Centres,
-    closest: &mut [f64],
+    closest: &[f64],
+    mins: &mut [f64],
     pots: &mut [f64],
 ) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         if has_avx512f() {
             // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { plus_plus_chunk_avx512(xs, d, prev, cands, closest, pots) };
+            return unsafe { plus_plus_chunk_avx512(xs, d, cands, closest, mins, pots) };
         }
         // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { plus_plus_chunk_fma(xs, d, prev, cands, closest, pots) };
+        return unsafe { plus_plus_chunk_fma(xs, d, cands, closest, mins, pots) };
     }
-    plus_plus_chunk_impl::<Unfused>(xs, d, prev, cands, closest, pots)
+    plus_plus_chunk_impl::<Portable<Unfused>>(xs, d, cands, closest, mins, pots)
+}
+
+/// One parallel pass: `mins` and the potentials of the candidates `cs` (see
+/// [`plus_plus_chunk`]), per chunk, in chunk order.
+fn plus_plus_pass(x: &Blocked, cs: &Centres, closest: &[f64], mins: &mut [f64]) -> Vec<Vec<f64>> {
+    let (d, t) = (x.d, cs.k);
+    x.par_chunks()
+        .zip(closest.par_chunks(CHUNK_ROWS))
+        .zip(mins.par_chunks_mut(CHUNK_ROWS * t))
+        .map(|((xs, cl), ms)| {
+            let mut pots = vec![0.0; t];
+            plus_plus_chunk(xs, d, cs, cl, ms, &mut pots);
+            pots
+        })
+        .collect()
 }
 
 /// Greedy k-means++ seeding (scikit-learn's `_kmeans_plusplus`): the first centre uniformly at
 /// random; each next one the best of `2 + ⌊ln k⌋` candidates drawn with probability ∝ D(x)²,
 /// "best" meaning the lowest resulting potential Σ min D².
 ///
-/// Each round is one parallel pass over the data: it first lowers the closest distances D²
-/// with the centre chosen in the previous round, then sums every candidate's potential per
-/// chunk (chunks added in order, so the sums do not depend on the thread count).
+/// Each round is one parallel pass over the data computing, for every candidate, the new
+/// D² = min(D(x, candidate)², D²) of each row (kept per chunk, candidate-major, so the chosen
+/// candidate's values are copied into D² without another pass over the data) and its potential
+/// per chunk (chunks added in order, so the sums do not depend on the thread count).
 fn kmeans_plus_plus(x: &Blocked, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
-    let (n, d) = (x.n, x.d);
+    let n = x.n;
+    let d = x.d;
     let trials = 2 + (k as f64).ln().floor() as usize;
     let mut centres = Vec::with_capacity(k * d);
     let first = x.row(rng.gen_range(0..n));
     centres.extend_from_slice(&first);
-    let cs = Centres::new(&first, 1, d);
-    let none = Centres::new(&[], 0, d);
-    let mut closest = vec![f64::INFINITY; n];
-    // D² to the first centre: min(D², ∞) = D².
-    x.par_chunks()
-        .zip(closest.par_chunks_mut(CHUNK_ROWS))
-        .for_each(|(xs, cl)| plus_plus_chunk(xs, d, Some(&cs), &none, cl, &mut []));
+    // D² to the first centre: min(D², ∞) = D² (one candidate: `mins` is in row order).
+    let mut closest = vec![0.0; n];
+    plus_plus_pass(
+        x,
+        &Centres::new(&first, 1, d),
+        &vec![f64::INFINITY; n],
+        &mut closest,
+    );
     let mut pot = chunked_sum(&closest);
     let mut cum = vec![0.0; n];
-    let mut prev: Option<Centres> = None;
+    let mut mins = vec![0.0; n * trials];
     for _ in 1..k {
-        // Lower D² with the previous round's choice (bit for bit the minimum the candidate
-        // pass computed for it), then the running sum for the draw.
-        if let Some(p) = &prev {
-            x.par_chunks()
-                .zip(closest.par_chunks_mut(CHUNK_ROWS))
-                .for_each(|(xs, cl)| plus_plus_chunk(xs, d, Some(p), &none, cl, &mut []));
-        }
         let mut acc = 0.0;
         for (c, v) in cum.iter_mut().zip(&closest) {
             acc += v;
@@ -922,17 +1073,7 @@ fn kmeans_plus_plus(x: &Blocked, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
             .collect();
         let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c)).collect();
         let cs = Centres::new(&cand_rows, trials, d);
-        // Per chunk of rows the potential of each candidate, Σ min(D(x, cand)², D²), summed in
-        // row order.
-        let parts: Vec<Vec<f64>> = x
-            .par_chunks()
-            .zip(closest.par_chunks_mut(CHUNK_ROWS))
-            .map(|(xs, cl)| {
-                let mut acc = vec![0.0; trials];
-                plus_plus_chunk(xs, d, None, &cs, cl, &mut acc);
-                acc
-            })
-            .collect();
+        let parts = plus_plus_pass(x, &cs, &closest, &mut mins);
         let mut best = 0;
         let mut best_pot = f64::INFINITY;
         for t in 0..trials {
@@ -943,9 +1084,14 @@ fn kmeans_plus_plus(x: &Blocked, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
             }
         }
         pot = best_pot;
-        let chosen = x.row(candidates[best]);
-        centres.extend_from_slice(&chosen);
-        prev = Some(Centres::new(&chosen, 1, d));
+        closest
+            .par_chunks_mut(CHUNK_ROWS)
+            .zip(mins.par_chunks(CHUNK_ROWS * trials))
+            .for_each(|(cl, ms)| {
+                let rows = cl.len();
+                cl.copy_from_slice(&ms[best * rows..(best + 1) * rows]);
+            });
+        centres.extend_from_slice(&x.row(candidates[best]));
     }
     centres
 }
