@@ -288,6 +288,27 @@ fn wall_2(c: &mut Criterion) {
     bench_kmeans(c, &[2]);
     bench_kmeans_given_init(c, &[2]);
     bench_gmr(c, &[2]);
+    bench_gmr_wall_1(c);
+}
+
+/// GMR at 1 thread in wall time, beside its 2-thread wall time: the check that the 2-thread
+/// path is never slower than one thread (`wall_threads=1`, not in the ratio table).
+fn bench_gmr_wall_1(c: &mut Criterion) {
+    let (w, m, cov) = inputs::gmr_model(8, 7);
+    let model = GmmModel::from_params(w, m, cov).expect("valid model");
+    let q = inputs::gmr_queries(10_000);
+    let mut g = c.benchmark_group("gmr_q10k_k8_1to6");
+    g.sample_size(20).measurement_time(Duration::from_secs(5));
+    let p = pool(1);
+    g.bench_function("wall_threads=1", |b| {
+        b.iter(|| {
+            p.install(|| {
+                let gmr = Gmr::on_time(&model).expect("gmr");
+                black_box(gmr.predict(&q).expect("predict"))
+            })
+        })
+    });
+    g.finish();
 }
 
 criterion_group! {

@@ -210,3 +210,33 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn parallel_chunks_equal_one_thread_and_locate_the_bad_query() {
+    // 9001 queries: one chunk on one thread, 2048-query chunks (the last partial) on two.
+    let (_, model) = fixture_model();
+    let g = Gmr::on_time(&model).unwrap();
+    let mut qs: Vec<Vec<f64>> = (0..9001).map(|i| vec![i as f64 / 9000.0]).collect();
+    let on = |threads: usize, qs: &[Vec<f64>]| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| g.predict(&m(qs)))
+    };
+    let (one, two) = (on(1, &qs).unwrap(), on(2, &qs).unwrap());
+    assert_eq!(one, two);
+    for i in [0, 2047, 2048, 9000] {
+        let single = g.predict(&m(&[qs[i].clone()])).unwrap();
+        assert_eq!(single.means.row(0), two.means.row(i));
+        assert_eq!(single.covariance(0), two.covariance(i));
+    }
+    // A query whose densities all underflow, in the third chunk: its row on both paths.
+    qs[4500] = vec![1e300];
+    for threads in [1, 2] {
+        assert_eq!(
+            on(threads, &qs).unwrap_err(),
+            GmrError::QueryOutOfRange { row: 4500 }
+        );
+    }
+}

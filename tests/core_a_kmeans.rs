@@ -254,3 +254,75 @@ fn non_finite_init() {
         KMeansError::InitNonFinite { row: 1, col: 0 }
     );
 }
+
+/// Rows of `n × d` pseudo-random values around `c` centres (deterministic).
+fn scattered(n: usize, d: usize, c: usize) -> Matrix {
+    let v = (0..n * d)
+        .map(|i| {
+            let (r, j) = (i / d, i % d);
+            let u =
+                ((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64;
+            (u - 0.5) + 4.0 * ((r % c) as f64 * 1.7 + j as f64).sin()
+        })
+        .collect();
+    Matrix::new(n, d, v).unwrap()
+}
+
+#[test]
+fn labels_are_the_nearest_centre_for_sizes_off_the_simd_blocks() {
+    // n not a multiple of the 8-row blocks (and smaller than one block), K above, below and
+    // between the 8-centre tiles: every label is the closest centre by brute force, the
+    // inertia is the sum of those distances, and predict agrees with the fit.
+    for (n, d, k) in [
+        (5, 1, 5),
+        (13, 3, 11),
+        (37, 2, 16),
+        (1029, 5, 9),
+        (2051, 4, 3),
+        (9, 7, 1),
+    ] {
+        let x = scattered(n, d, k.max(2));
+        let fit = KMeans::new(k).n_init(2).seed(3).fit_quiet(&x).unwrap();
+        let c = &fit.model.centres;
+        let mut inertia = 0.0;
+        for (i, row) in x.iter_rows().enumerate() {
+            let dist = |q: usize| -> f64 {
+                row.iter()
+                    .zip(c.row(q))
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum()
+            };
+            let best = (0..k).map(dist).fold(f64::INFINITY, f64::min);
+            let got = dist(fit.labels[i]);
+            assert!(
+                got <= best * (1.0 + 1e-12) + 1e-300,
+                "n={n} k={k} row {i}: {got} vs {best}"
+            );
+            inertia += best;
+        }
+        assert!(
+            (fit.model.inertia - inertia).abs() <= 1e-9 * inertia.max(1e-300),
+            "n={n} k={k}: inertia {} vs {inertia}",
+            fit.model.inertia
+        );
+        let (labels, dists) = fit.model.predict_with_distances(&x).unwrap();
+        assert_eq!(labels, fit.labels, "n={n} k={k}");
+        assert_eq!(dists.len(), n);
+    }
+}
+
+#[test]
+fn same_result_on_one_and_two_threads() {
+    // 3 chunks of 1024 rows and a partial one: the reductions are in chunk order.
+    let x = scattered(3500, 6, 8);
+    let fit = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| KMeans::new(8).n_init(2).seed(1).fit_quiet(&x).unwrap())
+    };
+    let (a, b) = (fit(1), fit(2));
+    assert_eq!(a.labels, b.labels);
+    assert_eq!(a.model, b.model);
+}

@@ -213,6 +213,18 @@ def ratio(r, p):
 def main():
     # `--peers-json FILE` reuses the peer timings printed (last line) by an earlier run, so the
     # table can be refreshed after new criterion runs without re-timing the peers.
+    usage = (
+        "usage: core_a_python.py [--peers-json FILE]\n"
+        "Times the Python peers of benches/core_a.rs (about 3 minutes), reads criterion's medians from\n"
+        "target/criterion (run `cargo bench --bench core_a` first) and rewrites the core-a table in\n"
+        "docs/benchmarks.md. --peers-json FILE reuses the peer times from the last line of an earlier\n"
+        "run's output instead of timing the peers again."
+    )
+    if len(sys.argv) > 1 and sys.argv[1] in ("-h", "--help"):
+        print(usage)
+        return
+    if len(sys.argv) not in (1, 3) or (len(sys.argv) == 3 and sys.argv[1] != "--peers-json"):
+        sys.exit(usage)
     if len(sys.argv) == 3 and sys.argv[1] == "--peers-json":
         with open(sys.argv[2]) as f:
             saved = json.loads(f.read().strip().splitlines()[-1])
@@ -252,6 +264,12 @@ def main():
     cpu = subprocess.run(["sh", "-c", "grep -m1 'model name' /proc/cpuinfo | cut -d: -f2"], capture_output=True, text=True).stdout.strip()
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     table = "\n".join(lines)
+    gmr_wall_1 = crit("gmr_q10k_k8_1to6", "wall_threads=1")
+    gmr_wall_2 = crit("gmr_q10k_k8_1to6", "threads=2")
+    gmr_note = ""
+    if gmr_wall_1 is not None and gmr_wall_2 is not None:
+        gmr_note = (f"\nGMR wall time in the same criterion run: 1 thread {fmt(gmr_wall_1)}, 2 threads {fmt(gmr_wall_2)} "
+                    "(the 2-thread path must never be slower than 1 thread).\n")
     section = f"""{BEGIN}
 ## core-a: DTW, k-means, GMM, GMR
 
@@ -268,7 +286,7 @@ DTW has one sequence pair, so it is single-threaded on both sides; "2 threads" m
 for surgemark and threadpoolctl(2) (BLAS and OpenMP) for the peers.
 
 {table}
-{END}"""
+{gmr_note}{END}"""
     text = open(DOC).read() if os.path.exists(DOC) else "# Benchmarks\n"
     if BEGIN in text and END in text:
         text = text[: text.index(BEGIN)] + section + text[text.index(END) + len(END):]
