@@ -1108,6 +1108,92 @@ fn chunked_sum(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::linalg::Fused;
+
+    /// The portable, AVX2 and AVX-512 kernels (those the CPU has) against a scalar reference
+    /// (subtract, then fused multiply-add per feature in order), bit for bit: a partial block
+    /// (37 rows) and 11 centres (a tile of 8 and one of 4 with a padding centre).
+    #[test]
+    fn simd_kernels_agree_bit_for_bit() {
+        let (n, d, k) = (37, 5, 11);
+        let xs: Vec<f64> = (0..n * d)
+            .map(|i| ((i * 7919 % 1000) as f64 / 100.0).sin() * 3.0)
+            .collect();
+        let cen: Vec<f64> = (0..k * d)
+            .map(|i| ((i * 104_729 % 997) as f64 / 50.0).cos())
+            .collect();
+        let reference = |r: usize, c: usize| {
+            (0..d).fold(0.0f64, |acc, j| {
+                let t = xs[r * d + j] - cen[c * d + j];
+                t.mul_add(t, acc)
+            })
+        };
+        let cs = Centres::new(&cen, k, d);
+        let mut blk = Vec::new();
+        Blocked::fill(&xs, d, &mut blk);
+        let check = |name: &str, labels: &[usize], dists: &[f64]| {
+            for r in 0..n {
+                let mut best = 0;
+                for c in 1..k {
+                    if reference(r, c) < reference(r, best) {
+                        best = c;
+                    }
+                }
+                assert_eq!(labels[r], best, "{name}: row {r}");
+                assert_eq!(
+                    dists[r].to_bits(),
+                    reference(r, best).to_bits(),
+                    "{name}: row {r}"
+                );
+            }
+        };
+        let (mut l, mut ds) = (vec![0; n], vec![0.0; n]);
+        nearest_chunk_impl::<Portable<Fused>>(&blk, d, &cs, &mut l, &mut ds);
+        check("portable", &l, &ds);
+        // k-means++ pass: mins and potentials of 11 candidates against D² = row index.
+        let closest: Vec<f64> = (0..n).map(|r| r as f64 * 0.5).collect();
+        let mut mins = vec![0.0; n * k];
+        let mut pots = vec![0.0; k];
+        plus_plus_chunk_impl::<Portable<Fused>>(&blk, d, &cs, &closest, &mut mins, &mut pots);
+        for c in 0..k {
+            let mut p = 0.0;
+            for r in 0..n {
+                let m = reference(r, c).min(closest[r]);
+                assert_eq!(mins[c * n + r].to_bits(), m.to_bits(), "mins {c} {r}");
+                p += m;
+            }
+            assert_eq!(pots[c].to_bits(), p.to_bits(), "potential {c}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let run = |name: &str, f: &dyn Fn(&mut [usize], &mut [f64], &mut [f64], &mut [f64])| {
+                let (mut l2, mut d2) = (vec![0; n], vec![0.0; n]);
+                let (mut m2, mut p2) = (vec![0.0; n * k], vec![0.0; k]);
+                f(&mut l2, &mut d2, &mut m2, &mut p2);
+                check(name, &l2, &d2);
+                assert_eq!(m2, mins, "{name}: mins");
+                assert_eq!(p2, pots, "{name}: potentials");
+            };
+            if has_avx2_fma() {
+                run("avx2", &|l2, d2, m2, p2| {
+                    // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                    unsafe {
+                        nearest_chunk_fma(&blk, d, &cs, l2, d2);
+                        plus_plus_chunk_fma(&blk, d, &cs, &closest, m2, p2);
+                    }
+                });
+            }
+            if has_avx2_fma() && has_avx512f() {
+                run("avx512", &|l2, d2, m2, p2| {
+                    // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked just above).
+                    unsafe {
+                        nearest_chunk_avx512(&blk, d, &cs, l2, d2);
+                        plus_plus_chunk_avx512(&blk, d, &cs, &closest, m2, p2);
+                    }
+                });
+            }
+        }
+    }
 
     fn blobs() -> Matrix {
         let mut rows = Vec::new();
