@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::linalg::{Fused, Matrix, MulAdd, Unfused, has_avx2_fma};
+use super::linalg::{Matrix, MulAdd, Unfused, has_avx2_fma};
 use super::progress::{OnProgress, Progress};
 
 /// Rows per parallel work item. Fixed so that reductions are the same on any thread count.
@@ -145,6 +145,8 @@ impl KMeans {
         self
     }
 
+    /// Checks the parameters and the data's shape (the data's finiteness is checked in the
+    /// first pass of [`KMeans::fit`]).
     fn check(&self, x: &Matrix) -> Result<(), KMeansError> {
         if self.n_clusters == 0 {
             return Err(KMeansError::NoClusters);
@@ -170,9 +172,12 @@ impl KMeans {
                 n_samples: x.rows(),
             });
         }
-        if let Some((row, col)) = x.first_non_finite() {
-            return Err(KMeansError::NonFinite { row, col });
-        }
+        Ok(())
+    }
+
+    /// Checks the initial centres (after [`KMeans::check`] and the data's finiteness, the
+    /// order in which the errors are reported).
+    fn check_init(&self, x: &Matrix) -> Result<(), KMeansError> {
         if let KMeansInit::Centres(c) = &self.init {
             if c.rows() != self.n_clusters || c.cols() != x.cols() {
                 return Err(KMeansError::InitShape {
@@ -201,17 +206,21 @@ impl KMeans {
     pub fn fit(&self, x: &Matrix, on_progress: OnProgress<'_>) -> Result<KMeansFit, KMeansError> {
         self.check(x)?;
         let (n, d, k) = (x.rows(), x.cols(), self.n_clusters);
-        // Centre the data on the column means (scikit-learn does the same), which keeps the
-        // distances accurate when the data sit far from the origin.
-        let mean = column_means(x);
-        let mut xc = x.clone();
-        for row in xc.as_mut_slice().chunks_exact_mut(d) {
-            for (v, m) in row.iter_mut().zip(&mean) {
-                *v -= m;
-            }
+        // Pass 1: column means and the finiteness check together.
+        let (mean, finite) = column_means_checked(x);
+        if !finite {
+            let (row, col) = x
+                .first_non_finite()
+                .expect("a column sum or a value was not finite");
+            return Err(KMeansError::NonFinite { row, col });
         }
+        self.check_init(x)?;
+        // Pass 2: centre the data on the column means (scikit-learn does the same, which keeps
+        // the distances accurate when the data sit far from the origin), stored block-major
+        // for the kernels, and the column variances Σ (x − x̄)² / n of the centred values.
+        let (xc, sq) = Blocked::centred(x.as_slice(), d, &mean);
         // Absolute tolerance: tol · mean of the per-feature variances.
-        let var_mean = column_variances(&xc).iter().sum::<f64>() / d as f64;
+        let var_mean = sq.iter().map(|s| s / n as f64).sum::<f64>() / d as f64;
         let tol_abs = self.tol * var_mean;
 
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
@@ -316,13 +325,8 @@ impl KMeansModel {
             .zip(labels.par_chunks_mut(CHUNK_ROWS))
             .zip(dists.par_chunks_mut(CHUNK_ROWS))
             .for_each_init(Vec::new, |buf, ((xs, ls), ds)| {
-                buf.resize(ls.len() * cs.kp, 0.0);
-                distances(xs, d, &cs, buf);
-                for ((l, dist), row) in ls.iter_mut().zip(ds).zip(buf.chunks_exact(cs.kp)) {
-                    let (best, bd) = argmin(row, k);
-                    *l = best;
-                    *dist = bd;
-                }
+                Blocked::fill(xs, d, buf);
+                nearest_chunk(buf, d, &cs, ls, ds);
             });
         Ok((labels, dists))
     }
@@ -333,51 +337,130 @@ impl KMeansModel {
     }
 }
 
-fn column_means(x: &Matrix) -> Vec<f64> {
+/// Column means, and whether every value is finite (one pass; the sums are in row order).
+fn column_means_checked(x: &Matrix) -> (Vec<f64>, bool) {
     let d = x.cols();
     let mut m = vec![0.0; d];
+    let mut finite = true;
     for row in x.iter_rows() {
         for (a, v) in m.iter_mut().zip(row) {
             *a += v;
+            // `&` without short-circuit, so the loop stays branch-free.
+            finite &= v.is_finite();
         }
     }
     let n = x.rows().max(1) as f64;
     m.iter_mut().for_each(|a| *a /= n);
-    m
+    (m, finite)
 }
 
-/// Population variances of already centred columns.
-fn column_variances(xc: &Matrix) -> Vec<f64> {
-    let d = xc.cols();
-    let mut v = vec![0.0; d];
-    for row in xc.iter_rows() {
-        for (a, x) in v.iter_mut().zip(row) {
-            *a += x * x;
+/// Rows per block of the [`Blocked`] layout: one SIMD lane per row (one AVX-512 register,
+/// two AVX2 registers of f64).
+const LANES: usize = 8;
+
+/// Rows in blocks of [`LANES`], feature-major inside a block:
+/// `data[(r / LANES) · d · LANES + j · LANES + r % LANES] = x_rj`. The last block is padded
+/// with zero rows, which are computed with and never read back. With one row per lane the
+/// distance kernel, the argmin and the k-means++ minima all vectorise over rows for any
+/// number of centres (the old row-major kernel put the centres in the lanes and left half of
+/// them empty for k-means++'s 4 candidates, and its argmin was scalar).
+struct Blocked {
+    n: usize,
+    d: usize,
+    data: Vec<f64>,
+}
+
+impl Blocked {
+    /// Block-major copy of the rows `xs` (row-major, `d` columns) minus `shift` (per column),
+    /// and the column sums of the squared shifted values, summed in row order.
+    fn centred(xs: &[f64], d: usize, shift: &[f64]) -> (Self, Vec<f64>) {
+        let n = xs.len() / d;
+        let mut data = vec![0.0; n.div_ceil(LANES) * d * LANES];
+        let mut sq = vec![0.0; d];
+        for (blk, rows) in data.chunks_exact_mut(d * LANES).zip(xs.chunks(d * LANES)) {
+            for (j, (out, (&m, s))) in blk
+                .chunks_exact_mut(LANES)
+                .zip(shift.iter().zip(sq.iter_mut()))
+                .enumerate()
+            {
+                // Rows in order, so each column's Σ (x − x̄)² is added in row order.
+                for (o, &v) in out.iter_mut().zip(rows[j..].iter().step_by(d)) {
+                    let c = v - m;
+                    *o = c;
+                    *s += c * c;
+                }
+            }
+        }
+        (Self { n, d, data }, sq)
+    }
+
+    /// Block-major copy of the rows `xs` into `out` (resized), no shift.
+    fn fill(xs: &[f64], d: usize, out: &mut Vec<f64>) {
+        let n = xs.len() / d;
+        out.clear();
+        out.resize(n.div_ceil(LANES) * d * LANES, 0.0);
+        for (r, row) in xs.chunks_exact(d).enumerate() {
+            let base = (r / LANES) * d * LANES + r % LANES;
+            for (j, &v) in row.iter().enumerate() {
+                out[base + j * LANES] = v;
+            }
         }
     }
-    let n = xc.rows().max(1) as f64;
-    v.iter_mut().for_each(|a| *a /= n);
-    v
+
+    fn get(&self, r: usize, j: usize) -> f64 {
+        self.data[(r / LANES) * self.d * LANES + j * LANES + r % LANES]
+    }
+
+    fn row(&self, r: usize) -> Vec<f64> {
+        (0..self.d).map(|j| self.get(r, j)).collect()
+    }
+
+    /// Chunks of [`CHUNK_ROWS`] rows (a multiple of [`LANES`], so chunks hold whole blocks).
+    fn par_chunks(&self) -> rayon::slice::Chunks<'_, f64> {
+        self.data.par_chunks(CHUNK_ROWS * self.d)
+    }
 }
 
-/// Centres transposed and padded to a multiple of 8 columns (`d × kp`), the layout of
-/// [`distances`]: the padding columns are zeros and never read back as candidates.
+/// Centres in tiles of 1, 2, 4 or 8, each transposed (`tile[j · size + c]`) and padded with
+/// zero centres to its size; the kernel keeps one accumulator register per centre of a tile.
 struct Centres {
-    ct: Vec<f64>,
+    tiles: Vec<Tile>,
     k: usize,
-    kp: usize,
+}
+
+struct Tile {
+    /// Index of the tile's first centre.
+    c0: usize,
+    /// Real centres in the tile (the rest is padding).
+    real: usize,
+    /// 1, 2, 4 or 8.
+    size: usize,
+    data: Vec<f64>,
 }
 
 impl Centres {
+    /// From `k` row-major centres of `d` features.
     fn new(centres: &[f64], k: usize, d: usize) -> Self {
-        let kp = k.div_ceil(8) * 8;
-        let mut ct = vec![0.0; d * kp];
-        for c in 0..k {
-            for j in 0..d {
-                ct[j * kp + c] = centres[c * d + j];
+        let mut tiles = Vec::new();
+        let mut c0 = 0;
+        while c0 < k {
+            let real = (k - c0).min(8);
+            let size = real.next_power_of_two();
+            let mut data = vec![0.0; d * size];
+            for c in 0..real {
+                for j in 0..d {
+                    data[j * size + c] = centres[(c0 + c) * d + j];
+                }
             }
+            tiles.push(Tile {
+                c0,
+                real,
+                size,
+                data,
+            });
+            c0 += real;
         }
-        Self { ct, k, kp }
+        Self { tiles, k }
     }
 }
 
@@ -385,91 +468,188 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
-/// Squared distances of every row of `xs` (row-major, `d` columns) to every centre:
-/// `out[r · kp + c] = Σⱼ (x_rj − c_j)²`, features summed in order. Four rows and eight
-/// centres at a time, so 32 independent accumulators live in registers.
+/// Squared distances of the [`LANES`] rows of one block `xb` (`d · LANES`, feature-major) to
+/// the `CB` centres of a tile (`d · CB`, transposed): `out[c][l] = Σⱼ (x_lj − c_j)²`, features
+/// summed in order with one multiply-add each (the same arithmetic per distance as the
+/// row-major kernel this replaced, so labels and inertia are unchanged bit for bit).
 #[inline(always)]
-fn distances_impl<M: MulAdd>(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    let kp = cs.kp;
-    let ct = &cs.ct;
-    let rows = xs.len() / d;
-    let full = rows / 4 * 4;
-    let mut r = 0;
-    while r < full {
-        let x: [&[f64]; 4] = std::array::from_fn(|p| &xs[(r + p) * d..(r + p + 1) * d]);
-        for kb in (0..kp).step_by(8) {
-            let mut acc = [[0.0f64; 8]; 4];
-            for j in 0..d {
-                let c = &ct[j * kp + kb..j * kp + kb + 8];
-                for p in 0..4 {
-                    let xv = x[p][j];
-                    for l in 0..8 {
-                        let t = xv - c[l];
-                        acc[p][l] = M::madd(t, t, acc[p][l]);
-                    }
-                }
-            }
-            for (p, a) in acc.iter().enumerate() {
-                out[(r + p) * kp + kb..(r + p) * kp + kb + 8].copy_from_slice(a);
+fn tile_dist<M: MulAdd, const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+    let mut acc = [[0.0f64; LANES]; CB];
+    for (xj, cj) in xb.chunks_exact(LANES).zip(tile.chunks_exact(CB)) {
+        for (a, &c) in acc.iter_mut().zip(cj) {
+            for (al, &xl) in a.iter_mut().zip(xj) {
+                let t = xl - c;
+                *al = M::madd(t, t, *al);
             }
         }
-        r += 4;
     }
-    for r in full..rows {
-        let x = &xs[r * d..(r + 1) * d];
-        for kb in (0..kp).step_by(8) {
-            let mut acc = [0.0f64; 8];
-            for (j, &xv) in x.iter().enumerate() {
-                let c = &ct[j * kp + kb..j * kp + kb + 8];
-                for l in 0..8 {
-                    let t = xv - c[l];
-                    acc[l] = M::madd(t, t, acc[l]);
-                }
-            }
-            out[r * kp + kb..r * kp + kb + 8].copy_from_slice(&acc);
-        }
+    acc
+}
+
+/// A distance kernel for one block and one tile (see [`tile_dist`]).
+trait TileKernel {
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB];
+}
+
+/// [`tile_dist`] as written (autovectorised or scalar).
+struct Portable<M>(std::marker::PhantomData<M>);
+
+impl<M: MulAdd> TileKernel for Portable<M> {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        tile_dist::<M, CB>(xb, tile)
     }
 }
+
+/// AVX-512F: one register of 8 rows per centre of the tile. Only instantiated inside
+/// functions compiled with `avx512f` that are called after checking the CPU has it.
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn distances_fma(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    distances_impl::<Fused>(xs, d, cs, out)
-}
-
-/// The same loops compiled for AVX-512F (one 8-lane register per block of eight centres);
-/// per element the arithmetic is that of [`distances_fma`], so the results are identical.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-fn distances_avx512(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    distances_impl::<Fused>(xs, d, cs, out)
-}
-
-fn distances(xs: &[f64], d: usize, cs: &Centres, out: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { distances_avx512(xs, d, cs, out) };
-        }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { distances_fma(xs, d, cs, out) };
+impl TileKernel for Avx512 {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        // SAFETY: only used from `*_avx512` functions, which run after `has_avx512f()`.
+        unsafe { tile_dist_avx512::<CB>(xb, tile) }
     }
-    distances_impl::<Unfused>(xs, d, cs, out)
 }
 
-/// Index and value of the smallest of the first `k` distances (ties to the lower index).
+/// AVX2 + FMA: two registers of 4 rows per centre, centres in groups of at most 4 so the
+/// 8 accumulators and the block's row values fit in the 16 registers.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl TileKernel for Avx2 {
+    #[inline(always)]
+    fn tile<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+        let mut out = [[0.0; LANES]; CB];
+        let mut c0 = 0;
+        while c0 < CB {
+            // SAFETY: only used from `*_fma` functions, which run after `has_avx2_fma()`.
+            if CB - c0 >= 4 {
+                unsafe { tile_dist_avx2::<4>(xb, tile, CB, c0, &mut out[c0..c0 + 4]) };
+                c0 += 4;
+            } else if CB - c0 >= 2 {
+                unsafe { tile_dist_avx2::<2>(xb, tile, CB, c0, &mut out[c0..c0 + 2]) };
+                c0 += 2;
+            } else {
+                unsafe { tile_dist_avx2::<1>(xb, tile, CB, c0, &mut out[c0..c0 + 1]) };
+                c0 += 1;
+            }
+        }
+        out
+    }
+}
+
+/// [`tile_dist`] with AVX-512F intrinsics: the same subtraction and fused multiply-add per
+/// feature, in the same order, so the same values as the FMA build.
+#[cfg(target_arch = "x86_64")]
 #[inline]
-fn argmin(dist: &[f64], k: usize) -> (usize, f64) {
-    let mut best = 0;
-    let mut bd = dist[0];
-    // Selects instead of a branch: with well-mixed data the comparison is unpredictable.
-    for (i, &v) in dist[..k].iter().enumerate().skip(1) {
-        let lt = v < bd;
-        bd = if lt { v } else { bd };
-        best = if lt { i } else { best };
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn tile_dist_avx512<const CB: usize>(xb: &[f64], tile: &[f64]) -> [[f64; LANES]; CB] {
+    use std::arch::x86_64::*;
+    let d = xb.len() / LANES;
+    let mut acc = [_mm512_setzero_pd(); CB];
+    for (j, cj) in tile.chunks_exact(CB).take(d).enumerate() {
+        // SAFETY: j < d, so j · LANES + LANES ≤ xb.len().
+        let xv = unsafe { _mm512_loadu_pd(xb.as_ptr().add(j * LANES)) };
+        for (a, &c) in acc.iter_mut().zip(cj) {
+            let t = _mm512_sub_pd(xv, _mm512_set1_pd(c));
+            *a = _mm512_fmadd_pd(t, t, *a);
+        }
     }
-    (best, bd)
+    let mut out = [[0.0; LANES]; CB];
+    for (o, a) in out.iter_mut().zip(&acc) {
+        // SAFETY: `o` holds LANES = 8 f64.
+        unsafe { _mm512_storeu_pd(o.as_mut_ptr(), *a) };
+    }
+    out
+}
+
+/// Centres `c0 .. c0 + G` of a tile of `cb` with AVX2 + FMA into `out` (G rows of LANES).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn tile_dist_avx2<const G: usize>(
+    xb: &[f64],
+    tile: &[f64],
+    cb: usize,
+    c0: usize,
+    out: &mut [[f64; LANES]],
+) {
+    use std::arch::x86_64::*;
+    let d = xb.len() / LANES;
+    let mut lo = [_mm256_setzero_pd(); G];
+    let mut hi = [_mm256_setzero_pd(); G];
+    for (j, cj) in tile.chunks_exact(cb).take(d).enumerate() {
+        // SAFETY: j < d, so j · LANES + LANES ≤ xb.len().
+        let (xl, xh) = unsafe {
+            let p = xb.as_ptr().add(j * LANES);
+            (_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)))
+        };
+        for ((l, h), &c) in lo.iter_mut().zip(hi.iter_mut()).zip(&cj[c0..c0 + G]) {
+            let cv = _mm256_set1_pd(c);
+            let tl = _mm256_sub_pd(xl, cv);
+            let th = _mm256_sub_pd(xh, cv);
+            *l = _mm256_fmadd_pd(tl, tl, *l);
+            *h = _mm256_fmadd_pd(th, th, *h);
+        }
+    }
+    for ((o, l), h) in out.iter_mut().zip(&lo).zip(&hi) {
+        // SAFETY: `o` holds LANES = 8 f64.
+        unsafe {
+            _mm256_storeu_pd(o.as_mut_ptr(), *l);
+            _mm256_storeu_pd(o.as_mut_ptr().add(4), *h);
+        }
+    }
+}
+
+/// Calls `f(global centre index, distances of the block's rows to it)` for every real centre,
+/// in increasing centre order.
+#[inline(always)]
+fn for_each_centre<K: TileKernel>(
+    xb: &[f64],
+    cs: &Centres,
+    mut f: impl FnMut(usize, &[f64; LANES]),
+) {
+    for t in &cs.tiles {
+        macro_rules! run {
+            ($cb:literal) => {{
+                let acc = K::tile::<$cb>(xb, &t.data);
+                for (c, a) in acc.iter().enumerate().take(t.real) {
+                    f(t.c0 + c, a);
+                }
+            }};
+        }
+        match t.size {
+            8 => run!(8),
+            4 => run!(4),
+            2 => run!(2),
+            _ => run!(1),
+        }
+    }
+}
+
+/// Closest centre (ties to the lower index) and its squared distance for each row of a block.
+#[inline(always)]
+fn block_argmin<K: TileKernel>(xb: &[f64], cs: &Centres) -> ([usize; LANES], [f64; LANES]) {
+    let mut bi = [0usize; LANES];
+    let mut bd = [f64::INFINITY; LANES];
+    for_each_centre::<K>(xb, cs, |c, a| {
+        if c == 0 {
+            bd = *a;
+            return;
+        }
+        // Selects instead of a branch: with well-mixed data the comparison is unpredictable.
+        for ((b, i), &v) in bd.iter_mut().zip(bi.iter_mut()).zip(a) {
+            let lt = v < *b;
+            *b = if lt { v } else { *b };
+            *i = if lt { c } else { *i };
+        }
+    });
+    (bi, bd)
 }
 
 /// Per-chunk sufficient statistics of one Lloyd step.
@@ -480,37 +660,38 @@ struct ChunkStats {
     changed: bool,
 }
 
-fn assign_chunk(
+/// Assigns the rows of one chunk (`xs`: whole blocks, `labels.len()` real rows) to their
+/// closest centres; with `update` also sums the rows of each cluster (in row order).
+#[inline(always)]
+fn assign_chunk_impl<K: TileKernel>(
     xs: &[f64],
     d: usize,
     cs: &Centres,
     labels: &mut [usize],
     update: bool,
-    buf: &mut Vec<f64>,
 ) -> ChunkStats {
-    let (k, kp) = (cs.k, cs.kp);
-    let rows = xs.len() / d;
-    buf.resize(rows * kp, 0.0);
-    distances(xs, d, cs, buf);
+    let k = cs.k;
     let mut sums = if update { vec![0.0; k * d] } else { Vec::new() };
     let mut counts = vec![0usize; k];
     let mut inertia = 0.0;
     let mut changed = false;
-    for ((row, l), dist) in xs
-        .chunks_exact(d)
-        .zip(labels.iter_mut())
-        .zip(buf.chunks_exact(kp))
-    {
-        let (best, bd) = argmin(dist, k);
-        inertia += bd;
-        if *l != best {
-            changed = true;
-            *l = best;
-        }
-        counts[best] += 1;
-        if update {
-            for (s, v) in sums[best * d..(best + 1) * d].iter_mut().zip(row) {
-                *s += v;
+    for (xb, ls) in xs.chunks_exact(d * LANES).zip(labels.chunks_mut(LANES)) {
+        let (bi, bd) = block_argmin::<K>(xb, cs);
+        for (l, lab) in ls.iter_mut().enumerate() {
+            let best = bi[l];
+            inertia += bd[l];
+            if *lab != best {
+                changed = true;
+                *lab = best;
+            }
+            counts[best] += 1;
+            if update {
+                for (s, v) in sums[best * d..(best + 1) * d]
+                    .iter_mut()
+                    .zip(xb[l..].iter().step_by(LANES))
+                {
+                    *s += v;
+                }
             }
         }
     }
@@ -522,23 +703,121 @@ fn assign_chunk(
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn assign_chunk_fma(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    assign_chunk_impl::<Avx2>(xs, d, cs, labels, update)
+}
+
+/// The same loops compiled for AVX-512F (one 8-lane register per centre of a tile); per
+/// element the arithmetic is that of [`assign_chunk_fma`], so the results are identical.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn assign_chunk_avx512(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    assign_chunk_impl::<Avx512>(xs, d, cs, labels, update)
+}
+
+fn has_avx512f() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+fn assign_chunk(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    update: bool,
+) -> ChunkStats {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { assign_chunk_avx512(xs, d, cs, labels, update) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { assign_chunk_fma(xs, d, cs, labels, update) };
+    }
+    assign_chunk_impl::<Portable<Unfused>>(xs, d, cs, labels, update)
+}
+
+/// Closest centre and its squared distance for the rows of one block-major chunk.
+#[inline(always)]
+fn nearest_chunk_impl<K: TileKernel>(
+    xs: &[f64],
+    d: usize,
+    cs: &Centres,
+    labels: &mut [usize],
+    dists: &mut [f64],
+) {
+    for ((xb, ls), ds) in xs
+        .chunks_exact(d * LANES)
+        .zip(labels.chunks_mut(LANES))
+        .zip(dists.chunks_mut(LANES))
+    {
+        let (bi, bd) = block_argmin::<K>(xb, cs);
+        ls.copy_from_slice(&bi[..ls.len()]);
+        ds.copy_from_slice(&bd[..ds.len()]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn nearest_chunk_fma(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    nearest_chunk_impl::<Avx2>(xs, d, cs, ls, ds)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn nearest_chunk_avx512(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    nearest_chunk_impl::<Avx512>(xs, d, cs, ls, ds)
+}
+
+fn nearest_chunk(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { nearest_chunk_avx512(xs, d, cs, ls, ds) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { nearest_chunk_fma(xs, d, cs, ls, ds) };
+    }
+    nearest_chunk_impl::<Portable<Unfused>>(xs, d, cs, ls, ds)
+}
+
 /// Assigns every row to its closest centre; returns summed statistics in chunk order.
 fn assign_all(
-    x: &Matrix,
+    x: &Blocked,
     centres: &[f64],
     k: usize,
     labels: &mut [usize],
     update: bool,
 ) -> ChunkStats {
-    let d = x.cols();
+    let d = x.d;
     let cs = Centres::new(centres, k, d);
     let parts: Vec<ChunkStats> = x
-        .as_slice()
-        .par_chunks(CHUNK_ROWS * d)
+        .par_chunks()
         .zip(labels.par_chunks_mut(CHUNK_ROWS))
-        .map_init(Vec::new, |buf, (xs, ls)| {
-            assign_chunk(xs, d, &cs, ls, update, buf)
-        })
+        .map(|(xs, ls)| assign_chunk(xs, d, &cs, ls, update))
         .collect();
     let mut total = ChunkStats {
         sums: if update { vec![0.0; k * d] } else { Vec::new() },
@@ -570,18 +849,21 @@ struct LloydRun {
 
 /// One Lloyd run from `centres` (on centred data).
 fn lloyd(
-    x: &Matrix,
+    x: &Blocked,
     mut centres: Vec<f64>,
     k: usize,
     max_iter: usize,
     tol_abs: f64,
     report: &mut dyn FnMut(f64) -> ControlFlow<()>,
 ) -> Result<LloydRun, KMeansError> {
-    let (n, d) = (x.rows(), x.cols());
+    let (n, d) = (x.n, x.d);
     // usize::MAX marks "no label yet", so the first iteration always counts as changed.
     let mut labels = vec![usize::MAX; n];
     let mut converged = false;
     let mut iters = 0;
+    // The inertia of the last assignment, when the update after it left every centre
+    // exactly as it was.
+    let mut unchanged_inertia = None;
     for it in 0..max_iter {
         iters = it + 1;
         let mut stats = assign_all(x, &centres, k, &mut labels, true);
@@ -590,6 +872,7 @@ fn lloyd(
         }
         relocate_empty_clusters(x, &centres, &labels, &mut stats);
         let mut shift = 0.0;
+        let mut same = true;
         for c in 0..k {
             // After relocation every count is ≥ 1 (n ≥ k was checked).
             let cnt = stats.counts[c].max(1) as f64;
@@ -597,9 +880,11 @@ fn lloyd(
                 let new = stats.sums[c * d + j] / cnt;
                 let old = centres[c * d + j];
                 shift += (new - old) * (new - old);
+                same &= new == old;
                 centres[c * d + j] = new;
             }
         }
+        unchanged_inertia = same.then_some(stats.inertia);
         if it > 0 && !stats.changed {
             converged = true;
             break;
@@ -609,9 +894,13 @@ fn lloyd(
             break;
         }
     }
-    // The labels were computed from the centres before the last update: recompute them (on
-    // strict convergence this changes nothing: the partition, hence the centres, was stable).
-    let inertia = assign_all(x, &centres, k, &mut labels, false).inertia;
+    // The labels were computed from the centres before the last update: recompute them,
+    // unless that update left every centre bit for bit as it was (the usual end of a strict
+    // convergence), when the recomputation would repeat the last assignment exactly.
+    let inertia = match unchanged_inertia {
+        Some(inertia) => inertia,
+        None => assign_all(x, &centres, k, &mut labels, false).inertia,
+    };
     Ok(LloydRun {
         centres,
         labels,
@@ -624,19 +913,18 @@ fn lloyd(
 /// scikit-learn's `_relocate_empty_clusters_dense`: each empty cluster takes one of the points
 /// farthest from their assigned (old) centre, in decreasing distance order; the point's
 /// coordinates move from its old cluster's sum to the empty cluster's.
-fn relocate_empty_clusters(x: &Matrix, old: &[f64], labels: &[usize], stats: &mut ChunkStats) {
-    let d = x.cols();
+fn relocate_empty_clusters(x: &Blocked, old: &[f64], labels: &[usize], stats: &mut ChunkStats) {
+    let d = x.d;
     let empty: Vec<usize> = (0..stats.counts.len())
         .filter(|&c| stats.counts[c] == 0)
         .collect();
     if empty.is_empty() {
         return;
     }
-    let mut far: Vec<(f64, usize)> = x
-        .iter_rows()
-        .zip(labels)
+    let mut far: Vec<(f64, usize)> = labels
+        .iter()
         .enumerate()
-        .map(|(i, (row, &l))| (sq_dist(row, &old[l * d..(l + 1) * d]), i))
+        .map(|(i, &l)| (sq_dist(&x.row(i), &old[l * d..(l + 1) * d]), i))
         .collect();
     // Largest distance first; ties by lower index, so the choice is deterministic.
     let m = empty.len();
@@ -655,27 +943,118 @@ fn relocate_empty_clusters(x: &Matrix, old: &[f64], labels: &[usize], stats: &mu
     }
 }
 
+/// One pass of k-means++ over a chunk: for each centre `t` of `cands`,
+/// `mins[t · rows + r] = min(D(x_r, candidate t)², closest[r])` (candidate-major inside the
+/// chunk) and `pots[t] += mins[t · rows + r]` over the chunk's rows in row order.
+#[inline(always)]
+fn plus_plus_chunk_impl<K: TileKernel>(
+    xs: &[f64],
+    d: usize,
+    cands: &Centres,
+    closest: &[f64],
+    mins: &mut [f64],
+    pots: &mut [f64],
+) {
+    let rows = closest.len();
+    for (b, (xb, cl)) in xs
+        .chunks_exact(d * LANES)
+        .zip(closest.chunks(LANES))
+        .enumerate()
+    {
+        for_each_centre::<K>(xb, cands, |t, a| {
+            let out = &mut mins[t * rows + b * LANES..t * rows + b * LANES + cl.len()];
+            for ((m, &v), &old) in out.iter_mut().zip(a).zip(cl) {
+                *m = v.min(old);
+                pots[t] += *m;
+            }
+        });
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn plus_plus_chunk_fma(
+    xs: &[f64],
+    d: usize,
+    cands: &Centres,
+    closest: &[f64],
+    mins: &mut [f64],
+    pots: &mut [f64],
+) {
+    plus_plus_chunk_impl::<Avx2>(xs, d, cands, closest, mins, pots)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn plus_plus_chunk_avx512(
+    xs: &[f64],
+    d: usize,
+    cands: &Centres,
+    closest: &[f64],
+    mins: &mut [f64],
+    pots: &mut [f64],
+) {
+    plus_plus_chunk_impl::<Avx512>(xs, d, cands, closest, mins, pots)
+}
+
+fn plus_plus_chunk(
+    xs: &[f64],
+    d: usize,
+    cands: &Centres,
+    closest: &[f64],
+    mins: &mut [f64],
+    pots: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        if has_avx512f() {
+            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+            return unsafe { plus_plus_chunk_avx512(xs, d, cands, closest, mins, pots) };
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        return unsafe { plus_plus_chunk_fma(xs, d, cands, closest, mins, pots) };
+    }
+    plus_plus_chunk_impl::<Portable<Unfused>>(xs, d, cands, closest, mins, pots)
+}
+
+/// One parallel pass: `mins` and the potentials of the candidates `cs` (see
+/// [`plus_plus_chunk`]), per chunk, in chunk order.
+fn plus_plus_pass(x: &Blocked, cs: &Centres, closest: &[f64], mins: &mut [f64]) -> Vec<Vec<f64>> {
+    let (d, t) = (x.d, cs.k);
+    x.par_chunks()
+        .zip(closest.par_chunks(CHUNK_ROWS))
+        .zip(mins.par_chunks_mut(CHUNK_ROWS * t))
+        .map(|((xs, cl), ms)| {
+            let mut pots = vec![0.0; t];
+            plus_plus_chunk(xs, d, cs, cl, ms, &mut pots);
+            pots
+        })
+        .collect()
+}
+
 /// Greedy k-means++ seeding (scikit-learn's `_kmeans_plusplus`): the first centre uniformly at
 /// random; each next one the best of `2 + ⌊ln k⌋` candidates drawn with probability ∝ D(x)²,
 /// "best" meaning the lowest resulting potential Σ min D².
-fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
-    let (n, d) = (x.rows(), x.cols());
+///
+/// Each round is one parallel pass over the data computing, for every candidate, the new
+/// D² = min(D(x, candidate)², D²) of each row (kept per chunk, candidate-major, so the chosen
+/// candidate's values are copied into D² without another pass over the data) and its potential
+/// per chunk (chunks added in order, so the sums do not depend on the thread count).
+fn kmeans_plus_plus(x: &Blocked, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let n = x.n;
+    let d = x.d;
     let trials = 2 + (k as f64).ln().floor() as usize;
     let mut centres = Vec::with_capacity(k * d);
-    let first = rng.gen_range(0..n);
-    centres.extend_from_slice(x.row(first));
-    let cs = Centres::new(x.row(first), 1, d);
+    let first = x.row(rng.gen_range(0..n));
+    centres.extend_from_slice(&first);
+    // D² to the first centre: min(D², ∞) = D² (one candidate: `mins` is in row order).
     let mut closest = vec![0.0; n];
-    x.as_slice()
-        .par_chunks(CHUNK_ROWS * d)
-        .zip(closest.par_chunks_mut(CHUNK_ROWS))
-        .for_each_init(Vec::new, |buf, (xs, cl)| {
-            buf.resize(cl.len() * cs.kp, 0.0);
-            distances(xs, d, &cs, buf);
-            for (c, row) in cl.iter_mut().zip(buf.chunks_exact(cs.kp)) {
-                *c = row[0];
-            }
-        });
+    plus_plus_pass(
+        x,
+        &Centres::new(&first, 1, d),
+        &vec![f64::INFINITY; n],
+        &mut closest,
+    );
     let mut pot = chunked_sum(&closest);
     let mut cum = vec![0.0; n];
     let mut mins = vec![0.0; n * trials];
@@ -692,33 +1071,9 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
                 cum.partition_point(|&c| c < r).min(n - 1)
             })
             .collect();
-        let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c).to_vec()).collect();
+        let cand_rows: Vec<f64> = candidates.iter().flat_map(|&c| x.row(c)).collect();
         let cs = Centres::new(&cand_rows, trials, d);
-        // min(D², distance to candidate t) for every candidate, sample-major (n × trials), and
-        // per chunk of rows the potential of each candidate, summed in row order: the same
-        // additions, in the same order, as `chunked_sum` of each candidate's column.
-        let parts: Vec<Vec<f64>> = x
-            .as_slice()
-            .par_chunks(CHUNK_ROWS * d)
-            .zip(mins.par_chunks_mut(CHUNK_ROWS * trials))
-            .zip(closest.par_chunks(CHUNK_ROWS))
-            .map_init(Vec::new, |buf, ((xs, ms), cl)| {
-                buf.resize(cl.len() * cs.kp, 0.0);
-                distances(xs, d, &cs, buf);
-                let mut acc = vec![0.0; trials];
-                for ((m, row), &old) in ms
-                    .chunks_exact_mut(trials)
-                    .zip(buf.chunks_exact(cs.kp))
-                    .zip(cl)
-                {
-                    for ((mt, &v), a) in m.iter_mut().zip(row).zip(acc.iter_mut()) {
-                        *mt = v.min(old);
-                        *a += *mt;
-                    }
-                }
-                acc
-            })
-            .collect();
+        let parts = plus_plus_pass(x, &cs, &closest, &mut mins);
         let mut best = 0;
         let mut best_pot = f64::INFINITY;
         for t in 0..trials {
@@ -729,10 +1084,14 @@ fn kmeans_plus_plus(x: &Matrix, k: usize, rng: &mut ChaCha8Rng) -> Vec<f64> {
             }
         }
         pot = best_pot;
-        for (c, m) in closest.iter_mut().zip(mins.chunks_exact(trials)) {
-            *c = m[best];
-        }
-        centres.extend_from_slice(x.row(candidates[best]));
+        closest
+            .par_chunks_mut(CHUNK_ROWS)
+            .zip(mins.par_chunks(CHUNK_ROWS * trials))
+            .for_each(|(cl, ms)| {
+                let rows = cl.len();
+                cl.copy_from_slice(&ms[best * rows..(best + 1) * rows]);
+            });
+        centres.extend_from_slice(&x.row(candidates[best]));
     }
     centres
 }
@@ -749,6 +1108,92 @@ fn chunked_sum(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::linalg::Fused;
+
+    /// The portable, AVX2 and AVX-512 kernels (those the CPU has) against a scalar reference
+    /// (subtract, then fused multiply-add per feature in order), bit for bit: a partial block
+    /// (37 rows) and 11 centres (a tile of 8 and one of 4 with a padding centre).
+    #[test]
+    fn simd_kernels_agree_bit_for_bit() {
+        let (n, d, k) = (37, 5, 11);
+        let xs: Vec<f64> = (0..n * d)
+            .map(|i| ((i * 7919 % 1000) as f64 / 100.0).sin() * 3.0)
+            .collect();
+        let cen: Vec<f64> = (0..k * d)
+            .map(|i| ((i * 104_729 % 997) as f64 / 50.0).cos())
+            .collect();
+        let reference = |r: usize, c: usize| {
+            (0..d).fold(0.0f64, |acc, j| {
+                let t = xs[r * d + j] - cen[c * d + j];
+                t.mul_add(t, acc)
+            })
+        };
+        let cs = Centres::new(&cen, k, d);
+        let mut blk = Vec::new();
+        Blocked::fill(&xs, d, &mut blk);
+        let check = |name: &str, labels: &[usize], dists: &[f64]| {
+            for r in 0..n {
+                let mut best = 0;
+                for c in 1..k {
+                    if reference(r, c) < reference(r, best) {
+                        best = c;
+                    }
+                }
+                assert_eq!(labels[r], best, "{name}: row {r}");
+                assert_eq!(
+                    dists[r].to_bits(),
+                    reference(r, best).to_bits(),
+                    "{name}: row {r}"
+                );
+            }
+        };
+        let (mut l, mut ds) = (vec![0; n], vec![0.0; n]);
+        nearest_chunk_impl::<Portable<Fused>>(&blk, d, &cs, &mut l, &mut ds);
+        check("portable", &l, &ds);
+        // k-means++ pass: mins and potentials of 11 candidates against D² = row index.
+        let closest: Vec<f64> = (0..n).map(|r| r as f64 * 0.5).collect();
+        let mut mins = vec![0.0; n * k];
+        let mut pots = vec![0.0; k];
+        plus_plus_chunk_impl::<Portable<Fused>>(&blk, d, &cs, &closest, &mut mins, &mut pots);
+        for c in 0..k {
+            let mut p = 0.0;
+            for r in 0..n {
+                let m = reference(r, c).min(closest[r]);
+                assert_eq!(mins[c * n + r].to_bits(), m.to_bits(), "mins {c} {r}");
+                p += m;
+            }
+            assert_eq!(pots[c].to_bits(), p.to_bits(), "potential {c}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let run = |name: &str, f: &dyn Fn(&mut [usize], &mut [f64], &mut [f64], &mut [f64])| {
+                let (mut l2, mut d2) = (vec![0; n], vec![0.0; n]);
+                let (mut m2, mut p2) = (vec![0.0; n * k], vec![0.0; k]);
+                f(&mut l2, &mut d2, &mut m2, &mut p2);
+                check(name, &l2, &d2);
+                assert_eq!(m2, mins, "{name}: mins");
+                assert_eq!(p2, pots, "{name}: potentials");
+            };
+            if has_avx2_fma() {
+                run("avx2", &|l2, d2, m2, p2| {
+                    // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                    unsafe {
+                        nearest_chunk_fma(&blk, d, &cs, l2, d2);
+                        plus_plus_chunk_fma(&blk, d, &cs, &closest, m2, p2);
+                    }
+                });
+            }
+            if has_avx2_fma() && has_avx512f() {
+                run("avx512", &|l2, d2, m2, p2| {
+                    // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked just above).
+                    unsafe {
+                        nearest_chunk_avx512(&blk, d, &cs, l2, d2);
+                        plus_plus_chunk_avx512(&blk, d, &cs, &closest, m2, p2);
+                    }
+                });
+            }
+        }
+    }
 
     fn blobs() -> Matrix {
         let mut rows = Vec::new();
