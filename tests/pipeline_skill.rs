@@ -287,8 +287,10 @@ fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
     j.as_object_mut()
         .expect("object")
         .remove("emission_pseudocount");
+    j.as_object_mut().expect("object").remove("n_init");
     let p: SkillParams = serde_json::from_value(j).expect("old file");
     assert_eq!(p.emission_pseudocount, 0.0);
+    assert_eq!(p.n_init, 1);
     let mut g = serde_json::to_value(GenerativeParams::default()).expect("json");
     g.as_object_mut()
         .expect("object")
