@@ -100,7 +100,12 @@ fn main() -> anyhow::Result<()> {
                     .unwrap()
             })
             .collect();
-        let tpl = vocab.template_for_task(&task).unwrap().sequence();
+        let tt = vocab.template_for_task(&task).unwrap();
+        let tpl = if std::env::var("FULL").is_ok() {
+            tt.full_sequence()
+        } else {
+            tt.sequence()
+        };
         let mut gp = GenerativeParams::default();
         if let Ok(k) = std::env::var("GK") {
             let v: Vec<usize> = k.split(',').map(|x| x.parse().unwrap()).collect();
