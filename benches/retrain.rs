@@ -8,7 +8,8 @@
 //! - `frame/idle` and `frame/during_retrain`: one full frame (120×40, a suturing session with its automatic
 //!   track and disagreement highlighting) with nothing else running, and while a thread retrains in a loop.
 //!
-//! Run: `cargo bench --bench retrain -- --sample-size 10`.
+//! Run: `cargo bench --bench retrain -- --sample-size 10`; with `SURGEMARK_BENCH_FOREGROUND=1` the
+//! retrain job runs at normal priority on rayon's global pool instead of the niced job pool.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ratatui::Terminal;
@@ -49,9 +50,15 @@ fn retrain_once(items: &[TrainItem], root: &std::path::Path) -> Box<RetrainDone>
     let mut state = TrainerState::new(Some(root.to_path_buf()), "bench", Vocabularies::builtin());
     state.items = Some(items.to_vec());
     let (tx, rx) = std::sync::mpsc::channel();
+    // SURGEMARK_BENCH_FOREGROUND=1: the job at the UI's priority on the global pool (the A/B of the
+    // niced job pool).
+    let options = JobOptions {
+        background_priority: std::env::var_os("SURGEMARK_BENCH_FOREGROUND").is_none(),
+        ..JobOptions::default()
+    };
     let h = spawn_job(
         "retrain",
-        JobOptions::default(),
+        options,
         move |ev| {
             if let surgemark::train::JobEvent::Finished { outcome, .. } = ev {
                 let _ = tx.send(outcome);
