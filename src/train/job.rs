@@ -137,7 +137,7 @@ impl Default for JobOptions {
 }
 
 /// The nice increment of background jobs (Linux; 0 = normal, 19 = lowest).
-pub const JOB_NICE: i32 = 10;
+pub const JOB_NICE: i32 = 19;
 
 /// Lower the calling thread's scheduling priority to the process's nice value (its main thread's)
 /// plus [`JOB_NICE`], at most 19; a thread already that low stays as it is, so calling this again,
