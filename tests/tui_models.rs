@@ -499,7 +499,10 @@ fn skill_classification_in_the_review_panel_which_scrolls() {
 fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
     let f = fixture(80, 24);
     let dir = f._dir.path().to_path_buf();
-    for name in ["knot_tying-surgeme_gmr.json", "knot_tying-skill_hmm.json"] {
+    for name in [
+        "knot_tying-tui_reproductions.json",
+        "knot_tying-tui_skill.json",
+    ] {
         let p = dir.join(".surgemark").join("models").join(name);
         assert!(p.is_file(), "{} saved", p.display());
     }

@@ -919,7 +919,8 @@ pub struct TrainerState {
 }
 
 /// The fitted skill models of a task: the classifier on all labelled trials, and the sessions'
-/// leave-one-user-out (or in-sample) classifications. Saved as `<task>-skill_hmm.json`.
+/// leave-one-user-out (or in-sample) classifications. Saved as `<task>-tui_skill.json` (not `surgemark train`'s
+/// `<task>-skill_hmm.json`, which holds a bare classifier).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SkillFit {
     pub classifier: SkillClassifier,
@@ -950,7 +951,8 @@ impl TrainerState {
 /// Fit (or take from the caches) the DTW and no-DTW generative models (paper 000) of every task with a
 /// template, on its expert training trials with a manual surgeme track; returns the reproductions by task.
 /// A full retrain (`full`) starts from nothing: no cached parts, no saved reproductions. Otherwise a
-/// saved `<task>-surgeme_gmr.json` with the same fingerprint is used as it is.
+/// saved `<task>-tui_reproductions.json` (the reproductions only; `surgemark train` writes whole
+/// generative models to `<task>-surgeme_gmr.json`) with the same fingerprint is used as it is.
 fn fit_reproductions(
     state: &mut TrainerState,
     items: &[TrainItem],
@@ -994,7 +996,7 @@ fn fit_reproductions(
             out.insert(task.clone(), reps.clone());
             continue;
         }
-        let name = format!("{task}-surgeme_gmr");
+        let name = format!("{task}-tui_reproductions");
         if !full
             && let Some(root) = &state.dataset
             && let Some(reps) = load_saved::<Vec<Reproduction>>(root, &name, &fp, notes)
@@ -1036,7 +1038,7 @@ fn fit_reproductions(
         if let Some(root) = &state.dataset {
             let ids = experts.iter().map(|i| i.info.id.clone()).collect();
             let file = ModelFile::new(
-                "surgeme_gmr",
+                "tui_reproductions",
                 fp.clone(),
                 &GenerativeParams::default(),
                 ids,
@@ -1100,7 +1102,7 @@ fn fit_skill(
             f.str(i.info.surgeon.as_deref().unwrap_or(""));
         }
         let fp = f.finish();
-        let name = format!("{task}-skill_hmm");
+        let name = format!("{task}-tui_skill");
         let cached = if full {
             None
         } else {
@@ -1173,7 +1175,7 @@ fn fit_skill(
                 };
                 if let Some(root) = &state.dataset {
                     let ids = trials.iter().map(|t| t.id.clone()).collect();
-                    let file = ModelFile::new("skill_hmm", fp.clone(), &params, ids, &fit);
+                    let file = ModelFile::new("tui_skill", fp.clone(), &params, ids, &fit);
                     if let Err(e) = save_model(root, &name, &file) {
                         notes.push(format!("{task} skill HMMs not saved: {e}"));
                     }
