@@ -329,3 +329,48 @@ fn more_baum_welch_starts_never_fit_the_training_trials_worse() {
         assert!(total(&b) >= total(&a) - 1e-9, "{level:?}");
     }
 }
+
+/// `--gmr-features` chooses the spatial features of the generative model and the skill HMMs: a
+/// positions-only run works and says so in its JSON channels; a bad list is refused before any data is
+/// read, naming the option and the item.
+#[test]
+fn table1_and_train_take_a_feature_list() {
+    let j = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args([
+            "table1",
+            "--json",
+            "--task",
+            "knot_tying",
+            "--gmr-features",
+            "PSM1 position, PSM2 position",
+            "sample_sessions",
+        ])
+        .output()
+        .expect("run");
+    assert!(j.status.success(), "{}", String::from_utf8_lossy(&j.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
+    assert_eq!(v["table1"].as_array().map(Vec::len), Some(2), "{v}");
+    assert_eq!(
+        v["gmr_features"],
+        serde_json::json!(["PSM1 position", "PSM2 position"])
+    );
+    for cmd in ["table1", "train"] {
+        let o = Command::cargo_bin("surgemark")
+            .expect("binary")
+            .args([
+                cmd,
+                "--gmr-features",
+                "PSM1 position, PSM1 elbow",
+                "no_such_folder",
+            ])
+            .output()
+            .expect("run");
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--gmr-features: feature 2 \"PSM1 elbow\": unknown group \"elbow\""),
+            "{cmd}: {err}"
+        );
+    }
+}

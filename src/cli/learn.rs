@@ -32,6 +32,10 @@ pub struct TrainArgs {
     /// Only this task (e.g. suturing, reconstructive_suturing).
     #[arg(long)]
     pub task: Option<String>,
+    /// Spatial features of the surgeme generative model and the skill HMMs, comma-separated
+    /// arm + group (paper 000 used 83 variables; e.g. add "PSM1 orientation, MTML position").
+    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    pub gmr_features: String,
 }
 
 #[derive(Debug, Args)]
@@ -546,12 +550,13 @@ fn train_all(items: &[Item], root: &Path) -> anyhow::Result<Retrainer> {
 }
 
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let groups = super::table1::gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
     let r = train_all(&items, &root)?;
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
-            train_generative_and_skill(&items, &task, &root)?;
+            train_generative_and_skill(&items, &task, &root, &groups)?;
         }
     }
     Ok(())
@@ -574,7 +579,12 @@ fn fingerprint_gen(kind: &str, params: &impl Serialize, items: &[&Item]) -> Fing
 
 /// `train`'s share of paper 000: the surgeme generative model (DTW-GMR and the no-DTW ablation)
 /// of the task's 5 training experts and the skill HMMs of its other trials with a known level.
-fn train_generative_and_skill(items: &[Item], task: &str, dataset: &Path) -> anyhow::Result<()> {
+fn train_generative_and_skill(
+    items: &[Item],
+    task: &str,
+    dataset: &Path,
+    groups: &crate::pipeline::features::GroupList,
+) -> anyhow::Result<()> {
     use crate::pipeline::skill::SkillParams;
     let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
     let gmr = super::table1::gmr_trials(&its);
@@ -583,13 +593,19 @@ fn train_generative_and_skill(items: &[Item], task: &str, dataset: &Path) -> any
         return Ok(());
     }
     let ids: Vec<String> = gmr.iter().map(|i| i.info.id.clone()).collect();
-    let (dtw, plain) = super::table1::fit_both(task, &super::table1::gen_trials(&gmr)?)?;
+    let (dtw, plain) = super::table1::fit_both(task, &super::table1::gen_trials(&gmr, groups)?)?;
     for l in dtw.report.lines() {
         eprintln!("{task}: {l}");
     }
     for (name, m) in [("surgeme_gmr", &dtw), ("surgeme_gmr_nodtw", &plain)] {
-        let fp = fingerprint_gen(name, &m.params, &gmr);
-        let file = ModelFile::new("surgeme_gmr", fp, &m.params, ids.clone(), m.clone());
+        let fp = fingerprint_gen(name, &(&m.params, groups), &gmr);
+        let file = ModelFile::new(
+            "surgeme_gmr",
+            fp,
+            &(&m.params, groups),
+            ids.clone(),
+            m.clone(),
+        );
         let path = save_model(dataset, &format!("{task}-{name}"), &file)?;
         eprintln!(
             "{task}: {} ({} surgemes, {:.1} s) saved to {}",
@@ -610,7 +626,7 @@ fn train_generative_and_skill(items: &[Item], task: &str, dataset: &Path) -> any
         .collect();
     let trials: Vec<crate::pipeline::skill::SkillTrial> = others
         .iter()
-        .map(|i| super::table1::skill_trial(i))
+        .map(|i| super::table1::skill_trial(i, groups))
         .collect::<anyhow::Result<Vec<_>>>()?
         .into_iter()
         .flatten()
@@ -628,7 +644,7 @@ fn train_generative_and_skill(items: &[Item], task: &str, dataset: &Path) -> any
             ControlFlow::Continue(())
         })
         .with_context(|| format!("fitting the skill HMMs of {task}"))?;
-    let fp = fingerprint_gen("skill_hmm", &params, &others);
+    let fp = fingerprint_gen("skill_hmm", &(&params, groups), &others);
     let oids = others.iter().map(|i| i.info.id.clone()).collect();
     let file = ModelFile::new("skill_hmm", fp, &params, oids, clf.clone());
     let path = save_model(dataset, &format!("{task}-skill_hmm"), &file)?;
@@ -659,7 +675,7 @@ fn fit_transfer_model(
     let template = super::table1::template_for(task, true)?;
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let m = fit_generative(
-        &super::table1::gen_trials(&gmr)?,
+        &super::table1::gen_trials(&gmr, &gmr_groups())?,
         &tpl,
         &GenerativeParams::default(),
         None,

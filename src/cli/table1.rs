@@ -10,7 +10,7 @@
 //! (`--reproduction template` gives the paper's 16 surgemes only).
 use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
-use crate::pipeline::features::{extract, gmr_groups};
+use crate::pipeline::features::{GroupList, extract, parse_groups};
 use crate::pipeline::generative::{
     GenTrial, GenerativeModel, GenerativeParams, Reproduction, fit_generative,
 };
@@ -42,6 +42,17 @@ pub struct Table1Args {
     /// trials the skill HMMs are trained on) or `template` (the paper's 16 surgemes only).
     #[arg(long, value_enum, default_value_t = Coverage::Full)]
     pub reproduction: Coverage,
+    /// Spatial features of the generative model and the skill HMMs, comma-separated arm + group.
+    #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
+    pub gmr_features: String,
+}
+
+/// The default of `--gmr-features` (`features::gmr_groups`).
+pub const DEFAULT_GMR_FEATURES: &str = "PSM1 position,PSM2 position,PSM1 jaw,PSM2 jaw";
+
+/// `--gmr-features` parsed, with the option named in the error.
+pub(super) fn gmr_features(s: &str) -> anyhow::Result<GroupList> {
+    parse_groups(s).map_err(|e| anyhow::anyhow!("--gmr-features: {e}"))
 }
 
 /// The part of a trial the Table I reproduction covers.
@@ -96,12 +107,12 @@ pub(super) fn gmr_trials<'a>(its: &[&'a Item]) -> Vec<&'a Item> {
     pool
 }
 
-pub(super) fn gen_trials(items: &[&Item]) -> anyhow::Result<Vec<GenTrial>> {
+pub(super) fn gen_trials(items: &[&Item], groups: &GroupList) -> anyhow::Result<Vec<GenTrial>> {
     items
         .iter()
         .map(|i| {
             let truth = i.truth.as_ref().expect("chosen with a ground truth");
-            GenTrial::from_session(&i.session, truth, &gmr_groups())
+            GenTrial::from_session(&i.session, truth, groups)
                 .with_context(|| format!("generative-model features of {}", i.info.id))
         })
         .collect()
@@ -154,12 +165,12 @@ pub(super) fn fit_both_over(
     Ok((dtw, plain))
 }
 
-pub(super) fn skill_trial(i: &Item) -> anyhow::Result<Option<SkillTrial>> {
+pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option<SkillTrial>> {
     let Some(skill) = i.session.meta.skill else {
         return Ok(None);
     };
-    let f = extract(&i.session, &gmr_groups())
-        .with_context(|| format!("skill features of {}", i.info.id))?;
+    let f =
+        extract(&i.session, groups).with_context(|| format!("skill features of {}", i.info.id))?;
     Ok(Some(SkillTrial {
         id: i.info.id.clone(),
         surgeon: i.info.surgeon.clone(),
@@ -190,6 +201,7 @@ fn fmt_row(task: &str, row: &Table1Row) -> String {
 }
 
 pub fn run(a: Table1Args) -> anyhow::Result<()> {
+    let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let variants: Vec<String> = if a.skill == "all" {
         SkillParams::VARIANTS
@@ -223,13 +235,13 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             continue;
         }
         let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
-        let (dtw, plain) = fit_both_over(&task, &gen_trials(&gmr)?, a.reproduction)?;
+        let (dtw, plain) = fit_both_over(&task, &gen_trials(&gmr, &groups)?, a.reproduction)?;
         for l in dtw.report.lines() {
             notes.push(format!("{task}: {l}"));
         }
         let all: Vec<SkillTrial> = its
             .iter()
-            .map(|i| skill_trial(i))
+            .map(|i| skill_trial(i, &groups))
             .collect::<anyhow::Result<Vec<_>>>()?
             .into_iter()
             .flatten()
@@ -283,6 +295,8 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         struct Out<'a> {
             dataset: String,
             simulated: bool,
+            /// The spatial features (`--gmr-features`), as "PSM1 position" labels.
+            gmr_features: Vec<String>,
             table1: &'a [Table1Row],
             louo: &'a [LouoLine],
             notes: &'a [String],
@@ -290,6 +304,10 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         let out = Out {
             dataset: a.dataset.display().to_string(),
             simulated,
+            gmr_features: groups
+                .iter()
+                .map(|(arm, g)| format!("{arm} {}", g.name()))
+                .collect(),
             table1: &rows,
             louo: &louo,
             notes: &notes,

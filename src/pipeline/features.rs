@@ -49,6 +49,48 @@ pub fn segmentation_groups() -> GroupList {
     g
 }
 
+/// Parse a list of channel groups, `"PSM1 position, PSM2 position, PSM1 jaw, PSM2 jaw"`: comma-separated,
+/// each an arm (`PSM1`…`PSM3`, `MTML`, `MTMR`, `ECM`) and a group name (`position`, `orientation`,
+/// `linear velocity`, `angular velocity`, `jaw`, `force`, `torque`, `joint position`; `_` or `-` may
+/// stand for the space), case-insensitive. The error names the item and what is wrong with it.
+pub fn parse_groups(s: &str) -> Result<GroupList, String> {
+    let mut out = Vec::new();
+    for (k, item) in s.split(',').enumerate() {
+        let item = item.trim();
+        let Some((arm, group)) = item.split_once(char::is_whitespace) else {
+            return Err(format!(
+                "feature {} {item:?}: expected an arm and a group, e.g. \"PSM1 position\"",
+                k + 1
+            ));
+        };
+        let arm = Arm::parse(arm.trim()).ok_or_else(|| {
+            format!(
+                "feature {} {item:?}: unknown arm {arm:?} (PSM1, PSM2, PSM3, MTML, MTMR, ECM)",
+                k + 1
+            )
+        })?;
+        let norm = group.trim().to_ascii_lowercase().replace(['_', '-'], " ");
+        let norm = norm.split_whitespace().collect::<Vec<_>>().join(" ");
+        let group = Group::ALL
+            .into_iter()
+            .find(|g| g.name() == norm)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Group::ALL.iter().map(|g| g.name()).collect();
+                format!(
+                    "feature {} {item:?}: unknown group {:?} ({})",
+                    k + 1,
+                    group.trim(),
+                    names.join(", ")
+                )
+            })?;
+        if out.contains(&(arm, group)) {
+            return Err(format!("feature {} {item:?} is listed twice", k + 1));
+        }
+        out.push((arm, group));
+    }
+    Ok(out)
+}
+
 /// The default spatial features of the surgeme GMR: both PSM tool-tip positions and gripper angles.
 pub fn gmr_groups() -> GroupList {
     vec![
@@ -314,6 +356,38 @@ pub fn upsample_labels<L: Copy>(labels: &[L], factor: usize, n: usize) -> Vec<L>
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn feature_lists_parse_and_errors_name_the_item() {
+        assert_eq!(
+            parse_groups("PSM1 position,PSM2 position,PSM1 jaw,PSM2 jaw").expect("default"),
+            gmr_groups()
+        );
+        assert_eq!(
+            parse_groups(" psm2  Linear_Velocity , MTML angular-velocity").expect("parses"),
+            vec![
+                (Arm::PSM2, Group::LinearVelocity),
+                (Arm::MTML, Group::AngularVelocity)
+            ]
+        );
+        let e = parse_groups("PSM1 position, PSM9 position").expect_err("bad arm");
+        assert!(
+            e.starts_with("feature 2 \"PSM9 position\": unknown arm \"PSM9\""),
+            "{e}"
+        );
+        let e = parse_groups("PSM1 elbow").expect_err("bad group");
+        assert!(
+            e.contains("unknown group \"elbow\" (position, orientation"),
+            "{e}"
+        );
+        let e = parse_groups("PSM1 jaw,position").expect_err("no arm");
+        assert!(
+            e.starts_with("feature 2 \"position\": expected an arm and a group"),
+            "{e}"
+        );
+        let e = parse_groups("PSM1 jaw, psm1 JAW").expect_err("twice");
+        assert!(e.contains("listed twice"), "{e}");
+    }
+
     use super::*;
 
     fn m(rows: &[&[f64]]) -> Matrix {
