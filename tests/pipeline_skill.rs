@@ -288,9 +288,11 @@ fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
         .expect("object")
         .remove("emission_pseudocount");
     j.as_object_mut().expect("object").remove("n_init");
+    j.as_object_mut().expect("object").remove("n_models");
     let p: SkillParams = serde_json::from_value(j).expect("old file");
     assert_eq!(p.emission_pseudocount, 0.0);
     assert_eq!(p.n_init, 1);
+    assert_eq!(p.n_models, 1);
     let mut g = serde_json::to_value(GenerativeParams::default()).expect("json");
     g.as_object_mut()
         .expect("object")
@@ -328,6 +330,56 @@ fn more_baum_welch_starts_never_fit_the_training_trials_worse() {
         };
         assert!(total(&b) >= total(&a) - 1e-9, "{level:?}");
     }
+}
+
+/// `n_models` HMMs per level: each level's score is ln((1/M) Σₘ P(O | λₘ)) over its members,
+/// the members are different fits, the first member is the single-model classifier's HMM, and a
+/// classifier saved before the ensemble existed (no `more_hmms`) scores with its one HMM.
+#[test]
+fn an_ensemble_scores_the_mean_likelihood_of_its_members() {
+    let set = knot_tying(2);
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let single = SkillParams {
+        n_models: 1,
+        ..SkillParams::default()
+    };
+    let m = SkillParams::default();
+    assert!(m.n_models > 1, "the default is an ensemble");
+    let one = single.fit(&refs, &set.channels, &mut never).expect("fit");
+    let ens = m.fit(&refs, &set.channels, &mut never).expect("fit");
+    assert_eq!(one.hmms, ens.hmms, "member 0 is the single-model fit");
+    assert!(one.more_hmms.iter().all(Vec::is_empty));
+    assert_eq!(ens.more_hmms.len(), ens.levels.len());
+    let t = &set.eval[0];
+    let s = skill_signals(ens.params.features, &ens.layout, &t.data, t.rate_hz);
+    let seq = ens.symbols.transform(&s).expect("symbols");
+    let got = ens.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    for (k, level) in ens.levels.iter().enumerate() {
+        assert_eq!(ens.more_hmms[k].len(), m.n_models - 1);
+        let lls: Vec<f64> = std::iter::once(&ens.hmms[k])
+            .chain(&ens.more_hmms[k])
+            .map(|h| h.score(&seq).expect("score"))
+            .collect();
+        assert!(
+            lls.iter().any(|v| (v - lls[0]).abs() > 1e-6),
+            "{level:?}: members from different starts differ"
+        );
+        // Direct sum in f64 (these lengths do not underflow exp): ln of the mean likelihood.
+        let shift = lls[0];
+        let want =
+            shift + (lls.iter().map(|v| (v - shift).exp()).sum::<f64>() / lls.len() as f64).ln();
+        let have = got.log_likelihood(*level).expect("scored");
+        assert!((have - want).abs() < 1e-9, "{level:?}: {have} vs {want}");
+        let lo = lls.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = lls.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(have >= lo - 1e-9 && have <= hi + 1e-9);
+    }
+    let mut j = serde_json::to_value(&ens).expect("json");
+    j.as_object_mut().expect("object").remove("more_hmms");
+    let old: SkillClassifier = serde_json::from_value(j).expect("old file");
+    let o = old.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    let a = one.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    assert_eq!(o.log_likelihoods, a.log_likelihoods);
 }
 
 /// `--gmr-features` chooses the spatial features of the generative model and the skill HMMs: a

@@ -65,6 +65,16 @@ pub enum Coverage {
     Template,
 }
 
+impl Coverage {
+    /// What the reproduction covers, in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Coverage::Full => "lead-in + template + lead-out",
+            Coverage::Template => "the template only",
+        }
+    }
+}
+
 /// One Table I row.
 #[derive(Debug, Serialize)]
 pub struct Table1Row {
@@ -326,10 +336,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     );
     println!(
         "GMR: 5 expert trials per task, reproduction of {}; skill HMMs: the other trials of each level; ln P(reproduction | HMM)",
-        match a.reproduction {
-            Coverage::Full => "lead-in + template + lead-out",
-            Coverage::Template => "the template only",
-        }
+        a.reproduction.describe()
     );
     for v in &variants {
         println!();

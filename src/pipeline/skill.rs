@@ -82,6 +82,13 @@ pub struct SkillParams {
     /// files written before.
     #[serde(default = "one")]
     pub n_init: usize,
+    /// HMMs per level, each from its own random start (seeds `seed + 1000·m`), whose
+    /// likelihoods are averaged: ln P(O | level) = ln((1/M) Σₘ P(O | λₘ)), by log-sum-exp
+    /// (model averaging over Baum-Welch's local maxima; with 5 training trials per level one
+    /// start's local maximum decides many labels). 1 in files written before; see
+    /// [`SkillParams::variant`] for the default.
+    #[serde(default = "one")]
+    pub n_models: usize,
 }
 
 fn one() -> usize {
@@ -100,6 +107,7 @@ impl SkillParams {
             seed: 0,
             emission_pseudocount: 0.0,
             n_init: 1,
+            n_models: 1,
         }
     }
 
@@ -165,6 +173,10 @@ impl SkillParams {
                 p.spectral.n_symbols = 16;
                 p.n_states = 3;
                 p.emission_pseudocount = 1.0;
+                // Leave-one-user-out accuracy over the simulated paper protocol, seeds 1–20
+                // (1200 trial classifications): one HMM 56.9–77.8 % by its start seed (77.7 % at
+                // 0); M = 10 79.4–80.7 % by base seed (80.4 % at 0). README.md, issue #5 section.
+                p.n_models = 10;
                 p
             }
             _ => return None,
@@ -186,8 +198,8 @@ impl SkillParams {
 
 impl Default for SkillParams {
     /// `tempo`: features an average of demonstrations preserves (see [`SkillParams::variant`]),
-    /// settings by leave-one-user-out accuracy on the simulated paper protocol, seeds 1–5
-    /// (README.md, issue #5 section).
+    /// symbols / states / pseudocount by leave-one-user-out accuracy on the simulated paper
+    /// protocol, seeds 1–5, the ensemble size over seeds 1–20 (README.md, issue #5 section).
     fn default() -> Self {
         Self::variant("default").expect("a known variant")
     }
@@ -304,6 +316,10 @@ pub struct SkillClassifier {
     pub hmms: Vec<CategoricalHmm>,
     /// Training trials per level.
     pub n_trials: Vec<usize>,
+    /// Per level, the ensemble's other HMMs (`SkillParams::n_models` − 1 of them; `hmms` holds
+    /// the first). Empty in files written before.
+    #[serde(default)]
+    pub more_hmms: Vec<Vec<CategoricalHmm>>,
 }
 
 impl SkillParams {
@@ -349,6 +365,7 @@ impl SkillParams {
         let mut levels = Vec::new();
         let mut hmms = Vec::new();
         let mut n_trials = Vec::new();
+        let mut more_hmms = Vec::new();
         for level in Skill::ALL {
             let mine: Vec<&[usize]> = trials
                 .iter()
@@ -389,6 +406,26 @@ impl SkillParams {
                 }
             }
             let (model, _) = best.expect("at least one start");
+            // The ensemble's other members: one Baum-Welch run each, from seeds seed + 1000·m.
+            let mut more = Vec::new();
+            for m in 1..self.n_models.max(1) {
+                let init = CategoricalHmm::random(
+                    self.n_states,
+                    symbols.n_symbols(),
+                    self.seed.wrapping_add(1000 * m as u64),
+                )
+                .map_err(hmm_err)?;
+                match BaumWelch::new()
+                    .n_iter(self.n_iter)
+                    .emission_pseudocount(self.emission_pseudocount)
+                    .fit(init, &mine, &mut pass)
+                {
+                    Ok(f) => more.push(f.model),
+                    Err(_) if cancelled => return Err(SkillError::Cancelled),
+                    Err(e) => return Err(hmm_err(e)),
+                }
+            }
+            more_hmms.push(more);
             levels.push(level);
             hmms.push(model);
             n_trials.push(mine.len());
@@ -400,6 +437,7 @@ impl SkillParams {
             levels,
             hmms,
             n_trials,
+            more_hmms,
         })
     }
 }
@@ -416,11 +454,26 @@ impl SkillClassifier {
                 source,
             })?;
         let mut lls = Vec::new();
-        for (level, hmm) in self.levels.iter().zip(&self.hmms) {
-            let ll = hmm.score(&seq).map_err(|source| SkillError::Score {
+        let score = |hmm: &CategoricalHmm| {
+            hmm.score(&seq).map_err(|source| SkillError::Score {
                 trial: id.to_string(),
                 source,
-            })?;
+            })
+        };
+        for (i, (level, hmm)) in self.levels.iter().zip(&self.hmms).enumerate() {
+            let mut members = vec![score(hmm)?];
+            for h in self.more_hmms.get(i).map(Vec::as_slice).unwrap_or(&[]) {
+                members.push(score(h)?);
+            }
+            // ln((1/M) Σₘ P(O | λₘ)) = max + ln((1/M) Σₘ exp(llₘ − max)), never leaving logs.
+            let top = members.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let ll = if top.is_finite() {
+                let mean =
+                    members.iter().map(|v| (v - top).exp()).sum::<f64>() / members.len() as f64;
+                top + mean.ln()
+            } else {
+                top
+            };
             lls.push((*level, ll));
         }
         let predicted = lls
