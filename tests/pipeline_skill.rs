@@ -136,8 +136,8 @@ fn leave_one_user_out_holds_every_surgeon_out() {
     assert_eq!(sum, 15);
     let diag: usize = (0..3).map(|i| r.confusion[i][i]).sum();
     assert_eq!(diag, r.correct);
-    // 7 surgeons (E3 E4 I1 I2 I3 N1 N2 N3 minus none): one fit of three HMMs per surgeon.
-    assert_eq!(n, 8 * 3);
+    // 8 surgeons (E3 E4 I1 I2 I3 N1 N2 N3): one fit per surgeon of n_models HMMs per level.
+    assert_eq!(n, 8 * 3 * SkillParams::default().n_models);
     // Better than chance (1/3) over the 15 held-out trials.
     assert!(r.accuracy() > 0.4, "accuracy {}", r.accuracy());
 }

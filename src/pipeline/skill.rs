@@ -323,7 +323,7 @@ pub struct SkillClassifier {
 }
 
 impl SkillParams {
-    /// Fit the codebook on all training trials' windows, then one HMM per level. Progress: the
+    /// Fit the codebook on all training trials' windows, then `n_models` HMMs per level. Progress: the
     /// k-means iterations, then phase "baum-welch" per level with the total log-likelihood.
     pub fn fit(
         &self,

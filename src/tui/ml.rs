@@ -66,6 +66,8 @@ pub struct SkillView {
     pub features: String,
     /// Trials per level of the classifier that scored the reproductions (all labelled trials of the task).
     pub trained: Vec<(Skill, usize)>,
+    /// HMMs per level whose likelihoods are averaged (`SkillParams::n_models`).
+    pub hmms_per_level: usize,
     /// Per session id: its level from the metadata and its classification. Leave-one-user-out (the
     /// session's surgeon was not in the training trials) when every trial names its surgeon and
     /// there are at least two; else in-sample (`louo` false).
@@ -357,7 +359,14 @@ pub fn skill_lines(app: &App) -> Vec<String> {
         .map(|(l, n)| format!("{} {n}", l.name()))
         .collect();
     let mut out = vec![
-        format!("skill of {task}: one HMM per level, maximum log-likelihood (paper 000 §III-D)"),
+        match v.hmms_per_level {
+            0 | 1 => format!(
+                "skill of {task}: one HMM per level, maximum log-likelihood (paper 000 §III-D)"
+            ),
+            m => format!(
+                "skill of {task}: {m} HMMs per level (mean likelihood), max log-likelihood (paper 000 §III-D)"
+            ),
+        },
         format!(" features {}; trials {}", v.features, trained.join(", ")),
     ];
     match v.sessions.get(&d.session.meta.id) {
@@ -1193,6 +1202,7 @@ fn fit_skill(
                 .copied()
                 .zip(fit.classifier.n_trials.iter().copied())
                 .collect(),
+            hmms_per_level: 1 + fit.classifier.more_hmms.first().map_or(0, Vec::len),
             sessions: fit.sessions.clone(),
             louo: fit.louo,
             reproductions: Vec::new(),
