@@ -407,7 +407,31 @@ fn table1_and_train_take_a_feature_list() {
         v["gmr_features"],
         serde_json::json!(["PSM1 position", "PSM2 position"])
     );
-    for cmd in ["table1", "train"] {
+    // evaluate's dtw-gmr-transfer reference on positions only.
+    let e = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args([
+            "evaluate",
+            "--json",
+            "--task",
+            "knot_tying",
+            "--gmr-features",
+            "PSM1 position, PSM2 position",
+            "sample_sessions",
+        ])
+        .output()
+        .expect("run");
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&e.stdout).expect("json");
+    let transfer = v["results"]
+        .as_array()
+        .expect("results")
+        .iter()
+        .find(|r| r["method"] == "dtw-gmr-transfer")
+        .expect("a dtw-gmr-transfer result");
+    let acc = transfer["pooled"]["accuracy"].as_f64().expect("accuracy");
+    assert!(acc > 0.3 && acc <= 1.0, "{transfer}");
+    for cmd in ["table1", "train", "evaluate", "segment", "open"] {
         let o = Command::cargo_bin("surgemark")
             .expect("binary")
             .args([

@@ -506,9 +506,10 @@ fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
         let p = dir.join(".surgemark").join("models").join(name);
         assert!(p.is_file(), "{} saved", p.display());
     }
-    let run = |kind: RetrainKind| {
+    let run_with = |kind: RetrainKind, groups: surgemark::pipeline::features::GroupList| {
         let mut state = TrainerState::new(Some(dir.clone()), "tester", Vocabularies::builtin());
         state.items = f.state.items.clone();
+        state.gmr_features = groups;
         let (tx, rx) = mpsc::channel();
         let h = spawn_job(
             "retrain",
@@ -539,6 +540,7 @@ fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
         h.join();
         (done, stages)
     };
+    let run = |kind: RetrainKind| run_with(kind, surgemark::pipeline::features::gmr_groups());
     let (again, stages) = run(RetrainKind::LoadSaved);
     assert!(
         !stages
@@ -562,4 +564,25 @@ fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
         &full.reproductions["knot_tying"], reps,
         "same data, same fit"
     );
+    // Other spatial features (`open --gmr-features`): the saved files' fingerprints do not match,
+    // so loading refits, and reproductions and skill HMMs use only those channels.
+    use surgemark::session::{Arm, Group};
+    let (other, stages) = run_with(
+        RetrainKind::LoadSaved,
+        vec![(Arm::PSM1, Group::Position), (Arm::PSM2, Group::Position)],
+    );
+    assert!(
+        stages.iter().any(|s| s.contains("knot_tying: surgeme GMR"))
+            && stages.iter().any(|s| s.contains("knot_tying: skill HMMs")),
+        "{stages:?}"
+    );
+    let r = &other.reproductions["knot_tying"][0];
+    assert_eq!(r.channels.len(), 6, "{:?}", r.channels);
+    assert!(
+        r.channels.iter().all(|c| c.contains("position")),
+        "{:?}",
+        r.channels
+    );
+    assert_eq!(reps[0].channels.len(), 8, "{:?}", reps[0].channels);
+    assert_eq!(other.skill["knot_tying"].reproductions.len(), 2);
 }

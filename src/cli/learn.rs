@@ -3,7 +3,7 @@
 use crate::annotate::Annotation;
 use crate::annotate::{SURGEME_TRACK, Track, TrackKind};
 use crate::core::progress::Progress;
-use crate::pipeline::features::{extract, gmr_groups};
+use crate::pipeline::features::extract;
 use crate::pipeline::force_states::Naming;
 use crate::pipeline::force_states::{
     ArmSeries, ForceStateModel, ForceStateParams, STATE_NAMES, Smoothing,
@@ -45,6 +45,10 @@ pub struct SegmentArgs {
     /// Only this task.
     #[arg(long)]
     pub task: Option<String>,
+    /// Spatial features of the DTW-GMR reference the `dtw-gmr-transfer` method aligns to,
+    /// comma-separated arm + group (as `surgemark train --gmr-features`).
+    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    pub gmr_features: String,
 }
 
 #[derive(Debug, Args)]
@@ -63,6 +67,10 @@ pub struct EvaluateArgs {
     /// Boundary tolerance in seconds.
     #[arg(long, default_value_t = 1.0)]
     pub tolerance: f64,
+    /// Spatial features of the DTW-GMR reference the `dtw-gmr-transfer` method aligns to,
+    /// comma-separated arm + group (as `surgemark train --gmr-features`).
+    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    pub gmr_features: String,
 }
 
 pub use super::table1::Table1Args;
@@ -352,6 +360,7 @@ fn evaluate_transfer(
     protocol: Protocol,
     fs: &[Fold],
     config: &ReviewConfig,
+    groups: &crate::pipeline::features::GroupList,
 ) -> anyhow::Result<Vec<MethodResult>> {
     fn track_of(i: &Item) -> Option<&Track> {
         i.truth.as_ref().and_then(|a| {
@@ -372,7 +381,7 @@ fn evaluate_transfer(
     let gts: Vec<Option<GenTrial>> = items
         .iter()
         .map(|i| match (&i.truth, track_of(i)) {
-            (Some(a), Some(_)) => GenTrial::from_session(&i.session, a, &gmr_groups())
+            (Some(a), Some(_)) => GenTrial::from_session(&i.session, a, groups)
                 .map(Some)
                 .with_context(|| format!("generative-model features of {}", i.info.id)),
             _ => Ok(None),
@@ -457,6 +466,7 @@ fn sorted_label_names(labels: &LabelSet) -> Vec<String> {
 }
 
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
+    let groups = super::table1::gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
@@ -477,7 +487,9 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             results.extend(evaluate_force(&task, &its, protocol, &fs, &config)?);
         } else {
             results.extend(evaluate_segmentation(&task, &its, protocol, &fs, &config)?);
-            results.extend(evaluate_transfer(&task, &its, protocol, &fs, &config)?);
+            results.extend(evaluate_transfer(
+                &task, &its, protocol, &fs, &config, &groups,
+            )?);
         }
     }
     if a.json {
@@ -666,6 +678,7 @@ fn train_generative_and_skill(
 fn fit_transfer_model(
     items: &[Item],
     task: &str,
+    groups: &crate::pipeline::features::GroupList,
 ) -> anyhow::Result<Option<crate::pipeline::generative::GenerativeModel>> {
     let its = retrain::train_items(items, task);
     let gmr = super::table1::gmr_trials(&its);
@@ -675,7 +688,7 @@ fn fit_transfer_model(
     let template = super::table1::template_for(task, true)?;
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let m = fit_generative(
-        &super::table1::gen_trials(&gmr, &gmr_groups())?,
+        &super::table1::gen_trials(&gmr, groups)?,
         &tpl,
         &GenerativeParams::default(),
         None,
@@ -688,13 +701,14 @@ fn fit_transfer_model(
 /// Write each session's automatic labels as a read-only track in `<id>.auto.annotation.json`
 /// beside the session's recording (or into the models folder for JIGSAWS input).
 pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
+    let groups = super::table1::gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
     let r = train_all(&items, &root)?;
     let mut transfer = std::collections::BTreeMap::new();
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
-            transfer.insert(task.clone(), fit_transfer_model(&items, &task)?);
+            transfer.insert(task.clone(), fit_transfer_model(&items, &task, &groups)?);
         }
     }
     for i in &items {
@@ -706,7 +720,7 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
         );
         ann.tracks = retrain::auto_tracks(&m.model, &i.session)?;
         if let Some(Some(g)) = transfer.get(&i.task) {
-            let f = extract(&i.session, &gmr_groups())?;
+            let f = extract(&i.session, &groups)?;
             let names = LabelSet::new(g.reproduction.labels.clone());
             let pred: Vec<Option<usize>> =
                 g.transfer_labels(&f.data)?.into_iter().map(Some).collect();

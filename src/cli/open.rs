@@ -31,6 +31,10 @@ pub struct OpenArgs {
     /// after edits (debounced). The `toggle_auto_retrain` key (Ctrl-a) switches it.
     #[arg(long)]
     pub auto_retrain: bool,
+    /// Spatial features of the GMR reproductions and the skill HMMs, comma-separated arm + group
+    /// (as `surgemark train --gmr-features`).
+    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    pub gmr_features: String,
 }
 
 /// The annotator name: `--annotator`, else `$USER`, else `annotator`.
@@ -42,6 +46,7 @@ pub fn annotator_name(arg: Option<String>) -> String {
 pub fn run(args: OpenArgs) -> anyhow::Result<()> {
     // Everything that can fail is checked before the terminal is taken over.
     let keymap = Keymap::resolve(args.keymap.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let gmr_features = super::table1::gmr_features(&args.gmr_features)?;
     let vocab = Vocabularies::load_default().context("loading the vocabularies")?;
     let annotator = annotator_name(args.annotator);
     check_annotator(&annotator)
@@ -58,6 +63,7 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
         save_delay: std::time::Duration::from_millis(args.save_delay_ms),
         dataset: crate::tui::ml::find_dataset(&paths),
         auto_retrain: args.auto_retrain,
+        gmr_features,
     };
     let app = App::new(keymap, Theme::from_env(), vocab, config, files);
     let loader: LoadFn = Arc::new(|path, progress| {

@@ -420,6 +420,8 @@ pub struct Config {
     pub dataset: Option<PathBuf>,
     /// Retrain stale models at start without asking.
     pub auto_retrain: bool,
+    /// Spatial features of the GMR reproductions and the skill HMMs (`open --gmr-features`).
+    pub gmr_features: crate::pipeline::features::GroupList,
 }
 
 impl Default for Config {
@@ -430,6 +432,7 @@ impl Default for Config {
             save_delay: std::time::Duration::from_millis(1000),
             dataset: None,
             auto_retrain: false,
+            gmr_features: crate::pipeline::features::gmr_groups(),
         }
     }
 }

@@ -916,6 +916,9 @@ pub struct TrainerState {
     pub annotator: String,
     pub vocab: crate::annotate::vocab::Vocabularies,
     pub retrainer: Retrainer,
+    /// Spatial features of the GMR reproductions and the skill HMMs (`open --gmr-features`;
+    /// default `features::gmr_groups`). Part of both models' fingerprints.
+    pub gmr_features: crate::pipeline::features::GroupList,
     /// The dataset's sessions with their ground truth, loaded by the first job.
     pub items: Option<Vec<TrainItem>>,
     /// Per-surgeme GMR parts of the DTW and the no-DTW generative model.
@@ -949,6 +952,7 @@ impl TrainerState {
             dataset,
             annotator: annotator.to_string(),
             vocab,
+            gmr_features: crate::pipeline::features::gmr_groups(),
             items: None,
             gmr_cache: [ModelCache::new(), ModelCache::new()],
             reproductions: HashMap::new(),
@@ -969,7 +973,8 @@ fn fit_reproductions(
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, Vec<Reproduction>>, JobError> {
-    use crate::pipeline::generative::{GenTrial, GenerativeParams, default_groups, fit_generative};
+    use crate::pipeline::generative::{GenTrial, GenerativeParams, fit_generative};
+    let groups = state.gmr_features.clone();
     if full {
         state.gmr_cache = [ModelCache::new(), ModelCache::new()];
         state.reproductions.clear();
@@ -995,7 +1000,12 @@ fn fit_reproductions(
         }
         let fp = retrain::fingerprint_items(
             retrain::ModelKind::Segmentation,
-            &("generative", &template, GenerativeParams::default()),
+            &(
+                "generative",
+                &template,
+                GenerativeParams::default(),
+                &groups,
+            ),
             &experts,
             TrackKind::Surgeme,
         );
@@ -1018,7 +1028,7 @@ fn fit_reproductions(
         let mut trials = Vec::new();
         for i in &experts {
             let truth = i.truth.as_ref().expect("filtered above");
-            match GenTrial::from_session(&i.session, truth, &default_groups()) {
+            match GenTrial::from_session(&i.session, truth, &groups) {
                 Ok(t) => trials.push(t),
                 Err(e) => notes.push(format!("{}: {e}", i.info.id)),
             }
@@ -1090,9 +1100,10 @@ fn fit_skill(
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, SkillView>, JobError> {
-    use crate::pipeline::features::{extract, gmr_groups};
+    use crate::pipeline::features::extract;
     use crate::pipeline::skill::{SkillParams, SkillTrial, leave_one_user_out};
     let params = SkillParams::default();
+    let groups = state.gmr_features.clone();
     let features = "default (as `surgemark table1`)".to_string();
     let mut out = HashMap::new();
     for task in retrain::tasks_of(items) {
@@ -1105,6 +1116,7 @@ fn fit_skill(
         }
         let mut f = crate::train::store::Fingerprinter::new("skill");
         f.json(&params);
+        f.json(&groups);
         for i in &its {
             f.str(&i.info.id).str(&i.session.meta.content_hash);
             f.str(i.session.meta.skill.map(|s| s.name()).unwrap_or(""));
@@ -1132,7 +1144,7 @@ fn fit_skill(
                 let mut trials = Vec::new();
                 let mut channels = Vec::new();
                 for i in &its {
-                    match extract(&i.session, &gmr_groups()) {
+                    match extract(&i.session, &groups) {
                         Ok(x) => {
                             channels = x.names.clone();
                             trials.push(SkillTrial {

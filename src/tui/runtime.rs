@@ -295,7 +295,9 @@ impl Runtime {
                     Err(poisoned) => {
                         let mut s = poisoned.into_inner();
                         let (d, a, v) = (s.dataset.clone(), s.annotator.clone(), s.vocab.clone());
+                        let g = s.gmr_features.clone();
                         *s = TrainerState::new(d, &a, v);
+                        s.gmr_features = g;
                         s
                     }
                 };
@@ -433,11 +435,13 @@ pub fn run(mut app: App, loader: LoadFn) -> anyhow::Result<()> {
     let _ = crossterm::execute!(std::io::stdout(), EnableMouseCapture);
     spawn_input(tx.clone());
 
-    let trainer = Arc::new(Mutex::new(TrainerState::new(
+    let mut state = TrainerState::new(
         app.config.dataset.clone(),
         &app.config.annotator,
         app.vocab.clone(),
-    )));
+    );
+    state.gmr_features = app.config.gmr_features.clone();
+    let trainer = Arc::new(Mutex::new(state));
     let mut rt = Runtime {
         tx,
         trainer,
