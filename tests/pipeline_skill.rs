@@ -387,42 +387,37 @@ fn an_ensemble_scores_the_mean_likelihood_of_its_members() {
 /// read, naming the option and the item.
 #[test]
 fn table1_and_train_take_a_feature_list() {
-    let j = Command::cargo_bin("surgemark")
-        .expect("binary")
-        .args([
-            "table1",
-            "--json",
-            "--task",
-            "knot_tying",
-            "--gmr-features",
-            "PSM1 position, PSM2 position",
-            "sample_sessions",
-        ])
-        .output()
-        .expect("run");
-    assert!(j.status.success(), "{}", String::from_utf8_lossy(&j.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
+    // `surgemark CMD --json --task knot_tying --gmr-features "PSM1 position, PSM2 position"
+    // sample_sessions`, which must succeed; its JSON.
+    let positions_only = |cmd: &str| -> serde_json::Value {
+        let o = Command::cargo_bin("surgemark")
+            .expect("binary")
+            .args([
+                cmd,
+                "--json",
+                "--task",
+                "knot_tying",
+                "--gmr-features",
+                "PSM1 position, PSM2 position",
+                "sample_sessions",
+            ])
+            .output()
+            .expect("run");
+        assert!(
+            o.status.success(),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        serde_json::from_slice(&o.stdout).expect("json")
+    };
+    let v = positions_only("table1");
     assert_eq!(v["table1"].as_array().map(Vec::len), Some(2), "{v}");
     assert_eq!(
         v["gmr_features"],
         serde_json::json!(["PSM1 position", "PSM2 position"])
     );
     // evaluate's dtw-gmr-transfer reference on positions only.
-    let e = Command::cargo_bin("surgemark")
-        .expect("binary")
-        .args([
-            "evaluate",
-            "--json",
-            "--task",
-            "knot_tying",
-            "--gmr-features",
-            "PSM1 position, PSM2 position",
-            "sample_sessions",
-        ])
-        .output()
-        .expect("run");
-    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&e.stdout).expect("json");
+    let v = positions_only("evaluate");
     let transfer = v["results"]
         .as_array()
         .expect("results")
