@@ -381,3 +381,60 @@ fn centring_keeps_workspace_offsets_out_of_the_mean_and_in_the_spread() {
     }
     assert!(checked > 60);
 }
+
+#[test]
+fn a_time_binned_start_follows_the_shape_where_k_means_groups_by_offset() {
+    // Five identical demonstrations at workspace offsets of ±1 and ±0.5 (no centring, no DTW):
+    // k-means over [τ, x] splits the frames by offset as much as by time, and the GMR mean then
+    // drifts between offsets; components started on time bins follow the shared shape (offsets
+    // average to 0). Components of the time-binned fit stay in time order.
+    let l = ["A", "B", "C"];
+    let offsets = [0.0, 1.0, -1.0, 0.5, -0.5];
+    let trials: Vec<GenTrial> = offsets
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let mut t = trial(&format!("t{k}"), &l, &[2.0, 2.0, 2.0], 1.0, 0.0);
+            for i in 0..t.data.rows() {
+                t.data.row_mut(i).iter_mut().for_each(|v| *v += o);
+            }
+            t
+        })
+        .collect();
+    let worst = |start: GmmStart| {
+        let params = GenerativeParams {
+            dtw: false,
+            start,
+            ..fixed(4)
+        };
+        let m = fit_generative(&trials, &l, &params, None, &mut quiet).expect("fit");
+        let r = &m.reproduction;
+        let b = &r.boundaries_s;
+        let mut worst: f64 = 0.0;
+        for (i, &t) in r.time_s.iter().enumerate() {
+            let h = (0..3).find(|&h| t >= b[h] && t < b[h + 1]).unwrap_or(2);
+            let tau = (t - b[h]) / (b[h + 1] - b[h]);
+            if (0.15..=0.85).contains(&tau) {
+                for c in 0..2 {
+                    worst = worst.max((r.mean.get(i, c) - shape(h, c, tau)).abs());
+                }
+            }
+        }
+        (worst, m)
+    };
+    let (tb, m) = worst(GmmStart::TimeBins);
+    let (km, _) = worst(GmmStart::KMeans);
+    eprintln!("worst deviation: time bins {tb}, k-means {km}");
+    assert!(tb < 0.03, "time bins {tb}");
+    assert!(km > 1.5 * tb, "k-means {km} vs time bins {tb}");
+    for s in &m.surgemes {
+        let means = s.gmm.means();
+        let taus: Vec<f64> = (0..means.rows()).map(|k| means.get(k, 0)).collect();
+        assert!(
+            taus.windows(2).all(|w| w[0] < w[1]),
+            "{}: τ means {taus:?}",
+            s.label
+        );
+    }
+    assert_eq!(GenerativeParams::default().start, GmmStart::TimeBins);
+}

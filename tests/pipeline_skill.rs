@@ -5,7 +5,9 @@ use assert_cmd::Command;
 use std::ops::ControlFlow;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::pipeline::features::{extract, gmr_groups};
-use surgemark::pipeline::generative::{GenTrial, GenerativeParams, fit_generative, quiet};
+use surgemark::pipeline::generative::{
+    GenTrial, GenerativeParams, GmmStart, fit_generative, quiet,
+};
 use surgemark::pipeline::skill::*;
 use surgemark::session::Skill;
 use surgemark::session::dataset::Split;
@@ -297,8 +299,12 @@ fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
     g.as_object_mut()
         .expect("object")
         .remove("centre_instances");
+    assert_eq!(g["start"], "time_bins");
+    g.as_object_mut().expect("object").remove("start");
     let p: GenerativeParams = serde_json::from_value(g).expect("old file");
     assert!(!p.centre_instances);
+    // Models written before the option were started by k-means.
+    assert_eq!(p.start, GmmStart::KMeans);
 }
 
 #[test]

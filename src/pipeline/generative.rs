@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::annotate::{Annotation, SURGEME_TRACK, TrackKind};
 use crate::core::concat::{ConcatError, PriorWeighting, SurgemePiece, TrialModel, concatenate};
 use crate::core::dtw::{Dtw, DtwError, align_to_median, median_length_index};
-use crate::core::gmm::{GaussianMixture, GmmError, GmmModel};
+use crate::core::gmm::{GaussianMixture, GmmError, GmmInit, GmmModel};
 use crate::core::gmr::{Gmr, GmrError};
 use crate::core::linalg::Matrix;
 use crate::core::progress::{OnProgress, Progress};
@@ -162,6 +162,23 @@ impl GenTrial {
     }
 }
 
+/// Where EM starts for a surgeme's GMM over [τ, x].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GmmStart {
+    /// k-means over the standardised [τ, x] frames (paper 000 §III-B: "an initial estimation,
+    /// which is done through k-means clustering"). The files written before this option were
+    /// fitted this way, hence the serde default.
+    #[default]
+    KMeans,
+    /// K equal bins of the normalised time τ: component k starts as the frames with
+    /// τ ∈ [k/K, (k+1)/K) (the time-based initialisation of Calinon's programming-by-
+    /// demonstration toolbox, the paper's ref. [6]). k-means over [τ, x] groups frames by where
+    /// a surgeon's hand was as much as by when, and EM stays near that start; time bins give
+    /// components that follow the surgeme in time, which is what the regression on τ needs.
+    TimeBins,
+}
+
 /// How many Gaussian components each surgeme's GMM gets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Components {
@@ -174,8 +191,9 @@ pub enum Components {
 }
 
 /// Settings of the generative model. Defaults: DTW on, K by BIC over 2..=6, reg_covar 1e-3 (in
-/// the surgeme's standardised units), 200 EM iterations, tol 1e-4, 1 k-means start, seed 0,
-/// output at the trials' median rate, priors averaged (paper 000 §IV), instances not centred.
+/// the surgeme's standardised units), 200 EM iterations, tol 1e-4, EM started from K time bins
+/// (`GmmStart::TimeBins`; the paper's k-means start is `GmmStart::KMeans`), seed 0, output at the
+/// trials' median rate, priors averaged (paper 000 §IV), instances not centred.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GenerativeParams {
     pub dtw: bool,
@@ -195,6 +213,9 @@ pub struct GenerativeParams {
     /// `fit_surgeme`). False in files written before this option existed.
     #[serde(default)]
     pub centre_instances: bool,
+    /// EM's start (`GmmStart`); k-means in files written before this option existed.
+    #[serde(default)]
+    pub start: GmmStart,
 }
 
 impl Default for GenerativeParams {
@@ -213,6 +234,12 @@ impl Default for GenerativeParams {
             // Off: it brings the GMR speed profile nearer the aligned average (README) but
             // changes no Table I label on seeds 1–5; on by choice (`centre_instances`).
             centre_instances: false,
+            // Leave-one-instance-out over the 5 GMR experts of seeds 1–12 of the simulated
+            // paper protocol (scripts/skill/skill_kcv.rs, BIC K over 2..=6): held-out
+            // ln p(x | τ) per frame −951 against −1605 for the k-means start on seeds 4–12
+            // (better in all 27 task-seeds), GMR-mean squared error lower in 35 of 36 task-seeds
+            // on seeds 1–12. README.md, issue #5 section.
+            start: GmmStart::TimeBins,
         }
     }
 }
@@ -266,6 +293,7 @@ impl GenerativeParams {
             self.n_init,
             self.seed,
             self.centre_instances,
+            self.start,
         )
     }
 }
@@ -458,6 +486,20 @@ fn fingerprint_surgeme(params: &GenerativeParams, label: &str, inst: &Instances)
     f.finish()
 }
 
+/// Hard responsibilities of K equal bins of the time column (column 0, τ ∈ [0, 1]):
+/// rₙₖ = 1 for k = min(⌊τₙ·K⌋, K − 1) (`GmmStart::TimeBins`). None when a bin holds no frame
+/// (a surgeme of fewer frames than K + 1), where the caller falls back to k-means.
+fn time_bins(x: &Matrix, k: usize) -> Option<Matrix> {
+    let mut r = Matrix::zeros(x.rows(), k);
+    let mut filled = vec![false; k];
+    for i in 0..x.rows() {
+        let b = ((x.get(i, 0).clamp(0.0, 1.0) * k as f64).floor() as usize).min(k - 1);
+        r.set(i, b, 1.0);
+        filled[b] = true;
+    }
+    filled.iter().all(|&f| f).then_some(r)
+}
+
 /// Fit one surgeme's GMM (steps 2 and 3 of the module docs).
 fn fit_surgeme(
     params: &GenerativeParams,
@@ -561,12 +603,17 @@ fn fit_surgeme(
         if k > x.rows() && ks.len() > 1 {
             continue;
         }
-        let gm = GaussianMixture::new(k)
+        let mut gm = GaussianMixture::new(k)
             .reg_covar(params.reg_covar)
             .max_iter(params.max_iter)
             .tol(params.tol)
             .n_init(params.n_init)
             .seed(params.seed);
+        if params.start == GmmStart::TimeBins
+            && let Some(r) = time_bins(&x, k)
+        {
+            gm = gm.init(GmmInit::Responsibilities(r));
+        }
         let mut cancelled = false;
         let mut pass = |p: Progress| {
             let r = on_progress(p);
@@ -811,5 +858,21 @@ mod tests {
         let r = resample_linear(&x, 5);
         let v: Vec<f64> = (0..5).map(|i| r.get(i, 0)).collect();
         assert_eq!(v, [0.0, 0.5, 1.0, 2.5, 4.0]);
+    }
+
+    #[test]
+    fn time_bins_split_tau_into_equal_bins_and_refuse_an_empty_one() {
+        // τ = 0, 0.2, …, 1 (6 frames) into K = 3 bins [0, ⅓), [⅓, ⅔), [⅔, 1].
+        let x =
+            Matrix::new(6, 2, (0..6).flat_map(|i| [i as f64 / 5.0, 7.0]).collect()).expect("rows");
+        let r = time_bins(&x, 3).expect("every bin has a frame");
+        let bins: Vec<usize> = (0..6)
+            .map(|i| (0..3).find(|&k| r.get(i, k) == 1.0).expect("one bin"))
+            .collect();
+        assert_eq!(bins, [0, 0, 1, 1, 2, 2]);
+        assert!((0..6).all(|i| r.row(i).iter().sum::<f64>() == 1.0));
+        // 3 frames into 4 bins leaves one empty: no time-binned start (k-means instead).
+        let short = Matrix::new(3, 1, vec![0.0, 0.5, 1.0]).expect("rows");
+        assert!(time_bins(&short, 4).is_none());
     }
 }
