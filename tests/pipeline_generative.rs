@@ -59,6 +59,22 @@ fn synthetic() -> Vec<GenTrial> {
     ]
 }
 
+/// Identical noiseless demonstrations of `labels` (2 s each), each shifted by its own offset on
+/// every channel (a surgeon's workspace offset).
+fn offset_trials(labels: &[&str], offsets: &[f64]) -> Vec<GenTrial> {
+    offsets
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let mut t = trial(&format!("t{k}"), labels, &[2.0, 2.0, 2.0], 1.0, 0.0);
+            for i in 0..t.data.rows() {
+                t.data.row_mut(i).iter_mut().for_each(|v| *v += o);
+            }
+            t
+        })
+        .collect()
+}
+
 fn fixed(k: usize) -> GenerativeParams {
     GenerativeParams {
         components: Components::Fixed(k),
@@ -340,18 +356,7 @@ fn centring_keeps_workspace_offsets_out_of_the_mean_and_in_the_spread() {
     // centred, the GMR mean is the shared shape plus the mean offset (0 here), and the GMR
     // standard deviation keeps the offsets' spread, √0.08 ≈ 0.283.
     let l = ["A", "B", "C"];
-    let offsets = [0.0, 0.4, -0.4, 0.2, -0.2];
-    let trials: Vec<GenTrial> = offsets
-        .iter()
-        .enumerate()
-        .map(|(k, o)| {
-            let mut t = trial(&format!("t{k}"), &l, &[2.0, 2.0, 2.0], 1.0, 0.0);
-            for i in 0..t.data.rows() {
-                t.data.row_mut(i).iter_mut().for_each(|v| *v += o);
-            }
-            t
-        })
-        .collect();
+    let trials = offset_trials(&l, &[0.0, 0.4, -0.4, 0.2, -0.2]);
     let params = GenerativeParams {
         dtw: false,
         centre_instances: true,
@@ -389,18 +394,7 @@ fn a_time_binned_start_follows_the_shape_where_k_means_groups_by_offset() {
     // drifts between offsets; components started on time bins follow the shared shape (offsets
     // average to 0). Components of the time-binned fit stay in time order.
     let l = ["A", "B", "C"];
-    let offsets = [0.0, 1.0, -1.0, 0.5, -0.5];
-    let trials: Vec<GenTrial> = offsets
-        .iter()
-        .enumerate()
-        .map(|(k, o)| {
-            let mut t = trial(&format!("t{k}"), &l, &[2.0, 2.0, 2.0], 1.0, 0.0);
-            for i in 0..t.data.rows() {
-                t.data.row_mut(i).iter_mut().for_each(|v| *v += o);
-            }
-            t
-        })
-        .collect();
+    let trials = offset_trials(&l, &[0.0, 1.0, -1.0, 0.5, -0.5]);
     let worst = |start: GmmStart| {
         let params = GenerativeParams {
             dtw: false,

@@ -8,11 +8,9 @@ use surgemark::annotate::vocab::Vocabularies;
 use surgemark::core::linalg::Matrix;
 use surgemark::core::spectral::SpectralSymbols;
 use surgemark::pipeline::features::{extract, gmr_groups};
-use surgemark::pipeline::generative::{GenTrial, GenerativeParams, fit_generative, quiet};
-use surgemark::pipeline::protocol::Role;
+use surgemark::pipeline::generative::{GenerativeParams, fit_generative, quiet};
 use surgemark::pipeline::skill::{ChannelLayout, SkillParams, SkillTrial, skill_signals};
-use surgemark::session::Skill;
-use surgemark::train::retrain::load_dataset;
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
 fn pct(v: &mut Vec<f64>, p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -86,20 +84,8 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let its: Vec<_> = loaded.items.iter().filter(|i| i.task == task).collect();
-        let gmr: Vec<_> = its
-            .iter()
-            .filter(|i| {
-                i.info.role == Some(Role::Train) && i.session.meta.skill == Some(Skill::Expert)
-            })
-            .take(5)
-            .collect();
-        let gt: Vec<GenTrial> = gmr
-            .iter()
-            .map(|i| {
-                GenTrial::from_session(&i.session, i.truth.as_ref().unwrap(), &gmr_groups())
-                    .unwrap()
-            })
-            .collect();
+        let gmr = gmr_experts(&its);
+        let gt = gen_trials(&gmr, &gmr_groups())?;
         let tt = vocab.template_for_task(&task).unwrap();
         let tpl = if std::env::var("FULL").is_ok() {
             tt.full_sequence()

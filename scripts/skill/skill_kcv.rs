@@ -10,11 +10,8 @@ use surgemark::core::dtw::{Dtw, align_to_median, warp_onto_reference};
 use surgemark::core::gmm::{GaussianMixture, GmmInit, GmmModel};
 use surgemark::core::linalg::Matrix;
 use surgemark::pipeline::features::{Standardiser, gmr_groups};
-use surgemark::pipeline::generative::{GenTrial, quiet};
-use surgemark::pipeline::protocol::Role;
-use surgemark::pipeline::template_align::{SegmentRef, align_to_template};
-use surgemark::session::Skill;
-use surgemark::train::retrain::load_dataset;
+use surgemark::pipeline::generative::{quiet, template_instances};
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
 fn lse(v: &[f64]) -> f64 {
     let m = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
@@ -66,49 +63,14 @@ fn main() -> anyhow::Result<()> {
         let loaded = load_dataset(Path::new(&dir), None, &mut |_, _| ControlFlow::Continue(()))?;
         for task in ["knot_tying", "needle_passing", "suturing"] {
             let its: Vec<_> = loaded.items.iter().filter(|i| i.task == task).collect();
-            let gmr: Vec<_> = its
-                .iter()
-                .filter(|i| {
-                    i.info.role == Some(Role::Train) && i.session.meta.skill == Some(Skill::Expert)
-                })
-                .take(5)
-                .collect();
-            let gt: Vec<GenTrial> = gmr
-                .iter()
-                .map(|i| {
-                    GenTrial::from_session(&i.session, i.truth.as_ref().unwrap(), &gmr_groups())
-                        .unwrap()
-                })
-                .collect();
+            let gmr = gmr_experts(&its);
+            let gt = gen_trials(&gmr, &gmr_groups())?;
             let tpl = vocab.template_for_task(task).unwrap().full_sequence();
             let mut tot = vec![0.0; ks.len() + 1];
             let mut nfr = 0usize;
+            let (instances, _) = template_instances(&gt, &tpl);
             for h in 0..tpl.len() {
-                let mut xs = Vec::new();
-                for t in &gt {
-                    let refs: Vec<SegmentRef<'_>> = t
-                        .segments
-                        .iter()
-                        .map(|(l, a, b)| SegmentRef {
-                            label: l,
-                            start_ns: *a,
-                            end_ns: *b,
-                        })
-                        .collect();
-                    let m = align_to_template(&tpl, &refs);
-                    if let Some(k) = m.slots[h] {
-                        let (_, a, b) = &t.segments[k];
-                        let i0 = t.times_ns.partition_point(|&x| x < *a);
-                        let i1 = t.times_ns.partition_point(|&x| x < *b);
-                        let d = t.data.cols();
-                        if i1 - i0 >= 2 {
-                            xs.push(
-                                Matrix::new(i1 - i0, d, t.data.as_slice()[i0 * d..i1 * d].to_vec())
-                                    .unwrap(),
-                            );
-                        }
-                    }
-                }
+                let xs = instances[h].data.clone();
                 if xs.len() < 3 {
                     continue;
                 }

@@ -6,11 +6,10 @@ use std::path::Path;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::core::spectral::Magnitude;
 use surgemark::pipeline::features::{extract, gmr_groups};
-use surgemark::pipeline::generative::{GenTrial, GenerativeParams, fit_generative, quiet};
-use surgemark::pipeline::protocol::Role;
+use surgemark::pipeline::generative::{GenerativeParams, fit_generative, quiet};
 use surgemark::pipeline::skill::{SkillFeatures, SkillParams, SkillTrial, leave_one_user_out};
 use surgemark::session::Skill;
-use surgemark::train::retrain::load_dataset;
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
 fn grid() -> Vec<(String, SkillParams)> {
     let mut out = Vec::new();
@@ -66,20 +65,8 @@ fn main() -> anyhow::Result<()> {
         let mut per_variant_seed: Vec<String> = grid.iter().map(|_| String::new()).collect();
         for task in &tasks {
             let its: Vec<_> = loaded.items.iter().filter(|i| &i.task == task).collect();
-            let gmr: Vec<_> = its
-                .iter()
-                .filter(|i| {
-                    i.info.role == Some(Role::Train) && i.session.meta.skill == Some(Skill::Expert)
-                })
-                .take(5)
-                .collect();
-            let gt: Vec<GenTrial> = gmr
-                .iter()
-                .map(|i| {
-                    GenTrial::from_session(&i.session, i.truth.as_ref().unwrap(), &gmr_groups())
-                        .unwrap()
-                })
-                .collect();
+            let gmr = gmr_experts(&its);
+            let gt = gen_trials(&gmr, &gmr_groups())?;
             let tt = vocab.template_for_task(task).unwrap();
             let tpl = if std::env::var("FULL").is_ok() {
                 tt.full_sequence()

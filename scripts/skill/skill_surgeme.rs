@@ -5,13 +5,12 @@ use std::path::Path;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::core::dtw::{Dtw, align_to_median, warp_onto_reference};
 use surgemark::core::linalg::Matrix;
-use surgemark::pipeline::features::{Standardiser, extract, gmr_groups};
-use surgemark::pipeline::generative::{GenTrial, GenerativeParams, fit_generative, quiet};
-use surgemark::pipeline::protocol::Role;
+use surgemark::pipeline::features::{Standardiser, gmr_groups};
+use surgemark::pipeline::generative::{
+    GenerativeParams, fit_generative, quiet, template_instances,
+};
 use surgemark::pipeline::skill::{ChannelLayout, SkillFeatures, skill_signals};
-use surgemark::pipeline::template_align::{SegmentRef, align_to_template};
-use surgemark::session::Skill;
-use surgemark::train::retrain::load_dataset;
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
 fn speeds(x: &Matrix, layout: &ChannelLayout, rate: f64) -> Vec<Vec<f64>> {
     let s = skill_signals(SkillFeatures::Speeds, layout, x, rate);
@@ -42,20 +41,8 @@ fn main() -> anyhow::Result<()> {
     let vocab = Vocabularies::load_default()?;
     for task in ["knot_tying", "needle_passing", "suturing"] {
         let its: Vec<_> = loaded.items.iter().filter(|i| i.task == task).collect();
-        let gmr: Vec<_> = its
-            .iter()
-            .filter(|i| {
-                i.info.role == Some(Role::Train) && i.session.meta.skill == Some(Skill::Expert)
-            })
-            .take(5)
-            .collect();
-        let gt: Vec<GenTrial> = gmr
-            .iter()
-            .map(|i| {
-                GenTrial::from_session(&i.session, i.truth.as_ref().unwrap(), &gmr_groups())
-                    .unwrap()
-            })
-            .collect();
+        let gmr = gmr_experts(&its);
+        let gt = gen_trials(&gmr, &gmr_groups())?;
         let tpl = vocab.template_for_task(task).unwrap().sequence();
         let mut gp = GenerativeParams::default();
         if let Ok(k) = std::env::var("GK") {
@@ -84,30 +71,9 @@ fn main() -> anyhow::Result<()> {
         let mut ga_all = vec![Vec::new(), Vec::new()];
         let mut gc_all = vec![Vec::new(), Vec::new()];
         let mut gm_all = vec![Vec::new(), Vec::new()];
+        let (instances, _) = template_instances(&gt, &tpl);
         for (h, label) in tpl.iter().enumerate() {
-            let mut xs = Vec::new();
-            for t in &gt {
-                let refs: Vec<SegmentRef<'_>> = t
-                    .segments
-                    .iter()
-                    .map(|(l, a, b)| SegmentRef {
-                        label: l,
-                        start_ns: *a,
-                        end_ns: *b,
-                    })
-                    .collect();
-                let m = align_to_template(&tpl, &refs);
-                if let Some(k) = m.slots[h] {
-                    let (_, a, b) = &t.segments[k];
-                    let i0 = t.times_ns.partition_point(|&x| x < *a);
-                    let i1 = t.times_ns.partition_point(|&x| x < *b);
-                    let d = t.data.cols();
-                    xs.push(
-                        Matrix::new(i1 - i0, d, t.data.as_slice()[i0 * d..i1 * d].to_vec())
-                            .unwrap(),
-                    );
-                }
-            }
+            let xs = instances[h].data.clone();
             if xs.is_empty() {
                 continue;
             }

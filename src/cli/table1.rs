@@ -14,7 +14,6 @@ use crate::pipeline::features::{GroupList, extract, parse_groups};
 use crate::pipeline::generative::{
     GenTrial, GenerativeModel, GenerativeParams, Reproduction, fit_generative,
 };
-use crate::pipeline::protocol::Role;
 use crate::pipeline::skill::{SkillParams, SkillScore, SkillTrial, leave_one_user_out};
 use crate::session::Skill;
 use crate::train::retrain::{is_force_task, tasks_of};
@@ -100,32 +99,10 @@ fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
     ControlFlow::Continue(())
 }
 
-/// The 5 expert trials the generative model is trained on.
-pub(super) fn gmr_trials<'a>(its: &[&'a Item]) -> Vec<&'a Item> {
-    let has_truth = |i: &&&Item| i.truth.is_some() && i.session.meta.skill == Some(Skill::Expert);
-    let mut pool: Vec<&Item> = its
-        .iter()
-        .filter(has_truth)
-        .filter(|i| i.info.role == Some(Role::Train))
-        .copied()
-        .collect();
-    if pool.is_empty() {
-        pool = its.iter().filter(has_truth).copied().collect();
-        pool.sort_by(|a, b| a.info.id.cmp(&b.info.id));
-    }
-    pool.truncate(5);
-    pool
-}
+pub(super) use crate::train::retrain::gmr_experts as gmr_trials;
 
 pub(super) fn gen_trials(items: &[&Item], groups: &GroupList) -> anyhow::Result<Vec<GenTrial>> {
-    items
-        .iter()
-        .map(|i| {
-            let truth = i.truth.as_ref().expect("chosen with a ground truth");
-            GenTrial::from_session(&i.session, truth, groups)
-                .with_context(|| format!("generative-model features of {}", i.info.id))
-        })
-        .collect()
+    Ok(crate::train::retrain::gen_trials(items, groups)?)
 }
 
 /// The task's template sequence (data/vocabularies.toml, merged with the user file); with

@@ -97,6 +97,11 @@ pub enum GenerativeError {
     Concat(#[from] ConcatError),
     #[error("GMR of the trial model: {0}")]
     Gmr(#[from] GmrError),
+    #[error("generative-model features of {trial}: {source}")]
+    TrialFeatures {
+        trial: String,
+        source: Box<GenerativeError>,
+    },
     #[error("cancelled")]
     Cancelled,
 }
@@ -392,22 +397,22 @@ pub struct GenerativeModel {
     pub standardiser: Standardiser,
 }
 
-/// Instances of one template surgeme.
-struct Instances {
-    trials: Vec<String>,
-    data: Vec<Matrix>,
-    durations_s: Vec<f64>,
+/// Instances of one template surgeme: per trial that supplies it, the trial id, its frames and
+/// its duration.
+#[derive(Debug, Clone, Default)]
+pub struct Instances {
+    pub trials: Vec<String>,
+    pub data: Vec<Matrix>,
+    pub durations_s: Vec<f64>,
 }
 
-/// Map every trial onto the template; returns the instances per template position.
-fn collect_instances(trials: &[GenTrial], template: &[&str]) -> (Vec<Instances>, MappingReport) {
-    let mut per: Vec<Instances> = (0..template.len())
-        .map(|_| Instances {
-            trials: Vec::new(),
-            data: Vec::new(),
-            durations_s: Vec::new(),
-        })
-        .collect();
+/// Map every trial onto the template (sequence alignment, `template_align`); returns the
+/// instances per template position and what each trial could not supply.
+pub fn template_instances(
+    trials: &[GenTrial],
+    template: &[&str],
+) -> (Vec<Instances>, MappingReport) {
+    let mut per: Vec<Instances> = vec![Instances::default(); template.len()];
     let mut report = MappingReport::default();
     for t in trials {
         let refs: Vec<SegmentRef<'_>> = t
@@ -707,7 +712,7 @@ pub fn fit_generative(
             });
         }
     }
-    let (instances, report) = collect_instances(trials, template);
+    let (instances, report) = template_instances(trials, template);
     let n = template.len();
     let mut surgemes = Vec::new();
     for (h, inst) in instances.iter().enumerate() {

@@ -21,15 +21,16 @@ use crate::annotate::{Annotation, SURGEME_TRACK, Track, TrackKind};
 use crate::core::hmm::{HmmError, LabelledHmm, LabelledHmmConfig, StateEmission};
 use crate::core::linalg::Matrix;
 use crate::core::progress::Progress;
-use crate::pipeline::features::{extract, segmentation_groups};
+use crate::pipeline::features::{GroupList, extract, segmentation_groups};
 use crate::pipeline::force_states::{
     ArmSeries, ForceStateModel, ForceStateParams, Naming, STATE_NAMES, series_from_session,
 };
+use crate::pipeline::generative::{GenTrial, GenerativeError};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
 use crate::pipeline::protocol::{Role, TrialInfo};
 use crate::pipeline::segmentation::{SegTrial, SegmentationParams, Segmenter};
-use crate::session::Session;
 use crate::session::dataset::{Dataset, Split};
+use crate::session::{Session, Skill};
 use crate::train::job::JobContext;
 use crate::train::store::{
     Fingerprint, Fingerprinter, ModelCache, ModelFile, StoreError, load_model, save_model,
@@ -118,6 +119,51 @@ pub struct LoadedItems {
     pub items: Vec<TrainItem>,
     /// Skipped trials, one line each.
     pub notes: Vec<String>,
+}
+
+/// The (at most) 5 expert trials with a manual annotation the generative model is trained on
+/// (paper 000's Table I protocol): the manifest's training experts, or, when no trial has a
+/// split, the first 5 experts by id.
+pub fn gmr_experts<'a>(its: &[&'a TrainItem]) -> Vec<&'a TrainItem> {
+    let has_truth =
+        |i: &&&TrainItem| i.truth.is_some() && i.session.meta.skill == Some(Skill::Expert);
+    let mut pool: Vec<&TrainItem> = its
+        .iter()
+        .filter(has_truth)
+        .filter(|i| i.info.role == Some(Role::Train))
+        .copied()
+        .collect();
+    if pool.is_empty() {
+        pool = its.iter().filter(has_truth).copied().collect();
+        pool.sort_by(|a, b| a.info.id.cmp(&b.info.id));
+    }
+    pool.truncate(5);
+    pool
+}
+
+/// The generative model's view of trials that have a manual annotation (`gmr_experts`), with
+/// the spatial features `groups`; an error names the trial.
+pub fn gen_trials(
+    items: &[&TrainItem],
+    groups: &GroupList,
+) -> Result<Vec<GenTrial>, GenerativeError> {
+    items
+        .iter()
+        .map(|i| {
+            let truth = i
+                .truth
+                .as_ref()
+                .ok_or_else(|| GenerativeError::NoSurgemeTrack {
+                    trial: i.info.id.clone(),
+                })?;
+            GenTrial::from_session(&i.session, truth, groups).map_err(|e| {
+                GenerativeError::TrialFeatures {
+                    trial: i.info.id.clone(),
+                    source: Box::new(e),
+                }
+            })
+        })
+        .collect()
 }
 
 /// Load a dataset folder (with `manifest.json`) or a JIGSAWS task folder (with `kinematics/`),
