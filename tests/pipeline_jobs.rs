@@ -161,7 +161,7 @@ fn exactly_one_result_and_rate_limited_progress() {
     let n = finished[0].clone().expect("ok");
     assert!(n > 300, "the loop ran {n} times");
     assert!(
-        progress >= 3 && progress <= 20,
+        (3..=20).contains(&progress),
         "{progress} progress events for {n} reports"
     );
 }

@@ -467,7 +467,7 @@ fn skill_classification_in_the_review_panel_which_scrolls() {
     assert!(review.contains("no-DTW GMR reproduction:"), "{review}");
     let n = f.app.ml.review.len();
     assert!(n > 24, "more lines than the panel shows: {n}");
-    assert!(review.contains(&format!("lines 1–")), "{review}");
+    assert!(review.contains("lines 1–"), "{review}");
     press(&mut f.app, "j");
     press(&mut f.app, "j");
     assert_eq!(f.app.ml.review_scroll, 2);

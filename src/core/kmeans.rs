@@ -1166,7 +1166,8 @@ mod tests {
         }
         #[cfg(target_arch = "x86_64")]
         {
-            let run = |name: &str, f: &dyn Fn(&mut [usize], &mut [f64], &mut [f64], &mut [f64])| {
+            type Kernel<'k> = &'k dyn Fn(&mut [usize], &mut [f64], &mut [f64], &mut [f64]);
+            let run = |name: &str, f: Kernel<'_>| {
                 let (mut l2, mut d2) = (vec![0; n], vec![0.0; n]);
                 let (mut m2, mut p2) = (vec![0.0; n * k], vec![0.0; k]);
                 f(&mut l2, &mut d2, &mut m2, &mut p2);

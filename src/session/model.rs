@@ -259,15 +259,14 @@ impl Session {
     /// Look a channel up by its full name `topic/name`.
     pub fn find_channel(&self, full_name: &str) -> Option<ChannelRef> {
         for (si, s) in self.streams.iter().enumerate() {
-            if let Some(rest) = full_name.strip_prefix(s.topic.as_str()) {
-                if let Some(name) = rest.strip_prefix('/') {
-                    if let Some(ci) = s.channels.iter().position(|c| c.name == name) {
-                        return Some(ChannelRef {
-                            stream: si,
-                            channel: ci,
-                        });
-                    }
-                }
+            if let Some(rest) = full_name.strip_prefix(s.topic.as_str())
+                && let Some(name) = rest.strip_prefix('/')
+                && let Some(ci) = s.channels.iter().position(|c| c.name == name)
+            {
+                return Some(ChannelRef {
+                    stream: si,
+                    channel: ci,
+                });
             }
         }
         None

@@ -258,7 +258,7 @@ pub fn review_text(app: &App) -> Vec<String> {
         })
         .collect();
     // Comparison name → (reference description, trials with their tracks).
-    let mut groups: Vec<(String, Vec<(&Doc, &Track, &Track)>)> = Vec::new();
+    let mut groups: Vec<ComparisonGroup<'_>> = Vec::new();
     for d in &docs {
         for (a, r) in pairs(d) {
             let key = format!("automatic {} vs {}", a.name, ref_desc(r));
@@ -407,8 +407,11 @@ fn ref_desc(r: &Track) -> String {
     }
 }
 
+/// One comparison: its name and, per trial, the document, the reference and the other track.
+type ComparisonGroup<'a> = (String, Vec<(&'a Doc, &'a Track, &'a Track)>);
+
 fn push_group<'a>(
-    groups: &mut Vec<(String, Vec<(&'a Doc, &'a Track, &'a Track)>)>,
+    groups: &mut Vec<ComparisonGroup<'a>>,
     key: String,
     d: &'a Doc,
     r: &'a Track,
