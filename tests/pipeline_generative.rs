@@ -432,3 +432,68 @@ fn a_time_binned_start_follows_the_shape_where_k_means_groups_by_offset() {
     }
     assert_eq!(GenerativeParams::default().start, GmmStart::TimeBins);
 }
+
+#[test]
+fn unlabelled_ends_become_two_pseudo_surgemes_of_a_whole_recording_reproduction() {
+    // Each trial's labels cover 1.0 s … 8.5 s of frames from 0 s to ~10 s; t5's labels start
+    // at its first frame, so it supplies no "before" part (the report says so).
+    let l = ["A", "B", "C"];
+    let trials: Vec<GenTrial> = synthetic()
+        .into_iter()
+        .map(|mut t| {
+            if t.id != "t5" {
+                let shift = 1_000_000_000;
+                t.times_ns.iter_mut().for_each(|x| *x += shift);
+                t.segments.iter_mut().for_each(|s| {
+                    s.1 += shift;
+                    s.2 += shift;
+                });
+                // 30 still frames before (at the first labelled value) and 45 after.
+                let d = t.data.cols();
+                let first = t.data.row(0).to_vec();
+                let last = t.data.row(t.data.rows() - 1).to_vec();
+                let mut rows: Vec<f64> = first.repeat(30);
+                rows.extend_from_slice(t.data.as_slice());
+                rows.extend(last.repeat(45));
+                let mut times: Vec<i64> = (0..30).map(|i| i * 1_000_000_000 / 30).collect();
+                let end = *t.times_ns.last().expect("frames");
+                times.extend(&t.times_ns);
+                times.extend((1..=45).map(|i| end + i * 1_000_000_000 / 30));
+                t.data = Matrix::new(rows.len() / d, d, rows).expect("rows");
+                t.times_ns = times;
+            }
+            t.with_unlabelled_ends()
+        })
+        .collect();
+    let t1 = &trials[0];
+    assert_eq!(t1.segments.len(), 5);
+    assert_eq!(t1.segments[0].0, BEFORE_LABELS);
+    assert_eq!((t1.segments[0].1, t1.segments[0].2), (0, 1_000_000_000));
+    assert_eq!(t1.segments[4].0, AFTER_LABELS);
+    assert_eq!(t1.segments[4].2, t1.times_ns.last().unwrap() + 1);
+    assert_eq!(t1.segments[4].1, t1.segments[3].2);
+    // t5: labels from its first frame — no "before"; its last frame ends the last label, so
+    // fewer than 2 frames after it: no "after" either.
+    assert_eq!(trials[4].segments.len(), 3);
+
+    let mut tpl = vec![BEFORE_LABELS];
+    tpl.extend(l);
+    tpl.push(AFTER_LABELS);
+    let m = fit_generative(&trials, &tpl, &fixed(3), None, &mut quiet).expect("fit");
+    let r = &m.reproduction;
+    assert_eq!(r.labels.first().map(String::as_str), Some(BEFORE_LABELS));
+    assert_eq!(r.labels.last().map(String::as_str), Some(AFTER_LABELS));
+    // Median durations: before 1.0 s, then A, B, C as before (2.1, 3.0, 2.5 s), after 1.5 s.
+    let b = &r.boundaries_s;
+    for (x, e) in b.iter().zip([0.0, 1.0, 3.1, 6.1, 8.6, 10.1]) {
+        assert!((x - e).abs() < 0.05, "boundaries {b:?}");
+    }
+    // The still start is reproduced still, at the first labelled value of the shape.
+    let i = r.time_s.iter().position(|&t| t >= 0.5).expect("frame");
+    assert!((r.mean.get(i, 0) - shape(0, 0, 0.0)).abs() < 0.05);
+    let lines = m.report.lines().join("\n");
+    assert!(
+        lines.contains("t5") && lines.contains(BEFORE_LABELS),
+        "{lines}"
+    );
+}

@@ -210,7 +210,7 @@ fn table1_cli_on_the_sample_sessions() {
     let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
     assert_eq!(v["simulated"], true);
     assert_eq!(v["table1"].as_array().map(Vec::len), Some(2));
-    assert_eq!(v["table1"][0]["reproduction"], "full");
+    assert_eq!(v["table1"][0]["reproduction"], "whole");
     assert_eq!(v["table1"][0]["skill_features"], "default");
     assert_eq!(v["louo"][0]["total"], 7);
     let t = Command::cargo_bin("surgemark")

@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # Table I and leave-one-user-out skill accuracy over many seeds of the SIMULATED paper protocol.
-# Usage: scripts/skill/table1_seeds.sh [FIRST [LAST [OUTDIR]]]   (default 1 20 /tmp/surgemark_seeds)
+# Usage: scripts/skill/table1_seeds.sh [FIRST [LAST [OUTDIR [TABLE1 OPTIONS…]]]]   (default 1 20 /tmp/surgemark_seeds)
 # Needs the release binary (cargo build --release) and python3. Writes OUTDIR/pS (the simulated
 # datasets, reused when present) and OUTDIR/table1_sS.json, and prints one line per seed:
 #   seed, DTW-GMR reproductions read expert (of 3 tasks), no-DTW read expert, LOUO correct / total,
 #   and each reproduction that did not read expert with its margin ln P(expert) − max(other levels).
 set -euo pipefail
 first=${1:-1}; last=${2:-20}; out=${3:-/tmp/surgemark_seeds}
+shift $(( $# < 3 ? $# : 3 ))
 bin="$(dirname "$0")/../../target/release/surgemark"
 mkdir -p "$out"
 for s in $(seq "$first" "$last"); do
   [ -d "$out/p$s" ] || "$bin" simulate --protocol paper --seed "$s" --out "$out/p$s" >/dev/null
-  "$bin" table1 "$out/p$s" --json >"$out/table1_s$s.json" 2>/dev/null
+  "$bin" table1 "$out/p$s" --json "$@" >"$out/table1_s$s.json" 2>/dev/null
 done
 python3 - "$out" "$first" "$last" <<'PY'
 import json, sys

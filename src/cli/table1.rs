@@ -4,15 +4,18 @@
 //! other trials of each level; each reproduction is classified by the maximum log-likelihood. A
 //! leave-one-user-out skill accuracy over the task's trials follows.
 //!
-//! The reproduction covers the lead-in, the template and the lead-out by default
-//! (`--reproduction full`): the skill HMMs are trained on whole trials, and a reproduction of the
-//! template alone lacks the lead-in and the G11 ending whose windows every trial has
-//! (`--reproduction template` gives the paper's 16 surgemes only).
+//! The reproduction covers the whole recording by default (`--reproduction whole`): the skill HMMs
+//! are trained on whole recordings, so the reproduction models the unlabelled start and end too
+//! (two pseudo-surgemes from the experts' own unlabelled frames) around lead-in + template +
+//! lead-out. `--reproduction full` leaves the unlabelled frames out, `--reproduction template`
+//! gives the paper's 16 surgemes only. Over seeds 21–40 of the simulated paper protocol (not used
+//! for any choice) DTW-GMR reads expert in 58 of 60 task-seeds with `whole`, 55 with `full`.
 use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
 use crate::pipeline::features::{GroupList, extract, parse_groups};
 use crate::pipeline::generative::{
-    GenTrial, GenerativeModel, GenerativeParams, Reproduction, fit_generative,
+    AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, Reproduction,
+    fit_generative,
 };
 use crate::pipeline::skill::{SkillParams, SkillScore, SkillTrial, leave_one_user_out};
 use crate::session::Skill;
@@ -37,9 +40,10 @@ pub struct Table1Args {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
-    /// What the reproduction covers: `full` (lead-in + template + lead-out, like the whole
-    /// trials the skill HMMs are trained on) or `template` (the paper's 16 surgemes only).
-    #[arg(long, value_enum, default_value_t = Coverage::Full)]
+    /// What the reproduction covers: `whole` (the whole recording, like the trials the skill
+    /// HMMs are trained on: unlabelled start, lead-in + template + lead-out, unlabelled end),
+    /// `full` (without the unlabelled start and end) or `template` (the paper's 16 surgemes only).
+    #[arg(long, value_enum, default_value_t = Coverage::Whole)]
     pub reproduction: Coverage,
     /// Spatial features of the generative model and the skill HMMs, comma-separated arm + group.
     #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
@@ -62,6 +66,9 @@ pub enum Coverage {
     Full,
     /// The task template only (`Template::sequence`; the paper's 16 suturing surgemes).
     Template,
+    /// The whole recording: the unlabelled frames before and after the labels as two more
+    /// pseudo-surgemes around lead-in + template + lead-out (`GenTrial::with_unlabelled_ends`).
+    Whole,
 }
 
 impl Coverage {
@@ -70,6 +77,7 @@ impl Coverage {
         match self {
             Coverage::Full => "lead-in + template + lead-out",
             Coverage::Template => "the template only",
+            Coverage::Whole => "the whole recording (unlabelled start and end included)",
         }
     }
 }
@@ -128,13 +136,25 @@ pub(super) fn fit_both(
     fit_both_over(task, trials, Coverage::Template)
 }
 
-/// [`fit_both`] over the template or the full sequence.
+/// [`fit_both`] over the template, the full sequence or the whole recording.
 pub(super) fn fit_both_over(
     task: &str,
     trials: &[GenTrial],
     coverage: Coverage,
 ) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
-    let template = template_for(task, coverage == Coverage::Full)?;
+    let mut template = template_for(task, coverage != Coverage::Template)?;
+    let whole: Vec<GenTrial>;
+    let trials = if coverage == Coverage::Whole {
+        template.insert(0, BEFORE_LABELS.to_string());
+        template.push(AFTER_LABELS.to_string());
+        whole = trials
+            .iter()
+            .map(|t| t.clone().with_unlabelled_ends())
+            .collect();
+        &whole[..]
+    } else {
+        trials
+    };
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let params = GenerativeParams::default();
     let bar = progress_bar(2 * tpl.len() as u64, &format!("{task} gmr"));

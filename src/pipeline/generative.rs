@@ -106,6 +106,12 @@ pub enum GenerativeError {
     Cancelled,
 }
 
+/// Pseudo-surgeme of the unlabelled frames before the first labelled segment
+/// ([`GenTrial::with_unlabelled_ends`]).
+pub const BEFORE_LABELS: &str = "(before the labels)";
+/// Pseudo-surgeme of the unlabelled frames after the last labelled segment.
+pub const AFTER_LABELS: &str = "(after the labels)";
+
 /// One expert trial as the generative model sees it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GenTrial {
@@ -146,6 +152,34 @@ impl GenTrial {
             channels: frames.names,
             segments,
         })
+    }
+
+    /// The same trial with its unlabelled start and end as two more segments, [`BEFORE_LABELS`]
+    /// (first frame → first labelled segment) and [`AFTER_LABELS`] (last labelled segment → last
+    /// frame), each only when it holds at least 2 frames: a reproduction over
+    /// `[BEFORE_LABELS, template…, AFTER_LABELS]` then covers the whole recording, as the skill
+    /// HMMs see it (real recordings, too, start and end unlabelled: METHODS.md).
+    pub fn with_unlabelled_ends(mut self) -> GenTrial {
+        let (Some(&t0), Some(&t1)) = (self.times_ns.first(), self.times_ns.last()) else {
+            return self;
+        };
+        let (Some(first), Some(last)) = (
+            self.segments.iter().map(|s| s.1).min(),
+            self.segments.iter().map(|s| s.2).max(),
+        ) else {
+            return self;
+        };
+        let frames = |a: i64, b: i64| {
+            self.times_ns.partition_point(|&t| t < b) - self.times_ns.partition_point(|&t| t < a)
+        };
+        let before = (frames(t0, first) >= 2).then(|| (BEFORE_LABELS.to_string(), t0, first));
+        // One past the last frame, so that `frames_in` includes it.
+        let after = (frames(last, t1 + 1) >= 2).then(|| (AFTER_LABELS.to_string(), last, t1 + 1));
+        if let Some(b) = before {
+            self.segments.insert(0, b);
+        }
+        self.segments.extend(after);
+        self
     }
 
     /// Sampling rate from the time stamps (0 when fewer than two frames).

@@ -976,7 +976,9 @@ fn fit_reproductions(
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, Vec<Reproduction>>, JobError> {
-    use crate::pipeline::generative::{GenTrial, GenerativeParams, fit_generative};
+    use crate::pipeline::generative::{
+        AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeParams, fit_generative,
+    };
     let groups = state.gmr_features.clone();
     if full {
         state.gmr_cache = [ModelCache::new(), ModelCache::new()];
@@ -987,7 +989,14 @@ fn fit_reproductions(
         let Some(tpl) = state.vocab.template_for_task(&task) else {
             continue;
         };
-        let template: Vec<String> = tpl.sequence().iter().map(|s| s.to_string()).collect();
+        // The whole recording, as the skill HMMs see it and as `surgemark table1` reproduces it
+        // (`Coverage::Whole`): the unlabelled start, lead-in + template + lead-out, the unlabelled
+        // end. The overlay shows the slots this session's surgeme track supplies.
+        let template: Vec<String> = std::iter::once(BEFORE_LABELS)
+            .chain(tpl.full_sequence())
+            .chain(std::iter::once(AFTER_LABELS))
+            .map(str::to_string)
+            .collect();
         let experts: Vec<&TrainItem> = retrain::train_items(items, &task)
             .into_iter()
             .filter(|i| i.session.meta.skill == Some(crate::session::Skill::Expert))
@@ -1032,7 +1041,7 @@ fn fit_reproductions(
         for i in &experts {
             let truth = i.truth.as_ref().expect("filtered above");
             match GenTrial::from_session(&i.session, truth, &groups) {
-                Ok(t) => trials.push(t),
+                Ok(t) => trials.push(t.with_unlabelled_ends()),
                 Err(e) => notes.push(format!("{}: {e}", i.info.id)),
             }
         }
