@@ -703,32 +703,6 @@ fn assign_chunk_impl<K: TileKernel>(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn assign_chunk_fma(
-    xs: &[f64],
-    d: usize,
-    cs: &Centres,
-    labels: &mut [usize],
-    update: bool,
-) -> ChunkStats {
-    assign_chunk_impl::<Avx2>(xs, d, cs, labels, update)
-}
-
-/// The same loops compiled for AVX-512F (one 8-lane register per centre of a tile); per
-/// element the arithmetic is that of [`assign_chunk_fma`], so the results are identical.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-fn assign_chunk_avx512(
-    xs: &[f64],
-    d: usize,
-    cs: &Centres,
-    labels: &mut [usize],
-    update: bool,
-) -> ChunkStats {
-    assign_chunk_impl::<Avx512>(xs, d, cs, labels, update)
-}
-
 fn has_avx512f() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -740,23 +714,51 @@ fn has_avx512f() -> bool {
     }
 }
 
-fn assign_chunk(
-    xs: &[f64],
-    d: usize,
-    cs: &Centres,
-    labels: &mut [usize],
-    update: bool,
-) -> ChunkStats {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        if has_avx512f() {
-            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { assign_chunk_avx512(xs, d, cs, labels, update) };
+/// The run-time dispatch of a tile kernel: `$fma` and `$avx512` are `$imp` compiled with AVX2 + FMA
+/// and with AVX-512F (one 8-lane register per centre of a tile; per element the arithmetic is that of
+/// the AVX2 one, so the results are identical), and `$name` calls the best the CPU has, else the
+/// portable unfused loops.
+macro_rules! tile_kernel {
+    (
+        $(#[$meta:meta])*
+        fn $name:ident / $fma:ident / $avx512:ident = $imp:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
+    ) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn $fma($($arg: $ty),*) $(-> $ret)? {
+            $imp::<Avx2>($($arg),*)
         }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { assign_chunk_fma(xs, d, cs, labels, update) };
-    }
-    assign_chunk_impl::<Portable<Unfused>>(xs, d, cs, labels, update)
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        fn $avx512($($arg: $ty),*) $(-> $ret)? {
+            $imp::<Avx512>($($arg),*)
+        }
+
+        $(#[$meta])*
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if has_avx2_fma() {
+                if has_avx512f() {
+                    // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
+                    return unsafe { $avx512($($arg),*) };
+                }
+                // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                return unsafe { $fma($($arg),*) };
+            }
+            $imp::<Portable<Unfused>>($($arg),*)
+        }
+    };
+}
+
+tile_kernel! {
+    fn assign_chunk / assign_chunk_fma / assign_chunk_avx512 = assign_chunk_impl(
+        xs: &[f64],
+        d: usize,
+        cs: &Centres,
+        labels: &mut [usize],
+        update: bool,
+    ) -> ChunkStats
 }
 
 /// Closest centre and its squared distance for the rows of one block-major chunk.
@@ -779,29 +781,14 @@ fn nearest_chunk_impl<K: TileKernel>(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn nearest_chunk_fma(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
-    nearest_chunk_impl::<Avx2>(xs, d, cs, ls, ds)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-fn nearest_chunk_avx512(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
-    nearest_chunk_impl::<Avx512>(xs, d, cs, ls, ds)
-}
-
-fn nearest_chunk(xs: &[f64], d: usize, cs: &Centres, ls: &mut [usize], ds: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        if has_avx512f() {
-            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { nearest_chunk_avx512(xs, d, cs, ls, ds) };
-        }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { nearest_chunk_fma(xs, d, cs, ls, ds) };
-    }
-    nearest_chunk_impl::<Portable<Unfused>>(xs, d, cs, ls, ds)
+tile_kernel! {
+    fn nearest_chunk / nearest_chunk_fma / nearest_chunk_avx512 = nearest_chunk_impl(
+        xs: &[f64],
+        d: usize,
+        cs: &Centres,
+        ls: &mut [usize],
+        ds: &mut [f64],
+    )
 }
 
 /// Assigns every row to its closest centre; returns summed statistics in chunk order.
@@ -971,50 +958,15 @@ fn plus_plus_chunk_impl<K: TileKernel>(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn plus_plus_chunk_fma(
-    xs: &[f64],
-    d: usize,
-    cands: &Centres,
-    closest: &[f64],
-    mins: &mut [f64],
-    pots: &mut [f64],
-) {
-    plus_plus_chunk_impl::<Avx2>(xs, d, cands, closest, mins, pots)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-fn plus_plus_chunk_avx512(
-    xs: &[f64],
-    d: usize,
-    cands: &Centres,
-    closest: &[f64],
-    mins: &mut [f64],
-    pots: &mut [f64],
-) {
-    plus_plus_chunk_impl::<Avx512>(xs, d, cands, closest, mins, pots)
-}
-
-fn plus_plus_chunk(
-    xs: &[f64],
-    d: usize,
-    cands: &Centres,
-    closest: &[f64],
-    mins: &mut [f64],
-    pots: &mut [f64],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() {
-        if has_avx512f() {
-            // SAFETY: the CPU has AVX-512F, AVX2 and FMA (checked here and just above).
-            return unsafe { plus_plus_chunk_avx512(xs, d, cands, closest, mins, pots) };
-        }
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        return unsafe { plus_plus_chunk_fma(xs, d, cands, closest, mins, pots) };
-    }
-    plus_plus_chunk_impl::<Portable<Unfused>>(xs, d, cands, closest, mins, pots)
+tile_kernel! {
+    fn plus_plus_chunk / plus_plus_chunk_fma / plus_plus_chunk_avx512 = plus_plus_chunk_impl(
+        xs: &[f64],
+        d: usize,
+        cands: &Centres,
+        closest: &[f64],
+        mins: &mut [f64],
+        pots: &mut [f64],
+    )
 }
 
 /// One parallel pass: `mins` and the potentials of the candidates `cs` (see
