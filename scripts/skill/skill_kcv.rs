@@ -10,7 +10,7 @@ use surgemark::core::dtw::{Dtw, align_to_median, warp_onto_reference};
 use surgemark::core::gmm::{GaussianMixture, GmmInit, GmmModel};
 use surgemark::core::linalg::Matrix;
 use surgemark::pipeline::features::{Standardiser, gmr_groups};
-use surgemark::pipeline::generative::{quiet, template_instances};
+use surgemark::pipeline::generative::{quiet, template_instances, time_space_rows};
 use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
 fn lse(v: &[f64]) -> f64 {
@@ -36,18 +36,6 @@ fn cond_ll(g: &GmmModel, x: &Matrix) -> f64 {
         tot += j - lse(&lp);
     }
     tot
-}
-
-fn rows(ws: &[Matrix], n: usize) -> Matrix {
-    let d = ws[0].cols();
-    let mut r = Vec::new();
-    for w in ws {
-        for i in 0..n {
-            r.push(i as f64 / (n - 1).max(1) as f64);
-            r.extend_from_slice(w.row(i));
-        }
-    }
-    Matrix::new(r.len() / (d + 1), d + 1, r).unwrap()
 }
 
 fn main() -> anyhow::Result<()> {
@@ -85,11 +73,11 @@ fn main() -> anyhow::Result<()> {
                     let z: Vec<Matrix> = train.iter().map(|x| st.transform(x)).collect();
                     let al = align_to_median(&z, &Dtw::default())?;
                     let n = z[al.reference].rows();
-                    let x = rows(&al.warped, n);
+                    let x = time_space_rows(&al.warped, n);
                     let zo = st.transform(&xs[out]);
                     let a = Dtw::default().align(&z[al.reference], &zo)?;
                     let wo = warp_onto_reference(&zo, &a.path, n);
-                    let xo = rows(&[wo], n);
+                    let xo = time_space_rows(&[wo], n);
                     let mut best_bic = (f64::INFINITY, 0.0);
                     for (j, &k) in ks.iter().enumerate() {
                         let mut gm = GaussianMixture::new(k)

@@ -7,7 +7,7 @@ use surgemark::core::dtw::{Dtw, align_to_median, warp_onto_reference};
 use surgemark::core::linalg::Matrix;
 use surgemark::pipeline::features::{Standardiser, gmr_groups};
 use surgemark::pipeline::generative::{
-    GenerativeParams, fit_generative, quiet, template_instances,
+    GenerativeParams, fit_generative, quiet, template_instances, time_space_rows,
 };
 use surgemark::pipeline::skill::{ChannelLayout, SkillFeatures, skill_signals};
 use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
@@ -137,15 +137,7 @@ fn main() -> anyhow::Result<()> {
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(6usize);
             let fitgmr = |ws: &[Matrix]| -> Matrix {
-                let d = ws[0].cols();
-                let mut rows = Vec::new();
-                for w in ws {
-                    for i in 0..n {
-                        rows.push(i as f64 / (n - 1).max(1) as f64);
-                        rows.extend_from_slice(w.row(i));
-                    }
-                }
-                let x = Matrix::new(rows.len() / (d + 1), d + 1, rows).unwrap();
+                let x = time_space_rows(ws, n);
                 let g = surgemark::core::gmm::GaussianMixture::new(k)
                     .reg_covar(1e-3)
                     .max_iter(200)

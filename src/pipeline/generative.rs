@@ -525,6 +525,20 @@ fn fingerprint_surgeme(params: &GenerativeParams, label: &str, inst: &Instances)
     f.finish()
 }
 
+/// The GMM's data of one surgeme (paper 000 §III-B): every frame i of every aligned instance
+/// (each `n_ref` frames after DTW or linear normalisation) as a row [τ, x], τ = i / (n_ref − 1).
+pub fn time_space_rows(aligned: &[Matrix], n_ref: usize) -> Matrix {
+    let d = aligned.first().map_or(0, Matrix::cols);
+    let mut rows = Vec::with_capacity(aligned.len() * n_ref * (d + 1));
+    for w in aligned {
+        for i in 0..w.rows() {
+            rows.push(i as f64 / (n_ref - 1).max(1) as f64);
+            rows.extend_from_slice(w.row(i));
+        }
+    }
+    Matrix::new(rows.len() / (d + 1), d + 1, rows).expect("rows × (1 + d)")
+}
+
 /// Hard responsibilities of K equal bins of the time column (column 0, τ ∈ [0, 1]):
 /// rₙₖ = 1 for k = min(⌊τₙ·K⌋, K − 1) (`GmmStart::TimeBins`). None when a bin holds no frame
 /// (a surgeme of fewer frames than K + 1), where the caller falls back to k-means.
@@ -618,14 +632,7 @@ fn fit_surgeme(
     } else {
         (aligned, None)
     };
-    let mut rows = Vec::with_capacity(aligned.len() * n_ref * (d + 1));
-    for w in &aligned {
-        for i in 0..w.rows() {
-            rows.push(i as f64 / (n_ref - 1).max(1) as f64);
-            rows.extend_from_slice(w.row(i));
-        }
-    }
-    let x = Matrix::new(rows.len() / (d + 1), d + 1, rows).expect("rows × (1 + d)");
+    let x = time_space_rows(&aligned, n_ref);
     let ks: Vec<usize> = match params.components {
         Components::Fixed(k) => vec![k],
         Components::Bic { min, max } => (min..=max).collect(),
