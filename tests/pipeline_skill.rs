@@ -291,7 +291,10 @@ fn params_from_files_without_the_new_fields_load_with_the_old_behaviour() {
         .remove("emission_pseudocount");
     j.as_object_mut().expect("object").remove("n_init");
     j.as_object_mut().expect("object").remove("n_models");
+    assert_eq!(j["duration"], "log_normal");
+    j.as_object_mut().expect("object").remove("duration");
     let p: SkillParams = serde_json::from_value(j).expect("old file");
+    assert_eq!(p.duration, DurationTerm::None);
     assert_eq!(p.emission_pseudocount, 0.0);
     assert_eq!(p.n_init, 1);
     assert_eq!(p.n_models, 1);
@@ -374,7 +377,7 @@ fn an_ensemble_scores_the_mean_likelihood_of_its_members() {
         let shift = lls[0];
         let want =
             shift + (lls.iter().map(|v| (v - shift).exp()).sum::<f64>() / lls.len() as f64).ln();
-        let have = got.log_likelihood(*level).expect("scored");
+        let have = got.hmm_log_likelihood(*level).expect("scored");
         assert!((have - want).abs() < 1e-9, "{level:?}: {have} vs {want}");
         let lo = lls.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = lls.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -386,6 +389,87 @@ fn an_ensemble_scores_the_mean_likelihood_of_its_members() {
     let o = old.classify(&t.id, &t.data, t.rate_hz).expect("classify");
     let a = one.classify(&t.id, &t.data, t.rate_hz).expect("classify");
     assert_eq!(o.log_likelihoods, a.log_likelihoods);
+}
+
+/// The default's duration term: per level ln T ~ N(μ_l, σ²) with σ pooled over the levels, fitted
+/// on the same trials as the HMMs; every score is the HMM's ln P(O | λ) plus ln p(T | level), the
+/// HMMs themselves are those of the symbols-only classifier, and a classifier saved before the
+/// term existed scores with the symbols only.
+#[test]
+fn the_duration_term_adds_a_pooled_log_normal_density_of_the_recording_length() {
+    let set = knot_tying(2);
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let with = SkillParams::default();
+    assert_eq!(with.duration, DurationTerm::LogNormal, "the default");
+    assert_eq!(SkillParams::paper().duration, DurationTerm::None);
+    let without = SkillParams {
+        duration: DurationTerm::None,
+        ..with.clone()
+    };
+    let a = with.fit(&refs, &set.channels, &mut never).expect("fit");
+    let b = without.fit(&refs, &set.channels, &mut never).expect("fit");
+    assert_eq!(a.hmms, b.hmms, "the duration term does not change the HMMs");
+    assert!(b.durations.is_none());
+    let d = a.durations.as_ref().expect("a duration model");
+    // By hand: mean ln T per level and the pooled within-level variance over N − L = 12 dof.
+    let ln_t = |t: &SkillTrial| (t.data.rows() as f64 / t.rate_hz).ln();
+    let mut ss = 0.0;
+    for (k, level) in a.levels.iter().enumerate() {
+        let mine: Vec<f64> = set
+            .eval
+            .iter()
+            .filter(|t| t.skill == *level)
+            .map(ln_t)
+            .collect();
+        let mu = mine.iter().sum::<f64>() / mine.len() as f64;
+        assert!((d.mean_ln_s[k] - mu).abs() < 1e-12, "{level:?}");
+        ss += mine.iter().map(|x| (x - mu).powi(2)).sum::<f64>();
+    }
+    let sd = (ss / (set.eval.len() - 3) as f64)
+        .sqrt()
+        .max(DurationModel::MIN_SD);
+    assert!((d.sd_ln - sd).abs() < 1e-12, "{} vs {sd}", d.sd_ln);
+    // The simulated levels differ in tempo (surgeon.rs): experts are the quickest.
+    assert!(d.mean_ln_s[0] < d.mean_ln_s[1] && d.mean_ln_s[1] < d.mean_ln_s[2]);
+    for t in &set.eval {
+        let s = a.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+        let h = b.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+        assert!(h.duration_log_likelihoods.is_empty());
+        let secs = t.data.rows() as f64 / t.rate_hz;
+        assert!((s.duration_s - secs).abs() < 1e-12);
+        for (k, level) in a.levels.iter().enumerate() {
+            let z = (secs.ln() - d.mean_ln_s[k]) / d.sd_ln;
+            let want =
+                -secs.ln() - d.sd_ln.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - 0.5 * z * z;
+            let part = s.duration_log_likelihoods[k];
+            assert_eq!(part.0, *level);
+            assert!((part.1 - want).abs() < 1e-9, "{level:?}");
+            let hmm = h.log_likelihood(*level).expect("scored");
+            let total = s.log_likelihood(*level).expect("scored");
+            assert!((total - (hmm + want)).abs() < 1e-9, "{level:?}");
+            assert!((s.hmm_log_likelihood(*level).expect("scored") - hmm).abs() < 1e-9);
+        }
+        let best = s
+            .log_likelihoods
+            .iter()
+            .max_by(|x, y| x.1.total_cmp(&y.1))
+            .expect("three");
+        assert_eq!(best.0, s.predicted);
+    }
+    // A file written before the term: no `durations`, no `duration` in its parameters.
+    let mut j = serde_json::to_value(&a).expect("json");
+    let o = j.as_object_mut().expect("object");
+    o.remove("durations");
+    o.get_mut("params")
+        .and_then(|p| p.as_object_mut())
+        .expect("params")
+        .remove("duration");
+    let old: SkillClassifier = serde_json::from_value(j).expect("old file");
+    assert_eq!(old.params.duration, DurationTerm::None);
+    let t = &set.eval[0];
+    let x = old.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    let y = b.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    assert_eq!(x.log_likelihoods, y.log_likelihoods);
 }
 
 /// `--gmr-features` chooses the spatial features of the generative model and the skill HMMs: a

@@ -462,7 +462,11 @@ fn skill_classification_in_the_review_panel_which_scrolls() {
         )),
         "{review}"
     );
-    assert!(review.contains("ln P(O | HMM): expert -"), "{review}");
+    assert!(
+        review.contains("ln P(O | HMM) + ln p(T): expert -"),
+        "{review}"
+    );
+    assert!(review.contains("of which T = "), "{review}");
     assert!(review.contains("DTW-GMR reproduction:"), "{review}");
     assert!(review.contains("no-DTW GMR reproduction:"), "{review}");
     let n = f.app.ml.review.len();

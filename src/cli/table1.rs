@@ -17,7 +17,9 @@ use crate::pipeline::generative::{
     AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, Reproduction,
     fit_generative,
 };
-use crate::pipeline::skill::{SkillParams, SkillScore, SkillTrial, leave_one_user_out};
+use crate::pipeline::skill::{
+    DurationTerm, SkillParams, SkillScore, SkillTrial, leave_one_user_out,
+};
 use crate::session::Skill;
 use crate::train::retrain::{is_force_task, tasks_of};
 use anyhow::{Context, bail};
@@ -89,7 +91,10 @@ pub struct Table1Row {
     pub skill_features: String,
     pub reproduction: Coverage,
     pub dtw: bool,
+    /// Per level ln P(O | HMM) + ln p(T | level) (or the HMM's alone without a duration term).
     pub log_likelihoods: Vec<(Skill, f64)>,
+    /// Per level the duration part ln p(T | level); empty without a duration term.
+    pub duration_log_likelihoods: Vec<(Skill, f64)>,
     pub predicted: Skill,
 }
 
@@ -195,13 +200,20 @@ pub(super) fn reproduction_rate(r: &Reproduction) -> f64 {
     }
 }
 
+/// A row: per level the total, and `[duration part]` where the classifier has a duration term.
 fn fmt_row(task: &str, row: &Table1Row) -> String {
     let mut s = format!("{task:<16} {:<7}", if row.dtw { "DTW" } else { "no DTW" });
     for level in Skill::ALL {
-        match row.log_likelihoods.iter().find(|(l, _)| *l == level) {
-            Some((_, v)) => s.push_str(&format!(" {v:>14.1}")),
-            None => s.push_str(&format!(" {:>14}", "—")),
-        }
+        let part = |v: &[(Skill, f64)]| v.iter().find(|(l, _)| *l == level).map(|(_, x)| *x);
+        let cell = match (
+            part(&row.log_likelihoods),
+            part(&row.duration_log_likelihoods),
+        ) {
+            (Some(v), Some(d)) => format!("{v:.1} [{d:+.1}]"),
+            (Some(v), None) => format!("{v:.1}"),
+            (None, _) => "—".to_string(),
+        };
+        s.push_str(&format!(" {cell:>20}"));
     }
     s.push_str(&format!("  {}", row.predicted.name()));
     s
@@ -280,6 +292,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                     reproduction: a.reproduction,
                     dtw: r.dtw,
                     log_likelihoods: s.log_likelihoods,
+                    duration_log_likelihoods: s.duration_log_likelihoods,
                     predicted: s.predicted,
                 });
             }
@@ -338,8 +351,13 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     for v in &variants {
         println!();
         println!("skill features: {v}");
+        if SkillParams::variant(v).is_some_and(|p| p.duration == DurationTerm::LogNormal) {
+            println!(
+                "ln P(O | HMM) + ln p(T | level) [the duration part: log-normal recording length per level]"
+            );
+        }
         println!(
-            "{:<16} {:<7} {:>14} {:>14} {:>14}  class",
+            "{:<16} {:<7} {:>20} {:>20} {:>20}  class",
             "task", "model", "expert HMM", "intermed. HMM", "novice HMM"
         );
         for r in rows.iter().filter(|r| &r.skill_features == v) {

@@ -51,6 +51,8 @@ pub enum SkillError {
     Score { trial: String, source: HmmError },
     #[error("leave-one-user-out needs the surgeon of every trial; {0} has none")]
     NoSurgeon(String),
+    #[error("{trial}: a duration of {seconds} s has no log-normal density")]
+    Duration { trial: String, seconds: f64 },
     #[error("cancelled")]
     Cancelled,
 }
@@ -89,6 +91,90 @@ pub struct SkillParams {
     /// [`SkillParams::variant`] for the default.
     #[serde(default = "one")]
     pub n_models: usize,
+    /// Whether the recording's duration enters the likelihood beside the symbols (see
+    /// [`DurationTerm`]). `None` in files written before.
+    #[serde(default)]
+    pub duration: DurationTerm,
+}
+
+/// A length model beside the HMMs.
+///
+/// The forward probability P(O₁…O_T | λ) of an HMM without an end state is a distribution over
+/// sequences *of a given length T*: it says nothing about T itself, so two levels whose symbols
+/// look alike tie even when one of them never produces a recording that short. Time to
+/// completion is the most robust skill cue reported for real trainees (METHODS.md names
+/// durations; Reiley et al. 2011: novices take about twice as long), so the classifier can
+/// model the pair: ln P(O, T | level) = ln P(O | λ_level, T) + ln p(T | level), with T the
+/// recording's duration in seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DurationTerm {
+    /// Symbols only (paper 000 §III-D).
+    #[default]
+    None,
+    /// ln T ~ N(μ_level, σ²) with one σ pooled over the levels (see [`DurationModel`]).
+    LogNormal,
+}
+
+/// Per-level log-normal durations, ln T ~ N(μ_l, σ²).
+///
+/// μ_l is the mean of ln T over level l's training trials; σ² is pooled over the levels,
+/// Σ_l Σ_{s∈l} (ln T_s − μ_l)² / (N − L) (the within-class variance of linear discriminant
+/// analysis: with 5 trials per level a per-level variance would be too noisy to compare), and
+/// floored at [`DurationModel::MIN_SD`]². Then
+/// ln p(T | l) = −ln T − ln σ − ½ ln 2π − (ln T − μ_l)² / (2σ²).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DurationModel {
+    /// μ_l per level, in the order of [`SkillClassifier::levels`].
+    pub mean_ln_s: Vec<f64>,
+    pub sd_ln: f64,
+}
+
+impl DurationModel {
+    /// Floor of σ: 10 % trial-to-trial duration spread, less than any surgeon repeats a task with.
+    pub const MIN_SD: f64 = 0.1;
+
+    /// Fit from (level index, duration in seconds) pairs; `None` without a positive, finite
+    /// duration in every level.
+    pub fn fit(n_levels: usize, durations: &[(usize, f64)]) -> Option<DurationModel> {
+        let mut sum = vec![0.0; n_levels];
+        let mut n = vec![0usize; n_levels];
+        for &(l, t) in durations {
+            if !(t > 0.0 && t.is_finite()) || l >= n_levels {
+                return None;
+            }
+            sum[l] += t.ln();
+            n[l] += 1;
+        }
+        if n.contains(&0) {
+            return None;
+        }
+        let mean_ln_s: Vec<f64> = sum.iter().zip(&n).map(|(s, &k)| s / k as f64).collect();
+        let ss: f64 = durations
+            .iter()
+            .map(|&(l, t)| (t.ln() - mean_ln_s[l]).powi(2))
+            .sum();
+        let dof = durations.len().saturating_sub(n_levels);
+        let var = if dof > 0 { ss / dof as f64 } else { 0.0 };
+        Some(DurationModel {
+            mean_ln_s,
+            sd_ln: var.sqrt().max(Self::MIN_SD),
+        })
+    }
+
+    /// ln p(T | level) for a duration of `t_s` seconds; `None` if `t_s` is not positive.
+    pub fn log_density(&self, level: usize, t_s: f64) -> Option<f64> {
+        if !(t_s > 0.0 && t_s.is_finite()) {
+            return None;
+        }
+        let z = (t_s.ln() - self.mean_ln_s.get(level)?) / self.sd_ln;
+        Some(-t_s.ln() - self.sd_ln.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - 0.5 * z * z)
+    }
+}
+
+/// Duration of `frames` frames at `rate_hz`, in seconds (frames / rate).
+fn duration_s(frames: usize, rate_hz: f64) -> f64 {
+    frames as f64 / rate_hz
 }
 
 fn one() -> usize {
@@ -108,6 +194,7 @@ impl SkillParams {
             emission_pseudocount: 0.0,
             n_init: 1,
             n_models: 1,
+            duration: DurationTerm::None,
         }
     }
 
@@ -177,6 +264,7 @@ impl SkillParams {
                 // (1200 trial classifications): one HMM 56.9–77.8 % by its start seed (77.7 % at
                 // 0); M = 10 79.4–80.7 % by base seed (80.4 % at 0). README.md, issue #5 section.
                 p.n_models = 10;
+                p.duration = DurationTerm::LogNormal;
                 p
             }
             _ => return None,
@@ -291,18 +379,37 @@ pub fn skill_signals(
 /// One classification: ln P(O | λ) under each level's HMM, and the winner.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SkillScore {
+    /// Per level the total: ln P(O | λ) plus, with [`DurationTerm::LogNormal`], ln p(T | level).
     pub log_likelihoods: Vec<(Skill, f64)>,
+    /// Per level ln p(T | level), the duration's part of `log_likelihoods`; empty without a
+    /// duration term (and in files written before).
+    #[serde(default)]
+    pub duration_log_likelihoods: Vec<(Skill, f64)>,
+    /// The recording's duration T in seconds (frames / rate); 0 in files written before.
+    #[serde(default)]
+    pub duration_s: f64,
     pub predicted: Skill,
     /// Number of symbols (windows) scored.
     pub n_windows: usize,
 }
 
 impl SkillScore {
+    /// The total ln P(O | λ_level) (+ ln p(T | level) with a duration term).
     pub fn log_likelihood(&self, level: Skill) -> Option<f64> {
         self.log_likelihoods
             .iter()
             .find(|(l, _)| *l == level)
             .map(|(_, v)| *v)
+    }
+
+    /// ln P(O | λ_level) alone: the total less the duration part.
+    pub fn hmm_log_likelihood(&self, level: Skill) -> Option<f64> {
+        let d = self
+            .duration_log_likelihoods
+            .iter()
+            .find(|(l, _)| *l == level)
+            .map_or(0.0, |(_, v)| *v);
+        self.log_likelihood(level).map(|v| v - d)
     }
 }
 
@@ -320,6 +427,10 @@ pub struct SkillClassifier {
     /// the first). Empty in files written before.
     #[serde(default)]
     pub more_hmms: Vec<Vec<CategoricalHmm>>,
+    /// The duration model of [`DurationTerm::LogNormal`]; `None` without one (and in files
+    /// written before).
+    #[serde(default)]
+    pub durations: Option<DurationModel>,
 }
 
 impl SkillParams {
@@ -430,6 +541,19 @@ impl SkillParams {
             hmms.push(model);
             n_trials.push(mine.len());
         }
+        let durations = match self.duration {
+            DurationTerm::None => None,
+            DurationTerm::LogNormal => {
+                let d: Vec<(usize, f64)> = trials
+                    .iter()
+                    .filter_map(|t| {
+                        let l = levels.iter().position(|&l| l == t.skill)?;
+                        Some((l, duration_s(t.data.rows(), t.rate_hz)))
+                    })
+                    .collect();
+                DurationModel::fit(levels.len(), &d)
+            }
+        };
         Ok(SkillClassifier {
             params: self.clone(),
             layout,
@@ -438,6 +562,7 @@ impl SkillParams {
             hmms,
             n_trials,
             more_hmms,
+            durations,
         })
     }
 }
@@ -476,6 +601,23 @@ impl SkillClassifier {
             };
             lls.push((*level, ll));
         }
+        // ln P(O, T | level) = ln P(O | λ_level) + ln p(T | level) (see [`DurationTerm`]).
+        let mut duration_lls = Vec::new();
+        if let Some(d) = &self.durations {
+            let t_s = duration_s(x.rows(), rate_hz);
+            for (i, (level, ll)) in lls.iter_mut().enumerate() {
+                if let Some(v) = d.log_density(i, t_s) {
+                    *ll += v;
+                    duration_lls.push((*level, v));
+                }
+            }
+            if duration_lls.len() != lls.len() {
+                return Err(SkillError::Duration {
+                    trial: id.to_string(),
+                    seconds: t_s,
+                });
+            }
+        }
         let predicted = lls
             .iter()
             .max_by(|a, b| a.1.total_cmp(&b.1))
@@ -483,6 +625,8 @@ impl SkillClassifier {
             .unwrap_or(Skill::Expert);
         Ok(SkillScore {
             log_likelihoods: lls,
+            duration_log_likelihoods: duration_lls,
+            duration_s: duration_s(x.rows(), rate_hz),
             predicted,
             n_windows: seq.len(),
         })
@@ -567,6 +711,52 @@ pub fn leave_one_user_out(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn duration_model_pools_the_variance_floors_it_and_is_a_density_over_seconds() {
+        // Level 0: e¹, e³ (mean ln 2); level 1: e⁴, e⁴, e⁴ (mean 4). Pooled: (1 + 1 + 0) / (5 − 2).
+        let e = f64::exp;
+        let d = DurationModel::fit(
+            2,
+            &[
+                (0, e(1.0)),
+                (0, e(3.0)),
+                (1, e(4.0)),
+                (1, e(4.0)),
+                (1, e(4.0)),
+            ],
+        )
+        .expect("fit");
+        assert!((d.mean_ln_s[0] - 2.0).abs() < 1e-12 && (d.mean_ln_s[1] - 4.0).abs() < 1e-12);
+        assert!((d.sd_ln - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        // At T = e^μ: ln p = −μ − ln σ − ½ ln 2π.
+        let at = d.log_density(1, e(4.0)).expect("density");
+        let want = -4.0 - d.sd_ln.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        assert!((at - want).abs() < 1e-12);
+        // ∫ p(T) dT = 1 over seconds (the −ln T Jacobian included): trapezoid on a log grid.
+        let (mut area, n) = (0.0, 40_000);
+        let (lo, hi) = (-6.0f64, 12.0f64);
+        let h = (hi - lo) / n as f64;
+        for i in 0..=n {
+            let u = lo + h * i as f64;
+            let w = if i == 0 || i == n { 0.5 } else { 1.0 };
+            // dT = T du
+            area += w * h * (d.log_density(0, e(u)).expect("density") + u).exp();
+        }
+        assert!((area - 1.0).abs() < 1e-6, "{area}");
+        assert!(d.log_density(0, 0.0).is_none() && d.log_density(0, f64::NAN).is_none());
+        assert!(d.log_density(2, 1.0).is_none(), "no such level");
+        // Identical durations: σ is the floor, not 0.
+        let f = DurationModel::fit(2, &[(0, 10.0), (0, 10.0), (1, 20.0), (1, 20.0)]).expect("fit");
+        assert_eq!(f.sd_ln, DurationModel::MIN_SD);
+        // One trial per level: no within-level degree of freedom, the floor again.
+        let g = DurationModel::fit(2, &[(0, 10.0), (1, 20.0)]).expect("fit");
+        assert_eq!(g.sd_ln, DurationModel::MIN_SD);
+        // A level without trials, or a duration that is not positive: no model.
+        assert!(DurationModel::fit(2, &[(0, 10.0)]).is_none());
+        assert!(DurationModel::fit(1, &[(0, 0.0)]).is_none());
+        assert!(DurationModel::fit(1, &[(0, f64::INFINITY)]).is_none());
+    }
 
     #[test]
     fn layout_finds_position_triplets_and_jaws() {

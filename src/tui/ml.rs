@@ -332,14 +332,39 @@ pub fn review_text(app: &App) -> Vec<String> {
     out
 }
 
-/// ln P(O | λ) per level, on one short line.
-fn skill_lls_text(s: &SkillScore) -> String {
-    let lls: Vec<String> = s
-        .log_likelihoods
-        .iter()
-        .map(|(l, v)| format!("{} {v:.1}", l.name()))
-        .collect();
-    format!("   ln P(O | HMM): {}", lls.join("  "))
+/// ln P(O | λ) per level, on one short line; with a duration term, the totals
+/// ln P(O | λ) + ln p(T | level) and a second line with T and its part.
+fn skill_lls_text(s: &SkillScore) -> Vec<String> {
+    let line = |v: &[(Skill, f64)], signed: bool| -> String {
+        v.iter()
+            .map(|(l, x)| {
+                if signed {
+                    format!("{} {x:+.1}", l.name())
+                } else {
+                    format!("{} {x:.1}", l.name())
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("  ")
+    };
+    if s.duration_log_likelihoods.is_empty() {
+        vec![format!(
+            "   ln P(O | HMM): {}",
+            line(&s.log_likelihoods, false)
+        )]
+    } else {
+        vec![
+            format!(
+                "   ln P(O | HMM) + ln p(T): {}",
+                line(&s.log_likelihoods, false)
+            ),
+            format!(
+                "   of which T = {:.1} s, ln p(T): {}",
+                s.duration_s,
+                line(&s.duration_log_likelihoods, true)
+            ),
+        ]
+    }
 }
 
 /// The current session's skill classification: the session itself and its task's reproductions.
@@ -381,7 +406,7 @@ pub fn skill_lines(app: &App) -> Vec<String> {
                     "in-sample: it is a training trial"
                 }
             ));
-            out.push(skill_lls_text(s));
+            out.extend(skill_lls_text(s));
         }
         None => {
             out.push(" this session: no skill level in its metadata, not classified".to_string())
@@ -393,7 +418,7 @@ pub fn skill_lines(app: &App) -> Vec<String> {
             if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
             s.predicted.name()
         ));
-        out.push(skill_lls_text(s));
+        out.extend(skill_lls_text(s));
     }
     out.push(String::new());
     out
