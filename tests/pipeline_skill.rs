@@ -55,6 +55,16 @@ fn never(_: surgemark::core::progress::Progress) -> ControlFlow<()> {
     ControlFlow::Continue(())
 }
 
+/// The predicted level is the one with the largest log-likelihood.
+fn assert_predicts_the_maximum(s: &SkillScore) {
+    let best = s
+        .log_likelihoods
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("levels");
+    assert_eq!(best.0, s.predicted);
+}
+
 #[test]
 fn one_hmm_per_level_and_reproductions_get_three_log_likelihoods() {
     let set = knot_tying(1);
@@ -76,12 +86,7 @@ fn one_hmm_per_level_and_reproductions_get_three_log_likelihoods() {
                 .iter()
                 .all(|(_, v)| v.is_finite() && *v < 0.0)
         );
-        let best = s
-            .log_likelihoods
-            .iter()
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-            .expect("three");
-        assert_eq!(best.0, s.predicted);
+        assert_predicts_the_maximum(&s);
         correct += usize::from(s.predicted == t.skill);
     }
     assert!(correct >= 10, "resubstitution {correct}/15");
@@ -107,12 +112,7 @@ fn one_hmm_per_level_and_reproductions_get_three_log_likelihoods() {
         .expect("classify");
     assert_eq!(s.log_likelihoods.len(), 3);
     assert!(s.n_windows >= 5);
-    let best = s
-        .log_likelihoods
-        .iter()
-        .max_by(|a, b| a.1.total_cmp(&b.1))
-        .expect("three");
-    assert_eq!(best.0, s.predicted);
+    assert_predicts_the_maximum(&s);
     // (Which level wins for the reproduction is measured, not asserted: see README.md.)
 }
 
@@ -213,6 +213,23 @@ fn table1_cli_on_the_sample_sessions() {
     assert_eq!(v["table1"][0]["reproduction"], "whole");
     assert_eq!(v["table1"][0]["skill_features"], "default");
     assert_eq!(v["louo"][0]["total"], 7);
+    // The default's duration term: one part per trained level (intermediate, novice), each
+    // included in its total, and the text says so.
+    let parts = v["table1"][0]["duration_log_likelihoods"]
+        .as_array()
+        .expect("parts");
+    assert_eq!(parts.len(), 2, "{v}");
+    assert!(
+        parts
+            .iter()
+            .all(|p| p[1].as_f64().is_some_and(f64::is_finite))
+    );
+    assert!(out.contains("ln P(O | HMM) + ln p(T | level)"), "{out}");
+    assert!(
+        rows[0].contains(" ["),
+        "the duration part in brackets: {}",
+        rows[0]
+    );
     let t = Command::cargo_bin("surgemark")
         .expect("binary")
         .args([
@@ -230,6 +247,20 @@ fn table1_cli_on_the_sample_sessions() {
     let v: serde_json::Value = serde_json::from_slice(&t.stdout).expect("json");
     assert_eq!(v["table1"][1]["reproduction"], "template");
     assert_eq!(v["table1"][1]["dtw"], false);
+    // A reproduction of part of a recording is not scored on its length.
+    for r in v["table1"].as_array().expect("rows") {
+        assert_eq!(
+            r["duration_log_likelihoods"].as_array().map(Vec::len),
+            Some(0),
+            "{r}"
+        );
+    }
+    assert!(
+        v["notes"].as_array().expect("notes").iter().any(|n| n
+            .as_str()
+            .is_some_and(|n| n.contains("the duration term is left out"))),
+        "{v}"
+    );
     let bad = Command::cargo_bin("surgemark")
         .expect("binary")
         .args(["table1", "--skill", "nope", "sample_sessions"])
@@ -448,13 +479,12 @@ fn the_duration_term_adds_a_pooled_log_normal_density_of_the_recording_length() 
             let total = s.log_likelihood(*level).expect("scored");
             assert!((total - (hmm + want)).abs() < 1e-9, "{level:?}");
             assert!((s.hmm_log_likelihood(*level).expect("scored") - hmm).abs() < 1e-9);
+            let w = s.without_duration();
+            assert!(w.duration_log_likelihoods.is_empty());
+            assert!((w.log_likelihood(*level).expect("scored") - hmm).abs() < 1e-9);
         }
-        let best = s
-            .log_likelihoods
-            .iter()
-            .max_by(|x, y| x.1.total_cmp(&y.1))
-            .expect("three");
-        assert_eq!(best.0, s.predicted);
+        assert_eq!(s.without_duration().predicted, h.predicted, "{}", t.id);
+        assert_predicts_the_maximum(&s);
     }
     // A file written before the term: no `durations`, no `duration` in its parameters.
     let mut j = serde_json::to_value(&a).expect("json");

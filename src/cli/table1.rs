@@ -283,9 +283,19 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                 .with_context(|| format!("fitting the skill HMMs of {task}"))?;
             for m in [&dtw, &plain] {
                 let r = &m.reproduction;
-                let s: SkillScore = clf
+                let mut s: SkillScore = clf
                     .classify("reproduction", &r.mean, reproduction_rate(r))
                     .with_context(|| format!("classifying the {task} reproduction"))?;
+                if a.reproduction != Coverage::Whole && !s.duration_log_likelihoods.is_empty() {
+                    // Part of a recording: its length is not comparable with the trials'.
+                    s = s.without_duration();
+                    if r.dtw {
+                        notes.push(format!(
+                            "{task}: skill features {v}: the duration term is left out for a reproduction of {} (its length is not a recording's)",
+                            a.reproduction.describe()
+                        ));
+                    }
+                }
                 rows.push(Table1Row {
                     task: task.clone(),
                     skill_features: v.clone(),
@@ -351,7 +361,9 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     for v in &variants {
         println!();
         println!("skill features: {v}");
-        if SkillParams::variant(v).is_some_and(|p| p.duration == DurationTerm::LogNormal) {
+        if a.reproduction == Coverage::Whole
+            && SkillParams::variant(v).is_some_and(|p| p.duration == DurationTerm::LogNormal)
+        {
             println!(
                 "ln P(O | HMM) + ln p(T | level) [the duration part: log-normal recording length per level]"
             );

@@ -402,6 +402,29 @@ impl SkillScore {
             .map(|(_, v)| *v)
     }
 
+    /// The classification by the symbols alone: ln P(O | λ_level) per level and its winner (the
+    /// same score when there is no duration part). For a sequence whose length is not a
+    /// recording's — a reproduction of part of a trial — p(T | level) would compare unlike with
+    /// like.
+    pub fn without_duration(&self) -> SkillScore {
+        let log_likelihoods: Vec<(Skill, f64)> = self
+            .log_likelihoods
+            .iter()
+            .map(|&(l, _)| (l, self.hmm_log_likelihood(l).unwrap_or(f64::NEG_INFINITY)))
+            .collect();
+        let predicted = log_likelihoods
+            .iter()
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(self.predicted, |(l, _)| *l);
+        SkillScore {
+            log_likelihoods,
+            duration_log_likelihoods: Vec::new(),
+            duration_s: self.duration_s,
+            predicted,
+            n_windows: self.n_windows,
+        }
+    }
+
     /// ln P(O | λ_level) alone: the total less the duration part.
     pub fn hmm_log_likelihood(&self, level: Skill) -> Option<f64> {
         let d = self
