@@ -76,6 +76,19 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
     )
     .expect("json");
     assert_eq!(gmr["model"]["reproduction"]["dtw"], true);
+    // By default the whole recording, as `table1` reproduces it: the unlabelled start and end are
+    // its first and last pseudo-surgemes (the simulated labels start late and end early).
+    let labels = gmr["model"]["reproduction"]["labels"]
+        .as_array()
+        .expect("labels");
+    assert_eq!(
+        labels.first().and_then(|l| l.as_str()),
+        Some("(before the labels)")
+    );
+    assert_eq!(
+        labels.last().and_then(|l| l.as_str()),
+        Some("(after the labels)")
+    );
     assert_eq!(gmr["trained_on"].as_array().map(Vec::len), Some(5));
 
     let e = Command::cargo_bin("surgemark")

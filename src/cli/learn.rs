@@ -36,6 +36,10 @@ pub struct TrainArgs {
     /// arm + group (paper 000 used 83 variables; e.g. add "PSM1 orientation, MTML position").
     #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// What the saved generative model reproduces (as `surgemark table1 --reproduction`): the
+    /// whole recording, lead-in + template + lead-out, or the template only.
+    #[arg(long, value_enum, default_value_t = super::table1::Coverage::Whole)]
+    pub reproduction: super::table1::Coverage,
 }
 
 #[derive(Debug, Args)]
@@ -568,7 +572,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let r = train_all(&items, &root)?;
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
-            train_generative_and_skill(&items, &task, &root, &groups)?;
+            train_generative_and_skill(&items, &task, &root, &groups, a.reproduction)?;
         }
     }
     Ok(())
@@ -596,6 +600,7 @@ fn train_generative_and_skill(
     task: &str,
     dataset: &Path,
     groups: &crate::pipeline::features::GroupList,
+    coverage: super::table1::Coverage,
 ) -> anyhow::Result<()> {
     use crate::pipeline::skill::SkillParams;
     let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
@@ -605,27 +610,29 @@ fn train_generative_and_skill(
         return Ok(());
     }
     let ids: Vec<String> = gmr.iter().map(|i| i.info.id.clone()).collect();
-    let (dtw, plain) = super::table1::fit_both(task, &super::table1::gen_trials(&gmr, groups)?)?;
+    let (dtw, plain) =
+        super::table1::fit_both_over(task, &super::table1::gen_trials(&gmr, groups)?, coverage)?;
     for l in dtw.report.lines() {
         eprintln!("{task}: {l}");
     }
     for (name, m) in [("surgeme_gmr", &dtw), ("surgeme_gmr_nodtw", &plain)] {
-        let fp = fingerprint_gen(name, &(&m.params, groups), &gmr);
+        let fp = fingerprint_gen(name, &(&m.params, groups, coverage), &gmr);
         let file = ModelFile::new(
             "surgeme_gmr",
             fp,
-            &(&m.params, groups),
+            &(&m.params, groups, coverage),
             ids.clone(),
             m.clone(),
         );
         let path = save_model(dataset, &format!("{task}-{name}"), &file)?;
         eprintln!(
-            "{task}: {} ({} surgemes, {:.1} s) saved to {}",
+            "{task}: {} of {} ({} surgemes, {:.1} s) saved to {}",
             if m.params.dtw {
                 "DTW-GMR"
             } else {
                 "no-DTW GMR"
             },
+            coverage.describe(),
             m.surgemes.len(),
             m.trial_model.total_duration(),
             path.display()

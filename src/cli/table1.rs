@@ -133,15 +133,8 @@ pub(super) fn template_for(task: &str, full: bool) -> anyhow::Result<Vec<String>
     Ok(seq.into_iter().map(str::to_string).collect())
 }
 
-/// Fit both variants (DTW, no DTW) of the generative model of a task (the template only).
-pub(super) fn fit_both(
-    task: &str,
-    trials: &[GenTrial],
-) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
-    fit_both_over(task, trials, Coverage::Template)
-}
-
-/// [`fit_both`] over the template, the full sequence or the whole recording.
+/// Fit both variants (DTW, no DTW) of the generative model of a task over the template, the full
+/// sequence or the whole recording.
 pub(super) fn fit_both_over(
     task: &str,
     trials: &[GenTrial],
