@@ -297,7 +297,14 @@ fn tempo_features_are_the_log_of_each_windows_mean_speed() {
         .collect();
     let x = surgemark::core::linalg::Matrix::from_rows(&rows).expect("rows");
     let p = SkillParams::variant("tempo").expect("tempo");
-    assert_eq!(p, SkillParams::default());
+    assert_eq!(
+        SkillParams {
+            features: SkillFeatures::Displacements { half_span_ms: 1000 },
+            ..p.clone()
+        },
+        SkillParams::default(),
+        "the default is tempo of ±1 s displacements"
+    );
     let layout = ChannelLayout::from_names(&names);
     let s = skill_signals(p.features, &layout, &x, rate);
     let f =
@@ -311,6 +318,60 @@ fn tempo_features_are_the_log_of_each_windows_mean_speed() {
             assert!((f.get(w, c) - 0.08f64.ln()).abs() < 1e-9);
         }
     }
+}
+
+#[test]
+fn displacement_features_keep_a_reachs_progress_and_drop_the_wiggle_on_it() {
+    // PSM1 moves along x at 0.02 m/s with a 5 Hz, 2 mm lateral wiggle on y (a tremor or a
+    // corrective submovement's to-and-fro); the jaw opens at 0.1 rad/s with a 5 Hz wiggle too.
+    // Over ±1 s (h = 30 frames at 30 Hz, a whole number of wiggle periods) the displacement
+    // rate is the drift exactly, everywhere the span fits; the frame-to-frame speed is
+    // dominated by the wiggle.
+    let names: Vec<String> = [
+        "/PSM1/measured_cp/pose.position.x",
+        "/PSM1/measured_cp/pose.position.y",
+        "/PSM1/measured_cp/pose.position.z",
+        "/PSM1/jaw/measured_js/position[0]",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let rate = 30.0;
+    let wiggle = |i: usize| (2.0 * std::f64::consts::PI * 5.0 * i as f64 / rate).sin();
+    let rows: Vec<[f64; 4]> = (0..150)
+        .map(|i| {
+            let t = i as f64 / rate;
+            [0.02 * t, 0.002 * wiggle(i), 0.0, 0.1 * t + 0.05 * wiggle(i)]
+        })
+        .collect();
+    let x = surgemark::core::linalg::Matrix::from_rows(&rows).expect("rows");
+    let layout = ChannelLayout::from_names(&names);
+    let d = skill_signals(
+        SkillFeatures::Displacements { half_span_ms: 1000 },
+        &layout,
+        &x,
+        rate,
+    );
+    let v = skill_signals(SkillFeatures::Speeds, &layout, &x, rate);
+    assert_eq!((d.rows(), d.cols()), (150, 2));
+    for t in 30..120 {
+        assert!((d.get(t, 0) - 0.02).abs() < 1e-12, "t {t}: {}", d.get(t, 0));
+        assert!((d.get(t, 1) - 0.1).abs() < 1e-12, "t {t}: {}", d.get(t, 1));
+    }
+    // At the ends the span is one-sided: frames 0…30 for t = 0, exactly the drift again.
+    assert!((d.get(0, 0) - 0.02).abs() < 1e-12);
+    assert!((d.get(149, 1) - 0.1).abs() < 1e-12);
+    // The speed sees the wiggle: 2 mm · 2π · 5 Hz ≈ 63 mm/s peaks against a 20 mm/s drift.
+    let mean_speed: f64 = (0..150).map(|t| v.get(t, 0)).sum::<f64>() / 150.0;
+    assert!(mean_speed > 0.04, "{mean_speed}");
+    // Half a frame rounds to one frame: the frame-to-frame speed.
+    let one = skill_signals(
+        SkillFeatures::Displacements { half_span_ms: 10 },
+        &layout,
+        &x,
+        rate,
+    );
+    assert_eq!(one, v);
 }
 
 #[test]

@@ -35,8 +35,9 @@ pub struct Table1Args {
     /// Only this task.
     #[arg(long)]
     pub task: Option<String>,
-    /// Skill-classifier features: default (= tempo), paper, paper_normalised, speeds,
-    /// speeds_normalised_log, speeds_lowband, speeds_lowband_log, tempo; `all` compares them.
+    /// Skill-classifier features: default (= displacement), paper, paper_normalised, speeds,
+    /// speeds_normalised_log, speeds_lowband, speeds_lowband_log, tempo, displacement; `all`
+    /// compares them.
     #[arg(long, default_value = "default")]
     pub skill: String,
     /// Print one JSON object instead of the table.

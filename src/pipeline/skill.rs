@@ -11,7 +11,13 @@
 //! * [`SkillFeatures::Speeds`] — the speed profile: per arm the tool-tip speed ‖Δp‖·rate and the
 //!   jaw's angular speed |Δθ|·rate (a motion's rhythm: pauses, corrective sub-movements, the
 //!   number of speed peaks per gesture), computed from the same channels so a reproduction is
-//!   transformed exactly like a trial.
+//!   transformed exactly like a trial;
+//! * [`SkillFeatures::Displacements`] — the same per arm, but of the net displacement over a
+//!   span of about a second each side, ‖p(t + h) − p(t − h)‖ / 2h: how fast the surgeon gets
+//!   from one place to the next, without the jitter and corrective submovements inside a reach.
+//!   A displacement is linear in the trajectory, so the mean of time-aligned demonstrations (a
+//!   GMR reproduction) has the mean of their displacements; path length (the frame-to-frame
+//!   speed) is not, and the average of misaligned wiggles is shorter than any of them.
 //!
 //! and the spectra can be L2-normalised per window (`SpectralConfig::normalize_spectra`: shape,
 //! not amplitude) and log-compressed, or — variant `tempo`, the default — reduced to each
@@ -65,6 +71,10 @@ pub enum SkillFeatures {
     Channels,
     /// Tool-tip speed and jaw angular speed per arm (see the module docs).
     Speeds,
+    /// Net displacement rates per arm: ‖p(t + h) − p(t − h)‖ / 2h of each tool tip and
+    /// |θ(t + h) − θ(t − h)| / 2h of each jaw, with h = `half_span_ms` (at least one frame;
+    /// one frame is [`SkillFeatures::Speeds`]).
+    Displacements { half_span_ms: u32 },
 }
 
 /// Settings of the skill classifier.
@@ -251,7 +261,7 @@ impl SkillParams {
             // the part of the speed profile a reproduction can be judged on. Floor 0.08 = 16 ×
             // 5 mm/s: slower than a resting hand's drift counts as still rather than being
             // stretched by the logarithm. Symbols, states and pseudocount by LOUO accuracy.
-            "tempo" | "default" => {
+            "tempo" => {
                 let mut p = Self::paper();
                 p.features = SkillFeatures::Speeds;
                 p.spectral.detrend = false;
@@ -267,13 +277,24 @@ impl SkillParams {
                 p.duration = DurationTerm::LogNormal;
                 p
             }
+            // `tempo` of the net displacement over ±1 s instead of the frame-to-frame speed
+            // (SkillFeatures::Displacements: what a reach achieves, not the path it wiggles
+            // along). The span was compared on the simulated paper protocol, seeds 1–40 (2400
+            // leave-one-user-out classifications, README.md, issue #5): half-spans of 1 frame
+            // (= tempo) 83.8 %, 4 frames 84.5 %, 8 84.5 %, 16 86.3 %, 32 88.0 %, 64 88.2 % —
+            // a plateau from about one second, the length of one reach; 1 s is taken.
+            "displacement" | "default" => {
+                let mut p = Self::variant("tempo")?;
+                p.features = SkillFeatures::Displacements { half_span_ms: 1000 };
+                p
+            }
             _ => return None,
         };
         p.seed = 0;
         Some(p)
     }
 
-    pub const VARIANTS: [&'static str; 7] = [
+    pub const VARIANTS: [&'static str; 8] = [
         "paper",
         "paper_normalised",
         "speeds",
@@ -281,13 +302,15 @@ impl SkillParams {
         "speeds_lowband",
         "speeds_lowband_log",
         "tempo",
+        "displacement",
     ];
 }
 
 impl Default for SkillParams {
-    /// `tempo`: features an average of demonstrations preserves (see [`SkillParams::variant`]),
-    /// symbols / states / pseudocount by leave-one-user-out accuracy on the simulated paper
-    /// protocol, seeds 1–5, the ensemble size over seeds 1–20 (README.md, issue #5 section).
+    /// `displacement`: features an average of demonstrations preserves (see
+    /// [`SkillParams::variant`]), symbols / states / pseudocount of `tempo` by leave-one-user-out
+    /// accuracy on the simulated paper protocol, seeds 1–5, the ensemble size over seeds 1–20,
+    /// the displacement span over seeds 1–40 (README.md, issue #5 section).
     fn default() -> Self {
         Self::variant("default").expect("a known variant")
     }
@@ -347,33 +370,42 @@ pub fn skill_signals(
 ) -> Matrix {
     match features {
         SkillFeatures::Channels => x.clone(),
-        SkillFeatures::Speeds => {
-            // Central differences (one-sided at the ends): v_t = (x_{t+1} − x_{t−1}) · rate / 2.
-            let n = x.rows();
-            let w = layout.width();
-            let mut out = Matrix::zeros(n, w);
-            if n < 2 {
-                return out;
-            }
+        SkillFeatures::Speeds => displacement_rates(layout, x, rate_hz, 1),
+        SkillFeatures::Displacements { half_span_ms } => {
             let rate = if rate_hz > 0.0 { rate_hz } else { 1.0 };
-            for t in 0..n {
-                let (a, b) = (t.saturating_sub(1), (t + 1).min(n - 1));
-                let f = rate / (b - a) as f64;
-                let row = out.row_mut(t);
-                for (k, tri) in layout.triplets.iter().enumerate() {
-                    let s: f64 = tri
-                        .iter()
-                        .map(|&c| (x.get(b, c) - x.get(a, c)).powi(2))
-                        .sum();
-                    row[k] = s.sqrt() * f;
-                }
-                for (k, &c) in layout.scalars.iter().enumerate() {
-                    row[layout.triplets.len() + k] = (x.get(b, c) - x.get(a, c)).abs() * f;
-                }
-            }
-            out
+            let h = (f64::from(half_span_ms) * 1e-3 * rate).round();
+            displacement_rates(layout, x, rate_hz, (h as usize).max(1))
         }
     }
+}
+
+/// Per triplet ‖x_b − x_a‖ · rate / (b − a) and per scalar |x_b − x_a| · rate / (b − a), with
+/// a = t − h, b = t + h clipped to the recording (one-sided at the ends): for h = 1 the central
+/// difference of the speed, for larger h the net displacement rate over 2h frames.
+fn displacement_rates(layout: &ChannelLayout, x: &Matrix, rate_hz: f64, h: usize) -> Matrix {
+    let n = x.rows();
+    let w = layout.width();
+    let mut out = Matrix::zeros(n, w);
+    if n < 2 {
+        return out;
+    }
+    let rate = if rate_hz > 0.0 { rate_hz } else { 1.0 };
+    for t in 0..n {
+        let (a, b) = (t.saturating_sub(h), (t + h).min(n - 1));
+        let f = rate / (b - a) as f64;
+        let row = out.row_mut(t);
+        for (k, tri) in layout.triplets.iter().enumerate() {
+            let s: f64 = tri
+                .iter()
+                .map(|&c| (x.get(b, c) - x.get(a, c)).powi(2))
+                .sum();
+            row[k] = s.sqrt() * f;
+        }
+        for (k, &c) in layout.scalars.iter().enumerate() {
+            row[layout.triplets.len() + k] = (x.get(b, c) - x.get(a, c)).abs() * f;
+        }
+    }
+    out
 }
 
 /// One classification: ln P(O | λ) under each level's HMM, and the winner.
