@@ -213,6 +213,25 @@ fn table1_cli_on_the_sample_sessions() {
     assert_eq!(v["table1"][0]["reproduction"], "whole");
     assert_eq!(v["table1"][0]["skill_features"], "default");
     assert_eq!(v["louo"][0]["total"], 7);
+    // The GMR's 5 demonstrations (the training split's experts) classified by the same HMMs;
+    // the sample set has no expert HMM, so none of them can read expert.
+    let d = &v["demonstrations"][0];
+    assert_eq!(d["task"], "knot_tying");
+    let demos = d["predicted"].as_array().expect("demonstrations");
+    assert_eq!(demos.len(), 5, "{d}");
+    for p in demos {
+        assert!(
+            p[0].as_str()
+                .is_some_and(|id| id.starts_with("knot_tying_E")),
+            "{p}"
+        );
+        assert!(p[1] == "intermediate" || p[1] == "novice", "{p}");
+    }
+    assert_eq!(d["expert"], 0);
+    assert!(
+        out.contains("the GMR's demonstrations under the same HMMs, knot_tying: 0 of 5 read expert (knot_tying_E"),
+        "{out}"
+    );
     // The default's duration term: one part per trained level (intermediate, novice), each
     // included in its total, and the text says so.
     let parts = v["table1"][0]["duration_log_likelihoods"]

@@ -8,7 +8,9 @@ use surgemark::annotate::vocab::Vocabularies;
 use surgemark::core::linalg::Matrix;
 use surgemark::core::spectral::SpectralSymbols;
 use surgemark::pipeline::features::{extract, gmr_groups};
-use surgemark::pipeline::generative::{GenerativeParams, fit_generative, quiet};
+use surgemark::pipeline::generative::{
+    AFTER_LABELS, BEFORE_LABELS, GenerativeParams, fit_generative, quiet,
+};
 use surgemark::pipeline::skill::{ChannelLayout, SkillParams, SkillTrial, skill_signals};
 use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
 
@@ -85,13 +87,20 @@ fn main() -> anyhow::Result<()> {
         }
         let its: Vec<_> = loaded.items.iter().filter(|i| i.task == task).collect();
         let gmr = gmr_experts(&its);
-        let gt = gen_trials(&gmr, &gmr_groups())?;
+        let mut gt = gen_trials(&gmr, &gmr_groups())?;
         let tt = vocab.template_for_task(&task).unwrap();
-        let tpl = if std::env::var("FULL").is_ok() {
+        let whole = std::env::var("WHOLE").is_ok();
+        let mut tpl = if std::env::var("FULL").is_ok() || whole {
             tt.full_sequence()
         } else {
             tt.sequence()
         };
+        // WHOLE=1: the whole recording, as `table1 --reproduction whole` (the default).
+        if whole {
+            tpl.insert(0, BEFORE_LABELS);
+            tpl.push(AFTER_LABELS);
+            gt = gt.into_iter().map(|t| t.with_unlabelled_ends()).collect();
+        }
         let mut gp = GenerativeParams::default();
         if let Ok(k) = std::env::var("GK") {
             let v: Vec<usize> = k.split(',').map(|x| x.parse().unwrap()).collect();

@@ -1,8 +1,9 @@
 //! `surgemark table1 DATASET`: paper 000's Table I for the data given. Per task the surgeme
 //! generative model is trained on 5 expert trials (the manifest's training experts, or the first 5
 //! expert trials by id), once with DTW and once without; one skill HMM per level is trained on the
-//! other trials of each level; each reproduction is classified by the maximum log-likelihood. A
-//! leave-one-user-out skill accuracy over the task's trials follows.
+//! other trials of each level; each reproduction is classified by the maximum log-likelihood. The
+//! generative model's own demonstrations are classified by the same HMMs (they are held out of
+//! them), and a leave-one-user-out skill accuracy over the task's trials follows.
 //!
 //! The reproduction covers the whole recording by default (`--reproduction whole`): the skill HMMs
 //! are trained on whole recordings, so the reproduction models the unlabelled start and end too
@@ -107,6 +108,19 @@ pub struct LouoLine {
     pub correct: usize,
     pub total: usize,
     pub confusion: [[usize; 3]; 3],
+}
+
+/// The generative model's own demonstrations (its expert trials, which the skill HMMs never
+/// see) classified by the same HMMs: a reproduction can only be as expert-like as what it
+/// reproduces, so where they do not read expert, neither should a faithful reproduction.
+#[derive(Debug, Serialize)]
+pub struct DemonstrationsLine {
+    pub task: String,
+    pub skill_features: String,
+    /// Per demonstration its id and the class it reads as.
+    pub predicted: Vec<(String, Skill)>,
+    /// How many of them read expert.
+    pub expert: usize,
 }
 
 fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
@@ -234,6 +248,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     let simulated = items.iter().any(|i| i.session.meta.simulated);
     let mut rows = Vec::new();
     let mut louo = Vec::new();
+    let mut demos = Vec::new();
     let mut notes = Vec::new();
     for task in tasks_of(&items) {
         let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
@@ -300,6 +315,22 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                     predicted: s.predicted,
                 });
             }
+            let mut predicted = Vec::new();
+            for t in all.iter().filter(|t| gmr_ids.contains(&t.id.as_str())) {
+                let s = clf
+                    .classify(&t.id, &t.data, t.rate_hz)
+                    .with_context(|| format!("classifying the demonstration {}", t.id))?;
+                predicted.push((t.id.clone(), s.predicted));
+            }
+            demos.push(DemonstrationsLine {
+                task: task.clone(),
+                skill_features: v.clone(),
+                expert: predicted
+                    .iter()
+                    .filter(|(_, l)| *l == Skill::Expert)
+                    .count(),
+                predicted,
+            });
             if all.iter().all(|t| t.surgeon.is_some()) && all.len() > 1 {
                 let r = leave_one_user_out(&all, channels, &params, &mut quiet)
                     .with_context(|| format!("leave-one-user-out skill evaluation of {task}"))?;
@@ -322,6 +353,8 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             /// The spatial features (`--gmr-features`), as "PSM1 position" labels.
             gmr_features: Vec<String>,
             table1: &'a [Table1Row],
+            /// The GMR's demonstrations classified by the same HMMs (held out of them).
+            demonstrations: &'a [DemonstrationsLine],
             louo: &'a [LouoLine],
             notes: &'a [String],
         }
@@ -333,6 +366,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                 .map(|(arm, g)| format!("{arm} {}", g.name()))
                 .collect(),
             table1: &rows,
+            demonstrations: &demos,
             louo: &louo,
             notes: &notes,
         };
@@ -368,6 +402,25 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         );
         for r in rows.iter().filter(|r| &r.skill_features == v) {
             println!("{}", fmt_row(&r.task, r));
+        }
+        for d in demos.iter().filter(|d| &d.skill_features == v) {
+            let others: Vec<String> = d
+                .predicted
+                .iter()
+                .filter(|(_, l)| *l != Skill::Expert)
+                .map(|(id, l)| format!("{id} {}", l.name()))
+                .collect();
+            println!(
+                "the GMR's demonstrations under the same HMMs, {}: {} of {} read expert{}",
+                d.task,
+                d.expert,
+                d.predicted.len(),
+                if others.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", others.join(", "))
+                }
+            );
         }
         for l in louo.iter().filter(|l| &l.skill_features == v) {
             println!(
