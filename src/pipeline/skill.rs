@@ -20,9 +20,10 @@
 //!   speed) is not, and the average of misaligned wiggles is shorter than any of them.
 //!
 //! and the spectra can be L2-normalised per window (`SpectralConfig::normalize_spectra`: shape,
-//! not amplitude) and log-compressed, or — variant `tempo`, the default — reduced to each
-//! window's mean speed (how fast the surgeon works, which a GMR reproduction keeps, as opposed
-//! to the speed fluctuations that averaging removes). What each choice does is measured by
+//! not amplitude) and log-compressed, or — variant `tempo` — reduced to each window's mean speed
+//! (how fast the surgeon works, which a GMR reproduction keeps, as opposed to the speed
+//! fluctuations that averaging removes); the default, variant `displacement`, is `tempo` of the
+//! displacement rates over ±1 s. What each choice does is measured by
 //! leave-one-user-out evaluation ([`leave_one_user_out`]) and reported in README.md, not assumed.
 
 use serde::{Deserialize, Serialize};
