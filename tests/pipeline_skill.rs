@@ -41,6 +41,7 @@ fn knot_tying(seed: u64) -> Set {
                 skill: p.spec.surgeon.skill,
                 data: f.data,
                 rate_hz: f.rate_hz,
+                task_s: None,
             });
         }
     }
@@ -580,6 +581,67 @@ fn the_duration_term_adds_a_pooled_log_normal_density_of_the_recording_length() 
     let x = old.classify(&t.id, &t.data, t.rate_hz).expect("classify");
     let y = b.classify(&t.id, &t.data, t.rate_hz).expect("classify");
     assert_eq!(x.log_likelihoods, y.log_likelihoods);
+}
+
+#[test]
+fn the_duration_term_takes_the_task_span_where_a_trial_has_one() {
+    // Spans stand in for the annotations' (any positive seconds): every trial's span is 60 % of
+    // its recording plus 1 s, so the fit's means are of ln(span), not of ln(length).
+    let mut set = knot_tying(2);
+    for t in &mut set.eval {
+        t.task_s = Some(0.6 * t.data.rows() as f64 / t.rate_hz + 1.0);
+    }
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let clf = SkillParams::default()
+        .fit(&refs, &set.channels, &mut never)
+        .expect("fit");
+    let d = clf.durations.as_ref().expect("a duration model");
+    for (k, level) in clf.levels.iter().enumerate() {
+        let mine: Vec<f64> = set
+            .eval
+            .iter()
+            .filter(|t| t.skill == *level)
+            .map(|t| t.duration_s().ln())
+            .collect();
+        let mu = mine.iter().sum::<f64>() / mine.len() as f64;
+        assert!((d.mean_ln_s[k] - mu).abs() < 1e-12, "{level:?}");
+    }
+    let t = &set.eval[0];
+    let span = t.task_s.expect("span");
+    let s = clf
+        .classify_task(&t.id, &t.data, t.rate_hz, t.task_s)
+        .expect("classify");
+    assert!((s.duration_s - span).abs() < 1e-12);
+    for (k, (level, part)) in s.duration_log_likelihoods.iter().enumerate() {
+        assert_eq!(*level, clf.levels[k]);
+        let want = d.log_density(k, span).expect("density");
+        assert!((part - want).abs() < 1e-12, "{level:?}");
+    }
+    // Without a span: the recording's length, and the same HMM parts.
+    let r = clf.classify(&t.id, &t.data, t.rate_hz).expect("classify");
+    assert!((r.duration_s - t.data.rows() as f64 / t.rate_hz).abs() < 1e-12);
+    for level in &clf.levels {
+        let (a, b) = (
+            s.hmm_log_likelihood(*level).expect("scored"),
+            r.hmm_log_likelihood(*level).expect("scored"),
+        );
+        assert!((a - b).abs() < 1e-9);
+    }
+    // Leave-one-user-out scores each held-out trial on its own span.
+    let louo = leave_one_user_out(
+        &set.eval,
+        &set.channels,
+        &SkillParams::default(),
+        &mut never,
+    )
+    .expect("louo");
+    for (id, _, score) in &louo.trials {
+        let t = set.eval.iter().find(|t| &t.id == id).expect("trial");
+        assert!(
+            (score.duration_s - t.task_s.expect("span")).abs() < 1e-12,
+            "{id}"
+        );
+    }
 }
 
 /// `--gmr-features` chooses the spatial features of the generative model and the skill HMMs: a

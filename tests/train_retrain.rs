@@ -190,3 +190,47 @@ fn manual_tracks_replace_only_the_tracks_the_annotator_filled() {
     let merged = with_manual_tracks(Some(&truth), &manual);
     assert_eq!(merged.track(SURGEME_TRACK).expect("t").segments.len(), 2);
 }
+
+#[test]
+fn the_task_span_is_the_surgeme_labels_span_and_follows_an_edit() {
+    let mut its = items(3, &[Task::KnotTying]);
+    let i = &its[0];
+    let track = i
+        .truth
+        .as_ref()
+        .and_then(|a| a.track(SURGEME_TRACK))
+        .expect("surgemes");
+    let first = track
+        .segments
+        .iter()
+        .map(|s| s.start_ns)
+        .min()
+        .expect("labels");
+    let last = track
+        .segments
+        .iter()
+        .map(|s| s.end_ns)
+        .max()
+        .expect("labels");
+    let span = task_span_s(i).expect("a span");
+    assert!((span - (last - first) as f64 * 1e-9).abs() < 1e-9);
+    // The simulated recording runs on before and after the labels (tasks.rs pre_roll, post_roll).
+    let times = &i.session.streams[0].timestamps;
+    let recording = (times[times.len() - 1] - times[0]) as f64 * 1e-9;
+    assert!(span > 1.0 && span < recording, "{span} of {recording}");
+    // Moving the first label's start 1 s later shortens the span by 1 s.
+    let id = its[0].info.id.clone();
+    let t = its[0]
+        .truth
+        .as_mut()
+        .and_then(|a| a.track_mut(SURGEME_TRACK))
+        .expect("surgemes");
+    let k = (0..t.segments.len())
+        .min_by_key(|&k| t.segments[k].start_ns)
+        .expect("labels");
+    t.segments[k].start_ns += 1_000_000_000;
+    let moved = task_span_s(&its[0]).expect("a span");
+    assert!((span - moved - 1.0).abs() < 1e-9, "{id}: {span} → {moved}");
+    its[0].truth = None;
+    assert_eq!(task_span_s(&its[0]), None);
+}

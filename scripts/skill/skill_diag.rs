@@ -12,7 +12,7 @@ use surgemark::pipeline::generative::{
     AFTER_LABELS, BEFORE_LABELS, GenerativeParams, fit_generative, quiet,
 };
 use surgemark::pipeline::skill::{ChannelLayout, SkillParams, SkillTrial, skill_signals};
-use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset};
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset, task_span_s};
 
 fn pct(v: &mut Vec<f64>, p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -138,6 +138,7 @@ fn main() -> anyhow::Result<()> {
                     skill: i.session.meta.skill.unwrap(),
                     data: f.data,
                     rate_hz: f.rate_hz,
+                    task_s: task_span_s(i),
                 },
             ));
         }
@@ -148,9 +149,9 @@ fn main() -> anyhow::Result<()> {
             "{:<26} {:>6} | PSM1 mean med p90 path still | PSM2 mean med p90 path still | jaw1 jaw2 | PSM1 spec bins0-5 (lin) | LL/win E I N -> class | symbol hist",
             "trial", "dur"
         );
-        let show = |name: &str, x: &Matrix, rate: f64| {
+        let show = |name: &str, x: &Matrix, rate: f64, span: Option<f64>| {
             let r = describe(name, x, rate, &layout, &params);
-            let sc = clf.classify(name, x, rate).unwrap();
+            let sc = clf.classify_task(name, x, rate, span).unwrap();
             let s = clf.params.features;
             let sig = skill_signals(s, &layout, x, rate);
             let seq = clf.symbols.transform(&sig).unwrap();
@@ -176,7 +177,7 @@ fn main() -> anyhow::Result<()> {
         };
         for (g, t) in &trials {
             let tag = if *g { "gmr:" } else { "" };
-            show(&format!("{tag}{}", t.id), &t.data, t.rate_hz);
+            show(&format!("{tag}{}", t.id), &t.data, t.rate_hz, t.task_s);
         }
         for m in [&dtw, &nodtw] {
             let r = &m.reproduction;
@@ -185,6 +186,7 @@ fn main() -> anyhow::Result<()> {
                 if r.dtw { "REPRO dtw" } else { "REPRO nodtw" },
                 &r.mean,
                 rate,
+                Some(r.task_span_s()),
             );
         }
         // Per-surgeme durations: reproduction vs instances.

@@ -86,6 +86,7 @@ fn main() -> anyhow::Result<()> {
                     skill: i.session.meta.skill.unwrap(),
                     data: f.data,
                     rate_hz: f.rate_hz,
+                    task_s: None,
                 });
             }
             let hmm_set: Vec<&SkillTrial> = all

@@ -22,7 +22,7 @@ use crate::pipeline::skill::{
     DurationTerm, SkillParams, SkillScore, SkillTrial, leave_one_user_out,
 };
 use crate::session::Skill;
-use crate::train::retrain::{is_force_task, tasks_of};
+use crate::train::retrain::{is_force_task, task_span_s, tasks_of};
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
@@ -197,6 +197,7 @@ pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option
         skill,
         data: f.data,
         rate_hz: f.rate_hz,
+        task_s: task_span_s(i),
     }))
 }
 
@@ -293,7 +294,12 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             for m in [&dtw, &plain] {
                 let r = &m.reproduction;
                 let mut s: SkillScore = clf
-                    .classify("reproduction", &r.mean, reproduction_rate(r))
+                    .classify_task(
+                        "reproduction",
+                        &r.mean,
+                        reproduction_rate(r),
+                        Some(r.task_span_s()),
+                    )
                     .with_context(|| format!("classifying the {task} reproduction"))?;
                 if a.reproduction != Coverage::Whole && !s.duration_log_likelihoods.is_empty() {
                     // Part of a recording: its length is not comparable with the trials'.
@@ -318,7 +324,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             let mut predicted = Vec::new();
             for t in all.iter().filter(|t| gmr_ids.contains(&t.id.as_str())) {
                 let s = clf
-                    .classify(&t.id, &t.data, t.rate_hz)
+                    .classify_task(&t.id, &t.data, t.rate_hz, t.task_s)
                     .with_context(|| format!("classifying the demonstration {}", t.id))?;
                 predicted.push((t.id.clone(), s.predicted));
             }

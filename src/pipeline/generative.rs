@@ -57,6 +57,19 @@ pub struct Reproduction {
     pub dtw: bool,
 }
 
+impl Reproduction {
+    /// The reproduced task's span in seconds: the durations of its surgemes, less the unlabelled
+    /// start and end ([`BEFORE_LABELS`], [`AFTER_LABELS`]) — what a trial's annotation spans.
+    pub fn task_span_s(&self) -> f64 {
+        self.labels
+            .iter()
+            .zip(self.boundaries_s.windows(2))
+            .filter(|(l, _)| *l != BEFORE_LABELS && *l != AFTER_LABELS)
+            .map(|(_, b)| b[1] - b[0])
+            .sum()
+    }
+}
+
 /// Problems building the generative model; each names the trial or surgeme.
 #[derive(Debug, thiserror::Error)]
 pub enum GenerativeError {
@@ -897,6 +910,26 @@ pub fn quiet(_: Progress) -> ControlFlow<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reproductions_task_span_leaves_out_the_unlabelled_ends() {
+        let r = |labels: &[&str], b: &[f64]| Reproduction {
+            channels: vec!["x".into()],
+            time_s: vec![0.0, 1.0],
+            mean: Matrix::zeros(2, 1),
+            std: Matrix::zeros(2, 1),
+            boundaries_s: b.to_vec(),
+            labels: labels.iter().map(|s| s.to_string()).collect(),
+            dtw: true,
+        };
+        let whole = r(
+            &[BEFORE_LABELS, "G1", "G12", AFTER_LABELS],
+            &[0.0, 2.5, 4.0, 9.5, 21.0],
+        );
+        assert!((whole.task_span_s() - 7.0).abs() < 1e-12);
+        let labelled = r(&["G1", "G12"], &[0.0, 1.5, 7.0]);
+        assert!((labelled.task_span_s() - 7.0).abs() < 1e-12);
+    }
 
     #[test]
     fn resample_linear_keeps_the_ends_and_interpolates() {

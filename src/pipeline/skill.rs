@@ -102,7 +102,7 @@ pub struct SkillParams {
     /// [`SkillParams::variant`] for the default.
     #[serde(default = "one")]
     pub n_models: usize,
-    /// Whether the recording's duration enters the likelihood beside the symbols (see
+    /// Whether the time to completion enters the likelihood beside the symbols (see
     /// [`DurationTerm`]). `None` in files written before.
     #[serde(default)]
     pub duration: DurationTerm,
@@ -116,7 +116,13 @@ pub struct SkillParams {
 /// completion is the most robust skill cue reported for real trainees (METHODS.md names
 /// durations; Reiley et al. 2011: novices take about twice as long), so the classifier can
 /// model the pair: ln P(O, T | level) = ln P(O | λ_level, T) + ln p(T | level), with T the
-/// recording's duration in seconds.
+/// time to completion in seconds: the span of the trial's surgeme annotation where it has one
+/// ([`SkillTrial::task_s`]; for a reproduction its surgemes without the unlabelled ends), else
+/// the recording's length. A recording runs on before and after the task for as long as whoever
+/// started and stopped it liked (METHODS.md: up to 951 frames after the last label), which is not
+/// the surgeon's time; on the simulated paper protocol, seeds 1–40, the span lifts LOUO accuracy
+/// from 88.2 to 88.8 % and the smallest knot-tying DTW-GMR margin from 5.6 to 6.8 nats
+/// (README.md, issue #5).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DurationTerm {
@@ -326,6 +332,18 @@ pub struct SkillTrial {
     /// Frames × spatial channels (the generative model's channels), physical units.
     pub data: Matrix,
     pub rate_hz: f64,
+    /// Time to completion in seconds: the surgeme annotation's span (first label's start to the
+    /// last label's end), where the trial has one; the duration term uses it instead of the
+    /// recording's length (see [`SkillTrial::duration_s`]).
+    pub task_s: Option<f64>,
+}
+
+impl SkillTrial {
+    /// The T of the duration term: the task's span if known, else the recording's length.
+    pub fn duration_s(&self) -> f64 {
+        self.task_s
+            .unwrap_or_else(|| duration_s(self.data.rows(), self.rate_hz))
+    }
 }
 
 /// Columns of position triplets (…position.x/y/z of one topic) and of the other channels.
@@ -418,7 +436,8 @@ pub struct SkillScore {
     /// duration term (and in files written before).
     #[serde(default)]
     pub duration_log_likelihoods: Vec<(Skill, f64)>,
-    /// The recording's duration T in seconds (frames / rate); 0 in files written before.
+    /// T in seconds: the task's span where the caller gave one ([`SkillClassifier::classify_task`]),
+    /// else the recording's length (frames / rate); 0 in files written before.
     #[serde(default)]
     pub duration_s: f64,
     pub predicted: Skill,
@@ -604,7 +623,7 @@ impl SkillParams {
                     .iter()
                     .filter_map(|t| {
                         let l = levels.iter().position(|&l| l == t.skill)?;
-                        Some((l, duration_s(t.data.rows(), t.rate_hz)))
+                        Some((l, t.duration_s()))
                     })
                     .collect();
                 DurationModel::fit(levels.len(), &d)
@@ -626,6 +645,19 @@ impl SkillParams {
 impl SkillClassifier {
     /// Classify frames × the training channels at `rate_hz` (a trial or a reproduction's mean).
     pub fn classify(&self, id: &str, x: &Matrix, rate_hz: f64) -> Result<SkillScore, SkillError> {
+        self.classify_task(id, x, rate_hz, None)
+    }
+
+    /// [`SkillClassifier::classify`] with the task's span `task_s` (seconds) as the duration
+    /// term's T instead of the recording's length (`None`: the length).
+    pub fn classify_task(
+        &self,
+        id: &str,
+        x: &Matrix,
+        rate_hz: f64,
+        task_s: Option<f64>,
+    ) -> Result<SkillScore, SkillError> {
+        let t_s = task_s.unwrap_or_else(|| duration_s(x.rows(), rate_hz));
         let s = skill_signals(self.params.features, &self.layout, x, rate_hz);
         let seq = self
             .symbols
@@ -660,7 +692,6 @@ impl SkillClassifier {
         // ln P(O, T | level) = ln P(O | λ_level) + ln p(T | level) (see [`DurationTerm`]).
         let mut duration_lls = Vec::new();
         if let Some(d) = &self.durations {
-            let t_s = duration_s(x.rows(), rate_hz);
             for (i, (level, ll)) in lls.iter_mut().enumerate() {
                 if let Some(v) = d.log_density(i, t_s) {
                     *ll += v;
@@ -682,7 +713,7 @@ impl SkillClassifier {
         Ok(SkillScore {
             log_likelihoods: lls,
             duration_log_likelihoods: duration_lls,
-            duration_s: duration_s(x.rows(), rate_hz),
+            duration_s: t_s,
             predicted,
             n_windows: seq.len(),
         })
@@ -752,7 +783,7 @@ pub fn leave_one_user_out(
         }
         let clf = params.fit(&train, channels, &mut *on_progress)?;
         for t in trials.iter().filter(|t| t.surgeon.as_deref() == Some(u)) {
-            let s = clf.classify(&t.id, &t.data, t.rate_hz)?;
+            let s = clf.classify_task(&t.id, &t.data, t.rate_hz, t.task_s)?;
             out.total += 1;
             if s.predicted == t.skill {
                 out.correct += 1;

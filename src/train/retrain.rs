@@ -141,6 +141,17 @@ pub fn gmr_experts<'a>(its: &[&'a TrainItem]) -> Vec<&'a TrainItem> {
     pool
 }
 
+/// Time to completion of a trial, in seconds: the span of its surgeme annotation, from the first
+/// label's start to the last label's end (`None` without a surgeme track or labels). Recordings
+/// start and end unlabelled for arbitrary lengths (METHODS.md: labels begin up to 239 frames in
+/// and end up to 951 frames before the recording does), which is not the surgeon's time.
+pub fn task_span_s(item: &TrainItem) -> Option<f64> {
+    let track = item.truth.as_ref()?.track_of_kind(TrackKind::Surgeme)?;
+    let a = track.segments.iter().map(|s| s.start_ns).min()?;
+    let b = track.segments.iter().map(|s| s.end_ns).max()?;
+    (b > a).then(|| (b - a) as f64 * 1e-9)
+}
+
 /// The generative model's view of trials that have a manual annotation (`gmr_experts`), with
 /// the spatial features `groups`; an error names the trial.
 pub fn gen_trials(

@@ -1158,6 +1158,9 @@ fn fit_skill(
             f.str(&i.info.id).str(&i.session.meta.content_hash);
             f.str(i.session.meta.skill.map(|s| s.name()).unwrap_or(""));
             f.str(i.info.surgeon.as_deref().unwrap_or(""));
+            // The duration term's T is the annotation's span: an edit that moves the first or
+            // the last boundary changes the fit.
+            f.json(&retrain::task_span_s(i));
         }
         let fp = f.finish();
         let name = format!("{task}-tui_skill");
@@ -1190,6 +1193,7 @@ fn fit_skill(
                                 skill: i.session.meta.skill.expect("filtered above"),
                                 data: x.data,
                                 rate_hz: x.rate_hz,
+                                task_s: retrain::task_span_s(i),
                             });
                         }
                         Err(e) => notes.push(format!("{}: skill features: {e}", i.info.id)),
@@ -1220,7 +1224,8 @@ fn fit_skill(
                     }
                 } else {
                     for t in &trials {
-                        if let Ok(s) = classifier.classify(&t.id, &t.data, t.rate_hz) {
+                        if let Ok(s) = classifier.classify_task(&t.id, &t.data, t.rate_hz, t.task_s)
+                        {
                             sessions.insert(t.id.clone(), (t.skill, s));
                         }
                     }
@@ -1263,10 +1268,12 @@ fn fit_skill(
                 ));
                 continue;
             }
-            match fit
-                .classifier
-                .classify("reproduction", &r.mean, reproduction_rate(r))
-            {
+            match fit.classifier.classify_task(
+                "reproduction",
+                &r.mean,
+                reproduction_rate(r),
+                Some(r.task_span_s()),
+            ) {
                 Ok(s) => view.reproductions.push((r.dtw, s)),
                 Err(e) => notes.push(format!("{task} reproduction skill: {e}")),
             }
