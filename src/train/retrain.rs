@@ -146,7 +146,7 @@ pub fn gmr_experts<'a>(its: &[&'a TrainItem]) -> Vec<&'a TrainItem> {
 /// start and end unlabelled for arbitrary lengths (METHODS.md: labels begin up to 239 frames in
 /// and end up to 951 frames before the recording does), which is not the surgeon's time.
 pub fn task_span_s(item: &TrainItem) -> Option<f64> {
-    let track = item.truth.as_ref()?.track_of_kind(TrackKind::Surgeme)?;
+    let track = surgeme_track(item.truth.as_ref()?)?;
     let a = track.segments.iter().map(|s| s.start_ns).min()?;
     let b = track.segments.iter().map(|s| s.end_ns).max()?;
     (b > a).then(|| (b - a) as f64 * 1e-9)
