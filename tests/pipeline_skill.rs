@@ -290,23 +290,23 @@ fn table1_cli_on_the_sample_sessions() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown --skill nope"));
 }
 
+/// The channel names of the generative model's default features for `arms`: each tool tip's
+/// position x, y, z, then each jaw angle.
+fn tip_and_jaw_channels(arms: &[&str]) -> Vec<String> {
+    let tips = arms
+        .iter()
+        .flat_map(|a| ["x", "y", "z"].map(|c| format!("/{a}/measured_cp/pose.position.{c}")));
+    let jaws = arms
+        .iter()
+        .map(|a| format!("/{a}/jaw/measured_js/position[0]"));
+    tips.chain(jaws).collect()
+}
+
 #[test]
 fn tempo_features_are_the_log_of_each_windows_mean_speed() {
     // A straight line at 0.01 m/s on PSM1, PSM2 still, both jaws still: every full window's
     // feature is ln(X₀ + 0.08) with X₀ = Σₙ w[n]·v = (N/2)·v for the periodic Hann window.
-    let names: Vec<String> = [
-        "/PSM1/measured_cp/pose.position.x",
-        "/PSM1/measured_cp/pose.position.y",
-        "/PSM1/measured_cp/pose.position.z",
-        "/PSM2/measured_cp/pose.position.x",
-        "/PSM2/measured_cp/pose.position.y",
-        "/PSM2/measured_cp/pose.position.z",
-        "/PSM1/jaw/measured_js/position[0]",
-        "/PSM2/jaw/measured_js/position[0]",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let names = tip_and_jaw_channels(&["PSM1", "PSM2"]);
     let rate = 30.0;
     let v = 0.01;
     let rows: Vec<[f64; 8]> = (0..200)
@@ -347,15 +347,7 @@ fn displacement_features_keep_a_reachs_progress_and_drop_the_wiggle_on_it() {
     // Over ±1 s (h = 30 frames at 30 Hz, a whole number of wiggle periods) the displacement
     // rate is the drift exactly, everywhere the span fits; the frame-to-frame speed is
     // dominated by the wiggle.
-    let names: Vec<String> = [
-        "/PSM1/measured_cp/pose.position.x",
-        "/PSM1/measured_cp/pose.position.y",
-        "/PSM1/measured_cp/pose.position.z",
-        "/PSM1/jaw/measured_js/position[0]",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let names = tip_and_jaw_channels(&["PSM1"]);
     let rate = 30.0;
     let wiggle = |i: usize| (2.0 * std::f64::consts::PI * 5.0 * i as f64 / rate).sin();
     let rows: Vec<[f64; 4]> = (0..150)

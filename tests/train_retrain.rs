@@ -200,18 +200,13 @@ fn the_task_span_is_the_surgeme_labels_span_and_follows_an_edit() {
         .as_ref()
         .and_then(|a| a.track(SURGEME_TRACK))
         .expect("surgemes");
-    let first = track
+    let (first, last) = track
         .segments
         .iter()
-        .map(|s| s.start_ns)
-        .min()
-        .expect("labels");
-    let last = track
-        .segments
-        .iter()
-        .map(|s| s.end_ns)
-        .max()
-        .expect("labels");
+        .fold((i64::MAX, i64::MIN), |(a, b), s| {
+            (a.min(s.start_ns), b.max(s.end_ns))
+        });
+    assert!(first < last, "labels");
     let span = task_span_s(i).expect("a span");
     assert!((span - (last - first) as f64 * 1e-9).abs() < 1e-9);
     // The simulated recording runs on before and after the labels (tasks.rs pre_roll, post_roll).
