@@ -117,6 +117,54 @@ fn one_hmm_per_level_and_reproductions_get_three_log_likelihoods() {
     // (Which level wins for the reproduction is measured, not asserted: see README.md.)
 }
 
+/// A reproduction is classified as a trial is seen, from the first surgeme to the last: what the
+/// whole-recording reproduction puts before and after the labels changes nothing.
+#[test]
+fn a_reproduction_is_classified_on_its_task_part() {
+    use surgemark::pipeline::generative::{AFTER_LABELS, BEFORE_LABELS};
+    let set = knot_tying(3);
+    let refs: Vec<&SkillTrial> = set.eval.iter().collect();
+    let clf = SkillParams::default()
+        .fit(&refs, &set.channels, &mut never)
+        .expect("fit");
+    let vocab = Vocabularies::builtin();
+    let mut seq = vocab
+        .template_for_task("knot_tying")
+        .expect("template")
+        .full_sequence();
+    seq.insert(0, BEFORE_LABELS);
+    seq.push(AFTER_LABELS);
+    let whole: Vec<GenTrial> = set
+        .experts
+        .iter()
+        .map(|t| t.clone().with_unlabelled_ends())
+        .collect();
+    let m = fit_generative(&whole, &seq, &GenerativeParams::default(), None, &mut quiet)
+        .expect("gmr");
+    let r = m.reproduction;
+    assert_eq!(r.labels.first().map(String::as_str), Some(BEFORE_LABELS));
+    let rows = r.task_rows();
+    assert!(rows.start > 0 && rows.end < r.time_s.len(), "{rows:?}");
+    let want = r.task_span_s() * r.rate_hz();
+    assert!((rows.len() as f64 - want).abs() <= 1.0, "{rows:?} vs {want}");
+    let s = clf.classify_reproduction(&r).expect("classify");
+    assert!((s.duration_s - r.task_span_s()).abs() < 1e-12);
+    assert_predicts_the_maximum(&s);
+    // Whatever the unlabelled ends hold, the score is the same …
+    let mut odd = r.clone();
+    for i in (0..rows.start).chain(rows.end..r.time_s.len()) {
+        odd.mean.row_mut(i).iter_mut().for_each(|v| *v = 1e3 * (i as f64).sin());
+    }
+    let o = clf.classify_reproduction(&odd).expect("classify");
+    assert_eq!(o.log_likelihoods, s.log_likelihoods);
+    // … and differs from scoring the whole reproduction, which sees them.
+    let all = clf
+        .classify_task("reproduction", &r.mean, r.rate_hz(), Some(r.task_span_s()))
+        .expect("classify");
+    assert!(all.n_windows > s.n_windows);
+    assert_ne!(all.log_likelihoods, s.log_likelihoods);
+}
+
 #[test]
 fn leave_one_user_out_holds_every_surgeon_out() {
     let set = knot_tying(2);

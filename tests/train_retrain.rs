@@ -229,3 +229,35 @@ fn the_task_span_is_the_surgeme_labels_span_and_follows_an_edit() {
     its[0].truth = None;
     assert_eq!(task_span_s(&its[0]), None);
 }
+
+#[test]
+fn the_skill_hmms_see_a_trial_from_its_first_label_to_its_last() {
+    use surgemark::pipeline::features::{extract, gmr_groups};
+    let mut its = items(4, &[Task::KnotTying]);
+    let groups = gmr_groups();
+    let whole = extract(&its[0].session, &groups).expect("features");
+    let (a, b) = task_span_ns(&its[0]).expect("labels");
+    let task = skill_frames(&its[0], &groups).expect("features");
+    // Every frame of the span [a, b) and no other; the recording runs on at both ends.
+    let inside = whole.times_ns.iter().filter(|&&t| a <= t && t < b).count();
+    assert_eq!(task.times_ns.len(), inside);
+    assert!(task.times_ns.iter().all(|&t| a <= t && t < b));
+    assert!(whole.times_ns[0] < a && *whole.times_ns.last().expect("frames") >= b);
+    assert!(inside + 10 < whole.times_ns.len(), "{inside} of {}", whole.times_ns.len());
+    let k = whole.times_ns.partition_point(|&t| t < a);
+    assert_eq!(task.data.row(0), whole.data.row(k));
+    assert_eq!((task.names.clone(), task.rate_hz), (whole.names.clone(), whole.rate_hz));
+    // Without labels, or with labels the recording does not reach, the whole recording.
+    let t = its[0]
+        .truth
+        .as_mut()
+        .and_then(|x| x.track_mut(SURGEME_TRACK))
+        .expect("surgemes");
+    for s in &mut t.segments {
+        s.start_ns += 3_600_000_000_000;
+        s.end_ns += 3_600_000_000_000;
+    }
+    assert_eq!(skill_frames(&its[0], &groups).expect("features"), whole);
+    its[0].truth = None;
+    assert_eq!(skill_frames(&its[0], &groups).expect("features"), whole);
+}

@@ -7,12 +7,12 @@ use std::path::Path;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::core::linalg::Matrix;
 use surgemark::core::spectral::SpectralSymbols;
-use surgemark::pipeline::features::{extract, gmr_groups};
+use surgemark::pipeline::features::gmr_groups;
 use surgemark::pipeline::generative::{
     AFTER_LABELS, BEFORE_LABELS, GenerativeParams, fit_generative, quiet,
 };
 use surgemark::pipeline::skill::{ChannelLayout, SkillParams, SkillTrial, skill_signals};
-use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset, task_span_s};
+use surgemark::train::retrain::{gen_trials, gmr_experts, load_dataset, skill_frames, task_span_s};
 
 fn pct(v: &mut Vec<f64>, p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -128,7 +128,7 @@ fn main() -> anyhow::Result<()> {
         let layout = ChannelLayout::from_names(&channels);
         let mut trials = Vec::new();
         for i in &its {
-            let f = extract(&i.session, &gmr_groups())?;
+            let f = skill_frames(i, &gmr_groups())?;
             let is_gmr = gmr.iter().any(|g| g.info.id == i.info.id);
             trials.push((
                 is_gmr,
@@ -180,12 +180,12 @@ fn main() -> anyhow::Result<()> {
             show(&format!("{tag}{}", t.id), &t.data, t.rate_hz, t.task_s);
         }
         for m in [&dtw, &nodtw] {
+            // The task part, as `SkillClassifier::classify_reproduction` scores it.
             let r = &m.reproduction;
-            let rate = 1.0 / (r.time_s[1] - r.time_s[0]);
             show(
                 if r.dtw { "REPRO dtw" } else { "REPRO nodtw" },
-                &r.mean,
-                rate,
+                &r.mean.row_range(r.task_rows()),
+                r.rate_hz(),
                 Some(r.task_span_s()),
             );
         }

@@ -1,5 +1,7 @@
 //! LOUO accuracy and Table I labels for a grid of skill settings (diagnosis for issue #5).
 //! `cargo run --release --example skill_louo -- DATASET...`
+//! (An earlier grid: whole recordings and no duration span; the shipped pipeline cuts trials to
+//! their labels, `retrain::skill_frames`, and scores `SkillClassifier::classify_reproduction`.)
 use std::ops::ControlFlow;
 use std::path::Path;
 

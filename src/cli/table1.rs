@@ -13,16 +13,15 @@
 //! for any choice) DTW-GMR reads expert in 58 of 60 task-seeds with `whole`, 55 with `full`.
 use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
-use crate::pipeline::features::{GroupList, extract, parse_groups};
+use crate::pipeline::features::{GroupList, parse_groups};
 use crate::pipeline::generative::{
-    AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, Reproduction,
-    fit_generative,
+    AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, fit_generative,
 };
 use crate::pipeline::skill::{
     DurationTerm, SkillParams, SkillScore, SkillTrial, leave_one_user_out,
 };
 use crate::session::Skill;
-use crate::train::retrain::{is_force_task, task_span_s, tasks_of};
+use crate::train::retrain::{is_force_task, skill_frames, task_span_s, tasks_of};
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
@@ -189,8 +188,7 @@ pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option
     let Some(skill) = i.session.meta.skill else {
         return Ok(None);
     };
-    let f =
-        extract(&i.session, groups).with_context(|| format!("skill features of {}", i.info.id))?;
+    let f = skill_frames(i, groups).with_context(|| format!("skill features of {}", i.info.id))?;
     Ok(Some(SkillTrial {
         id: i.info.id.clone(),
         surgeon: i.info.surgeon.clone(),
@@ -199,14 +197,6 @@ pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option
         rate_hz: f.rate_hz,
         task_s: task_span_s(i),
     }))
-}
-
-/// Rate of a reproduction's time axis.
-pub(super) fn reproduction_rate(r: &Reproduction) -> f64 {
-    match r.time_s.as_slice() {
-        [a, b, ..] if b > a => 1.0 / (b - a),
-        _ => 30.0,
-    }
 }
 
 /// A row: per level the total, and `[duration part]` where the classifier has a duration term.
@@ -294,19 +284,14 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             for m in [&dtw, &plain] {
                 let r = &m.reproduction;
                 let mut s: SkillScore = clf
-                    .classify_task(
-                        "reproduction",
-                        &r.mean,
-                        reproduction_rate(r),
-                        Some(r.task_span_s()),
-                    )
+                    .classify_reproduction(r)
                     .with_context(|| format!("classifying the {task} reproduction"))?;
-                if a.reproduction != Coverage::Whole && !s.duration_log_likelihoods.is_empty() {
-                    // Part of a recording: its length is not comparable with the trials'.
+                if a.reproduction == Coverage::Template && !s.duration_log_likelihoods.is_empty() {
+                    // Without lead-in and lead-out: its span is not comparable with the trials'.
                     s = s.without_duration();
                     if r.dtw {
                         notes.push(format!(
-                            "{task}: skill features {v}: the duration term is left out for a reproduction of {} (its length is not a recording's)",
+                            "{task}: skill features {v}: the duration term is left out for a reproduction of {} (without lead-in and lead-out its span is not a trial's)",
                             a.reproduction.describe()
                         ));
                     }
@@ -389,17 +374,17 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
         }
     );
     println!(
-        "GMR: 5 expert trials per task, reproduction of {}; skill HMMs: the other trials of each level; ln P(reproduction | HMM)",
+        "GMR: 5 expert trials per task, reproduction of {}; skill HMMs: the other trials of each level, first label to last; ln P(the reproduction's task | HMM)",
         a.reproduction.describe()
     );
     for v in &variants {
         println!();
         println!("skill features: {v}");
-        if a.reproduction == Coverage::Whole
+        if a.reproduction != Coverage::Template
             && SkillParams::variant(v).is_some_and(|p| p.duration == DurationTerm::LogNormal)
         {
             println!(
-                "ln P(O | HMM) + ln p(T | level) [the duration part: log-normal recording length per level]"
+                "ln P(O | HMM) + ln p(T | level) [the duration part: log-normal task span per level]"
             );
         }
         println!(

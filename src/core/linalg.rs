@@ -119,6 +119,17 @@ impl Matrix {
         self.data
     }
 
+    /// A copy of rows `range` (`range` clamped to the matrix).
+    pub fn row_range(&self, range: std::ops::Range<usize>) -> Matrix {
+        let end = range.end.min(self.rows);
+        let start = range.start.min(end);
+        Matrix {
+            rows: end - start,
+            cols: self.cols,
+            data: self.data[start * self.cols..end * self.cols].to_vec(),
+        }
+    }
+
     /// Iterator over the rows.
     pub fn iter_rows(&self) -> impl ExactSizeIterator<Item = &[f64]> + '_ {
         (0..self.rows).map(move |i| &self.data[i * self.cols..(i + 1) * self.cols])
@@ -439,6 +450,17 @@ mod tests {
         assert_eq!(m.iter_rows().count(), 2);
         let z = Matrix::zeros(3, 0);
         assert_eq!(z.iter_rows().count(), 3);
+    }
+
+    #[test]
+    fn row_range_copies_the_rows_and_clamps_the_range() {
+        let m = Matrix::from_rows(&[[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]).unwrap();
+        let r = m.row_range(1..3);
+        assert_eq!((r.rows(), r.cols()), (2, 2));
+        assert_eq!(r.as_slice(), &[3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(m.row_range(2..9).as_slice(), &[5.0, 6.0]);
+        assert_eq!(m.row_range(5..9).rows(), 0);
+        assert_eq!(m.row_range(0..0).cols(), 2);
     }
 
     #[test]

@@ -111,6 +111,21 @@ pub struct Frames {
     pub rate_hz: f64,
 }
 
+impl Frames {
+    /// The frames with `start_ns <= t < end_ns` (a segment's frames, as `GenTrial` counts them);
+    /// the rate is kept.
+    pub fn between(&self, start_ns: i64, end_ns: i64) -> Frames {
+        let a = self.times_ns.partition_point(|&t| t < start_ns);
+        let b = self.times_ns.partition_point(|&t| t < end_ns).max(a);
+        Frames {
+            times_ns: self.times_ns[a..b].to_vec(),
+            data: self.data.row_range(a..b),
+            names: self.names.clone(),
+            rate_hz: self.rate_hz,
+        }
+    }
+}
+
 /// Expected channel count of a group, when it has a fixed one.
 fn group_width(group: Group) -> Option<usize> {
     match group {
@@ -392,6 +407,23 @@ mod tests {
 
     fn m(rows: &[&[f64]]) -> Matrix {
         Matrix::from_rows(rows).expect("rows")
+    }
+
+    #[test]
+    fn frames_between_keeps_the_frames_of_a_half_open_time_range() {
+        let f = Frames {
+            times_ns: vec![0, 10, 20, 30, 40],
+            data: m(&[&[0.0], &[1.0], &[2.0], &[3.0], &[4.0]]),
+            names: vec!["x".into()],
+            rate_hz: 100.0,
+        };
+        let g = f.between(10, 40);
+        assert_eq!(g.times_ns, vec![10, 20, 30]);
+        assert_eq!(g.data.as_slice(), &[1.0, 2.0, 3.0]);
+        assert_eq!((g.names.clone(), g.rate_hz), (f.names.clone(), 100.0));
+        assert_eq!(f.between(11, 30).times_ns, vec![20]);
+        assert_eq!(f.between(41, 90).data.rows(), 0);
+        assert_eq!(f.between(30, 10).times_ns, Vec::<i64>::new());
     }
 
     #[test]

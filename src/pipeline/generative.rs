@@ -68,6 +68,34 @@ impl Reproduction {
             .map(|(_, b)| b[1] - b[0])
             .sum()
     }
+
+    /// Sample rate of the time axis (its rows are evenly spaced); 30 Hz for fewer than 2 rows.
+    pub fn rate_hz(&self) -> f64 {
+        match self.time_s.as_slice() {
+            [a, b, ..] if b > a => 1.0 / (b - a),
+            _ => 30.0,
+        }
+    }
+
+    /// The rows of the reproduced task: those from the first surgeme's start to the last one's
+    /// end, the unlabelled start and end ([`BEFORE_LABELS`], [`AFTER_LABELS`]) left out — what
+    /// the skill HMMs see of a trial (`retrain::skill_frames`). All rows when there is no such
+    /// surgeme.
+    pub fn task_rows(&self) -> std::ops::Range<usize> {
+        let pseudo = |l: &String| l == BEFORE_LABELS || l == AFTER_LABELS;
+        let first = self.labels.iter().position(|l| !pseudo(l));
+        let last = self.labels.iter().rposition(|l| !pseudo(l));
+        let (Some(i), Some(j)) = (first, last) else {
+            return 0..self.time_s.len();
+        };
+        let (Some(&lo), Some(&hi)) = (self.boundaries_s.get(i), self.boundaries_s.get(j + 1))
+        else {
+            return 0..self.time_s.len();
+        };
+        let a = self.time_s.partition_point(|&t| t < lo);
+        let b = self.time_s.partition_point(|&t| t < hi).max(a);
+        a..b
+    }
 }
 
 /// Problems building the generative model; each names the trial or surgeme.
@@ -913,11 +941,12 @@ mod tests {
 
     #[test]
     fn a_reproductions_task_span_leaves_out_the_unlabelled_ends() {
+        // Rows every 0.5 s over 0 … 21 s.
         let r = |labels: &[&str], b: &[f64]| Reproduction {
             channels: vec!["x".into()],
-            time_s: vec![0.0, 1.0],
-            mean: Matrix::zeros(2, 1),
-            std: Matrix::zeros(2, 1),
+            time_s: (0..42).map(|i| i as f64 * 0.5).collect(),
+            mean: Matrix::zeros(42, 1),
+            std: Matrix::zeros(42, 1),
             boundaries_s: b.to_vec(),
             labels: labels.iter().map(|s| s.to_string()).collect(),
             dtw: true,
@@ -929,6 +958,12 @@ mod tests {
         assert!((whole.task_span_s() - 7.0).abs() < 1e-12);
         let labelled = r(&["G1", "G12"], &[0.0, 1.5, 7.0]);
         assert!((labelled.task_span_s() - 7.0).abs() < 1e-12);
+        // The task's rows: t in [2.5, 9.5) s, i.e. rows 5 … 18; all rows without the ends, and
+        // all rows when nothing but the unlabelled ends is left.
+        assert_eq!(whole.task_rows(), 5..19);
+        assert_eq!(labelled.task_rows(), 0..14);
+        assert_eq!(r(&["G1"], &[0.0, 21.0]).task_rows(), 0..42);
+        assert_eq!(r(&[BEFORE_LABELS], &[0.0, 21.0]).task_rows(), 0..42);
     }
 
     #[test]

@@ -32,6 +32,7 @@ use crate::core::hmm::{BaumWelch, CategoricalHmm, HmmError};
 use crate::core::linalg::Matrix;
 use crate::core::progress::{OnProgress, Progress};
 use crate::core::spectral::{Magnitude, SpectralConfig, SpectralError, SpectralSymbols};
+use crate::pipeline::generative::Reproduction;
 use crate::session::Skill;
 
 /// Problems fitting or applying the skill classifier.
@@ -646,6 +647,19 @@ impl SkillClassifier {
     /// Classify frames × the training channels at `rate_hz` (a trial or a reproduction's mean).
     pub fn classify(&self, id: &str, x: &Matrix, rate_hz: f64) -> Result<SkillScore, SkillError> {
         self.classify_task(id, x, rate_hz, None)
+    }
+
+    /// Classify a GMR reproduction as a trial is seen (`retrain::skill_frames` cuts a trial to its
+    /// labels): its task part ([`Reproduction::task_rows`], without the unlabelled start and
+    /// end) at its rate, with the task's span ([`Reproduction::task_span_s`]) as the duration
+    /// term's T.
+    pub fn classify_reproduction(&self, r: &Reproduction) -> Result<SkillScore, SkillError> {
+        self.classify_task(
+            "reproduction",
+            &r.mean.row_range(r.task_rows()),
+            r.rate_hz(),
+            Some(r.task_span_s()),
+        )
     }
 
     /// [`SkillClassifier::classify`] with the task's span `task_s` (seconds) as the duration

@@ -21,7 +21,7 @@ use crate::annotate::{Annotation, SURGEME_TRACK, Track, TrackKind};
 use crate::core::hmm::{HmmError, LabelledHmm, LabelledHmmConfig, StateEmission};
 use crate::core::linalg::Matrix;
 use crate::core::progress::Progress;
-use crate::pipeline::features::{GroupList, extract, segmentation_groups};
+use crate::pipeline::features::{FeatureError, Frames, GroupList, extract, segmentation_groups};
 use crate::pipeline::force_states::{
     ArmSeries, ForceStateModel, ForceStateParams, Naming, STATE_NAMES, series_from_session,
 };
@@ -146,10 +146,33 @@ pub fn gmr_experts<'a>(its: &[&'a TrainItem]) -> Vec<&'a TrainItem> {
 /// start and end unlabelled for arbitrary lengths (METHODS.md: labels begin up to 239 frames in
 /// and end up to 951 frames before the recording does), which is not the surgeon's time.
 pub fn task_span_s(item: &TrainItem) -> Option<f64> {
+    task_span_ns(item).map(|(a, b)| (b - a) as f64 * 1e-9)
+}
+
+/// The surgeme annotation's span on the recording's clock: the first label's start and the
+/// last label's end, in ns (`None` without labels or when it is empty).
+pub fn task_span_ns(item: &TrainItem) -> Option<(i64, i64)> {
     let track = surgeme_track(item.truth.as_ref()?)?;
     let a = track.segments.iter().map(|s| s.start_ns).min()?;
     let b = track.segments.iter().map(|s| s.end_ns).max()?;
-    (b > a).then(|| (b - a) as f64 * 1e-9)
+    (b > a).then_some((a, b))
+}
+
+/// What the skill HMMs see of a trial: its features `groups` over the task's span
+/// ([`task_span_ns`]), or over the whole recording when it has no surgeme labels (or when the
+/// span holds fewer than 2 of its frames). The unlabelled start and end are the recorder's time,
+/// not the surgeon's: how long someone left the recorder running before and after the task says
+/// nothing about skill (METHODS.md: labels start up to 239 frames in and end up to 951 frames
+/// before the recording does), and long still tails read as a slower surgeon.
+pub fn skill_frames(item: &TrainItem, groups: &GroupList) -> Result<Frames, FeatureError> {
+    let frames = extract(&item.session, groups)?;
+    Ok(match task_span_ns(item) {
+        Some((a, b)) => {
+            let task = frames.between(a, b);
+            if task.data.rows() >= 2 { task } else { frames }
+        }
+        None => frames,
+    })
 }
 
 /// The generative model's view of trials that have a manual annotation (`gmr_experts`), with

@@ -1137,7 +1137,6 @@ fn fit_skill(
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, SkillView>, JobError> {
-    use crate::pipeline::features::extract;
     use crate::pipeline::skill::{SkillParams, SkillTrial, leave_one_user_out};
     let params = SkillParams::default();
     let groups = state.gmr_features.clone();
@@ -1158,9 +1157,9 @@ fn fit_skill(
             f.str(&i.info.id).str(&i.session.meta.content_hash);
             f.str(i.session.meta.skill.map(|s| s.name()).unwrap_or(""));
             f.str(i.info.surgeon.as_deref().unwrap_or(""));
-            // The duration term's T is the annotation's span: an edit that moves the first or
-            // the last boundary changes the fit.
-            f.json(&retrain::task_span_s(i));
+            // The HMMs see the annotation's span and its length is the duration term's T: an
+            // edit that moves the first or the last boundary changes the fit.
+            f.json(&retrain::task_span_ns(i));
         }
         let fp = f.finish();
         let name = format!("{task}-tui_skill");
@@ -1184,7 +1183,7 @@ fn fit_skill(
                 let mut trials = Vec::new();
                 let mut channels = Vec::new();
                 for i in &its {
-                    match extract(&i.session, &groups) {
+                    match retrain::skill_frames(i, &groups) {
                         Ok(x) => {
                             channels = x.names.clone();
                             trials.push(SkillTrial {
@@ -1268,12 +1267,7 @@ fn fit_skill(
                 ));
                 continue;
             }
-            match fit.classifier.classify_task(
-                "reproduction",
-                &r.mean,
-                reproduction_rate(r),
-                Some(r.task_span_s()),
-            ) {
+            match fit.classifier.classify_reproduction(r) {
                 Ok(s) => view.reproductions.push((r.dtw, s)),
                 Err(e) => notes.push(format!("{task} reproduction skill: {e}")),
             }
@@ -1281,14 +1275,6 @@ fn fit_skill(
         out.insert(task, view);
     }
     Ok(out)
-}
-
-/// Sample rate of a reproduction's time axis (its rows are evenly spaced).
-pub fn reproduction_rate(r: &Reproduction) -> f64 {
-    match r.time_s.as_slice() {
-        [a, b, ..] if b > a => 1.0 / (b - a),
-        _ => 30.0,
-    }
 }
 
 /// The annotator's annotation of an item: the open session's (from the request), else its file next to the
