@@ -139,21 +139,27 @@ fn a_reproduction_is_classified_on_its_task_part() {
         .iter()
         .map(|t| t.clone().with_unlabelled_ends())
         .collect();
-    let m = fit_generative(&whole, &seq, &GenerativeParams::default(), None, &mut quiet)
-        .expect("gmr");
+    let m =
+        fit_generative(&whole, &seq, &GenerativeParams::default(), None, &mut quiet).expect("gmr");
     let r = m.reproduction;
     assert_eq!(r.labels.first().map(String::as_str), Some(BEFORE_LABELS));
     let rows = r.task_rows();
     assert!(rows.start > 0 && rows.end < r.time_s.len(), "{rows:?}");
     let want = r.task_span_s() * r.rate_hz();
-    assert!((rows.len() as f64 - want).abs() <= 1.0, "{rows:?} vs {want}");
+    assert!(
+        (rows.len() as f64 - want).abs() <= 1.0,
+        "{rows:?} vs {want}"
+    );
     let s = clf.classify_reproduction(&r).expect("classify");
     assert!((s.duration_s - r.task_span_s()).abs() < 1e-12);
     assert_predicts_the_maximum(&s);
     // Whatever the unlabelled ends hold, the score is the same …
     let mut odd = r.clone();
     for i in (0..rows.start).chain(rows.end..r.time_s.len()) {
-        odd.mean.row_mut(i).iter_mut().for_each(|v| *v = 1e3 * (i as f64).sin());
+        odd.mean
+            .row_mut(i)
+            .iter_mut()
+            .for_each(|v| *v = 1e3 * (i as f64).sin());
     }
     let o = clf.classify_reproduction(&odd).expect("classify");
     assert_eq!(o.log_likelihoods, s.log_likelihoods);

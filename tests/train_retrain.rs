@@ -243,10 +243,17 @@ fn the_skill_hmms_see_a_trial_from_its_first_label_to_its_last() {
     assert_eq!(task.times_ns.len(), inside);
     assert!(task.times_ns.iter().all(|&t| a <= t && t < b));
     assert!(whole.times_ns[0] < a && *whole.times_ns.last().expect("frames") >= b);
-    assert!(inside + 10 < whole.times_ns.len(), "{inside} of {}", whole.times_ns.len());
+    assert!(
+        inside + 10 < whole.times_ns.len(),
+        "{inside} of {}",
+        whole.times_ns.len()
+    );
     let k = whole.times_ns.partition_point(|&t| t < a);
     assert_eq!(task.data.row(0), whole.data.row(k));
-    assert_eq!((task.names.clone(), task.rate_hz), (whole.names.clone(), whole.rate_hz));
+    assert_eq!(
+        (task.names.clone(), task.rate_hz),
+        (whole.names.clone(), whole.rate_hz)
+    );
     // Without labels, or with labels the recording does not reach, the whole recording.
     let t = its[0]
         .truth

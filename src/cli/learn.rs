@@ -663,7 +663,9 @@ fn train_generative_and_skill(
             ControlFlow::Continue(())
         })
         .with_context(|| format!("fitting the skill HMMs of {task}"))?;
-    let fp = fingerprint_gen("skill_hmm", &(&params, groups), &others);
+    // The trials are seen from their first label to their last (`retrain::skill_frames`); the
+    // tag keeps files of whole-recording HMMs (before session 8) from matching.
+    let fp = fingerprint_gen("skill_hmm", &(&params, groups, "task span"), &others);
     let oids = others.iter().map(|i| i.info.id.clone()).collect();
     let file = ModelFile::new("skill_hmm", fp, &params, oids, clf.clone());
     let path = save_model(dataset, &format!("{task}-skill_hmm"), &file)?;

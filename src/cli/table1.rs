@@ -5,12 +5,15 @@
 //! generative model's own demonstrations are classified by the same HMMs (they are held out of
 //! them), and a leave-one-user-out skill accuracy over the task's trials follows.
 //!
-//! The reproduction covers the whole recording by default (`--reproduction whole`): the skill HMMs
-//! are trained on whole recordings, so the reproduction models the unlabelled start and end too
-//! (two pseudo-surgemes from the experts' own unlabelled frames) around lead-in + template +
-//! lead-out. `--reproduction full` leaves the unlabelled frames out, `--reproduction template`
-//! gives the paper's 16 surgemes only. Over seeds 21–40 of the simulated paper protocol (not used
-//! for any choice) DTW-GMR reads expert in 58 of 60 task-seeds with `whole`, 55 with `full`.
+//! The skill HMMs see each trial from its first surgeme label to its last
+//! (`retrain::skill_frames`; a trial without labels, whole), and the duration term's T is that
+//! span: the unlabelled start and end are the recorder's time, not the surgeon's. A reproduction
+//! is scored the same way, on its task part (`SkillClassifier::classify_reproduction`). It covers
+//! the whole recording by default (`--reproduction whole`: two pseudo-surgemes from the experts'
+//! own unlabelled frames around lead-in + template + lead-out, which the TUI draws over the
+//! recordings); `--reproduction full` leaves the unlabelled frames out (the same task part),
+//! `--reproduction template` gives the paper's 16 surgemes only, scored without the duration
+//! term. Measured over seeds 1–260 of the simulated paper protocol in README.md (issue #5).
 use super::learn::{Item, load_items, progress_bar};
 use crate::annotate::vocab::Vocabularies;
 use crate::pipeline::features::{GroupList, parse_groups};
@@ -43,9 +46,10 @@ pub struct Table1Args {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
-    /// What the reproduction covers: `whole` (the whole recording, like the trials the skill
-    /// HMMs are trained on: unlabelled start, lead-in + template + lead-out, unlabelled end),
-    /// `full` (without the unlabelled start and end) or `template` (the paper's 16 surgemes only).
+    /// What the reproduction covers: `whole` (the whole recording: unlabelled start,
+    /// lead-in + template + lead-out, unlabelled end), `full` (without the unlabelled start and
+    /// end) or `template` (the paper's 16 surgemes only). The skill HMMs score the task part of
+    /// `whole` and `full` (first label to last, as they see the trials).
     #[arg(long, value_enum, default_value_t = Coverage::Whole)]
     pub reproduction: Coverage,
     /// Spatial features of the generative model and the skill HMMs, comma-separated arm + group.

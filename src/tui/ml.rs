@@ -1014,9 +1014,10 @@ fn fit_reproductions(
         let Some(tpl) = state.vocab.template_for_task(&task) else {
             continue;
         };
-        // The whole recording, as the skill HMMs see it and as `surgemark table1` reproduces it
-        // (`Coverage::Whole`): the unlabelled start, lead-in + template + lead-out, the unlabelled
-        // end. The overlay shows the slots this session's surgeme track supplies.
+        // The whole recording, as `surgemark table1` reproduces it (`Coverage::Whole`): the
+        // unlabelled start, lead-in + template + lead-out, the unlabelled end (the skill HMMs
+        // score its task part, as they see the trials). The overlay shows the slots this
+        // session's surgeme track supplies.
         let template: Vec<String> = std::iter::once(BEFORE_LABELS)
             .chain(tpl.full_sequence())
             .chain(std::iter::once(AFTER_LABELS))
@@ -1127,8 +1128,9 @@ fn load_saved<M: serde::de::DeserializeOwned>(
     }
 }
 
-/// Fit (or take from the cache) the skill HMMs of every task with labelled kinematic trials and
-/// classify its sessions and its reproductions (paper 000 §III-D; `SkillParams::default()`).
+/// Fit (or take from the cache) the skill HMMs of every task with labelled kinematic trials, each
+/// seen from its first label to its last (`retrain::skill_frames`), and classify its sessions and
+/// the task part of its reproductions (paper 000 §III-D; `SkillParams::default()`).
 fn fit_skill(
     state: &mut TrainerState,
     items: &[TrainItem],
