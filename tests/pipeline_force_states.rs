@@ -148,3 +148,44 @@ fn fit_is_cancellable_and_checks_parameters() {
         .unwrap_err();
     assert!(e.to_string().contains("no training samples"), "{e}");
 }
+
+/// Thread traction is rare (~2 % of samples): EM from few k-means starts can settle on a local
+/// maximum that splits idle by pose and merges traction into interaction. Of more starts the most
+/// likely model is kept, and on seed 127 (where 2 starts of the full protocol fell to 38 %) it is
+/// the one with a traction cluster.
+#[test]
+fn more_em_starts_keep_the_rare_traction_cluster() {
+    // The full protocol's 30 training sessions at the default stride: the reduced set of the test
+    // above does not fall into that maximum.
+    let (train, test) = force_data(127, 30);
+    let fit = |n_init: usize| {
+        ForceStateParams {
+            n_init,
+            ..Default::default()
+        }
+        .fit(&train, &mut |_| ControlFlow::Continue(()))
+        .expect("fit")
+    };
+    let few = fit(2);
+    let many = fit(ForceStateParams::default().n_init);
+    let bound = |m: &ForceStateModel| m.models[0].gmm.fit_info().expect("fitted").lower_bound;
+    // The first starts of the longer run are the shorter run's (one seeded RNG).
+    assert!(bound(&many) >= bound(&few));
+    let (acc_few, _, _) = score(&few, &test, Naming::Statistics, Smoothing::None);
+    let (acc, kappa, _) = score(&many, &test, Naming::Statistics, Smoothing::None);
+    let m = &many.models[0];
+    let traction = m
+        .naming
+        .iter()
+        .position(|&s| s == THREAD_TRACTION)
+        .expect("traction");
+    eprintln!(
+        "seed 127: 2 starts {acc_few:.4}, default {acc:.4}; {:?}",
+        m.stats
+    );
+    assert!(m.stats[traction].force_norm > 3.0, "{:?}", m.stats);
+    assert!(
+        acc >= 0.8832 && kappa > 0.75,
+        "accuracy {acc}, kappa {kappa}"
+    );
+}

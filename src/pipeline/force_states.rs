@@ -132,6 +132,11 @@ pub struct ForceStateParams {
     /// Fit on every `train_stride`-th sample (200 Hz data are highly redundant; 4 → 50 Hz).
     pub train_stride: usize,
     pub seed: u64,
+    /// EM runs from different k-means starts; the one with the highest likelihood is kept.
+    /// Thread traction is rare (~2 % of samples), and a run that spends a component on two idle
+    /// poses instead has a lower likelihood but is a local maximum EM does not leave: with 2 runs
+    /// 14 of seeds 1–300 of the simulated paper protocol fell below 88.32 % (down to 38 %), with
+    /// 20 none of them did (README.md, issue #5 section).
     pub n_init: usize,
     pub max_iter: usize,
     pub tol: f64,
@@ -147,7 +152,7 @@ impl Default for ForceStateParams {
             smoothing: Smoothing::None,
             train_stride: 4,
             seed: 0,
-            n_init: 2,
+            n_init: 20,
             max_iter: 200,
             tol: 1e-4,
             reg_covar: 1e-4,
