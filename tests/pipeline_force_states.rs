@@ -73,6 +73,16 @@ fn score(
     )
 }
 
+/// The statistics of the cluster named thread traction.
+fn traction(m: &ArmGmm) -> &ClusterStats {
+    let k = m
+        .naming
+        .iter()
+        .position(|&s| s == THREAD_TRACTION)
+        .expect("a traction cluster");
+    &m.stats[k]
+}
+
 #[test]
 fn paper_features_reach_88_32_percent_on_two_seeds() {
     for seed in [1u64, 4] {
@@ -88,12 +98,7 @@ fn paper_features_reach_88_32_percent_on_two_seeds() {
         assert_eq!(model.models.len(), 1, "pooled");
         let m = &model.models[0];
         // Names from statistics: traction has the largest force, idle the lowest speed.
-        let traction = m
-            .naming
-            .iter()
-            .position(|&s| s == THREAD_TRACTION)
-            .expect("traction");
-        assert!(m.stats[traction].force_norm > 3.0, "{:?}", m.stats);
+        assert!(traction(m).force_norm > 3.0, "{:?}", m.stats);
         let (acc, kappa, f1) = score(&model, &test, Naming::Statistics, Smoothing::None);
         let (acc_s, _, _) = score(
             &model,
@@ -174,16 +179,11 @@ fn more_em_starts_keep_the_rare_traction_cluster() {
     let (acc_few, _, _) = score(&few, &test, Naming::Statistics, Smoothing::None);
     let (acc, kappa, _) = score(&many, &test, Naming::Statistics, Smoothing::None);
     let m = &many.models[0];
-    let traction = m
-        .naming
-        .iter()
-        .position(|&s| s == THREAD_TRACTION)
-        .expect("traction");
     eprintln!(
         "seed 127: 2 starts {acc_few:.4}, default {acc:.4}; {:?}",
         m.stats
     );
-    assert!(m.stats[traction].force_norm > 3.0, "{:?}", m.stats);
+    assert!(traction(m).force_norm > 3.0, "{:?}", m.stats);
     assert!(
         acc >= 0.8832 && kappa > 0.75,
         "accuracy {acc}, kappa {kappa}"
