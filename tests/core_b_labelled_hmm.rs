@@ -499,3 +499,145 @@ fn gmm_emissions_decode_and_shrink_to_the_data() {
         })
     ));
 }
+
+/// The covariance prior: `FullGaussian::fit_map` is the mode of the inverse-Wishart posterior
+/// (scipy's `invwishart.mode`, fixture from scripts/fixtures/make_core_b_fixtures.py) plus
+/// `reg_covar`·I, with scipy's log-densities under it — also with fewer frames than features,
+/// where the ML covariance is singular. κ = 0 is the ML fit.
+#[test]
+fn covariance_prior_is_the_inverse_wishart_mode() {
+    let fx = fixture("gaussian_map.json");
+    for (c, case) in fx["cases"].as_array().expect("cases").iter().enumerate() {
+        let rows: Vec<Vec<f64>> = case["x"]
+            .as_array()
+            .expect("rows")
+            .iter()
+            .map(floats)
+            .collect();
+        let x = matrix(&rows);
+        let d = x.cols();
+        let g = FullGaussian::fit_map(
+            &x,
+            case["reg_covar"].as_f64().expect("reg"),
+            case["prior_frames"].as_f64().expect("kappa"),
+            case["prior_variance"].as_f64().expect("tau"),
+        )
+        .expect("positive definite");
+        for (a, b) in g.mean().iter().zip(floats(&case["mean"])) {
+            assert!((a - b).abs() < 1e-12, "case {c}: mean {a} vs {b}");
+        }
+        for (a, b) in g.covariance().iter().zip(floats(&case["covariance"])) {
+            assert!((a - b).abs() < 1e-12, "case {c}: covariance {a} vs {b}");
+        }
+        let pts = floats(&case["points"]);
+        let mut scratch = vec![0.0; d];
+        for (p, want) in pts.chunks(d).zip(floats(&case["logpdf"])) {
+            let got = g.log_pdf(p, &mut scratch);
+            assert!(
+                (got - want).abs() < 1e-10,
+                "case {c}: log pdf {got} vs {want}"
+            );
+        }
+        // No prior: the ML covariance (singular for case 2, 2 frames of 4 features, but for reg);
+        // τ does not matter then.
+        let ml = FullGaussian::fit(&x, 1e-3).expect("regularised");
+        let ml0 = FullGaussian::fit_map(&x, 1e-3, 0.0, 5.0).expect("regularised");
+        assert_eq!(ml, ml0);
+        if x.rows() < d {
+            // The prior keeps the covariance well away from singular: every variance ≥ κτ/(n+κ).
+            let kt =
+                case["prior_frames"].as_f64().unwrap() * case["prior_variance"].as_f64().unwrap();
+            let floor = kt / (x.rows() as f64 + case["prior_frames"].as_f64().unwrap());
+            let cov = g.covariance();
+            assert!((0..d).all(|i| cov[i * d + i] >= floor), "{cov:?}");
+        }
+    }
+}
+
+/// A label seen in few, nearly identical frames: without the prior its Gaussian is a spike that
+/// a new instance a little off its training frames cannot reach, so the decoder gives those
+/// frames to the broad neighbour; with the prior the label is recognised. The settings are
+/// checked: κ ≥ 0, τ > 0, and no prior with mixture emissions.
+#[test]
+fn covariance_prior_lets_a_rarely_seen_label_be_decoded() {
+    use surgemark::core::hmm::Emission;
+    // Label 0: broad, 2-D N(0, 1)-ish; label 1: only 6 frames, at (3, 3) ± 0.001.
+    let mut rows = Vec::new();
+    let mut labels = Vec::new();
+    for t in 0..60 {
+        let a = ((t * 37 % 17) as f64 - 8.0) / 8.0;
+        let b = ((t * 53 % 19) as f64 - 9.0) / 9.0;
+        rows.push(vec![a, b]);
+        labels.push(0);
+    }
+    for t in 0..6 {
+        rows.push(vec![3.0 + 0.001 * t as f64, 3.0 - 0.001 * t as f64]);
+        labels.push(1);
+    }
+    for t in 0..60 {
+        rows.push(vec![
+            ((t * 29 % 13) as f64 - 6.0) / 6.0,
+            ((t * 31 % 11) as f64 - 5.0) / 5.0,
+        ]);
+        labels.push(0);
+    }
+    let train = matrix(&rows);
+    // A new instance of label 1 at (2.6, 3.3) for 6 frames between label-0 frames.
+    let mut test_rows: Vec<Vec<f64>> = (0..10).map(|t| vec![0.1 * t as f64 - 0.5, 0.0]).collect();
+    test_rows.extend((0..6).map(|_| vec![2.6, 3.3]));
+    test_rows.extend((0..10).map(|t| vec![0.0, 0.05 * t as f64]));
+    let test = matrix(&test_rows);
+    let decode = |kappa: f64| {
+        let cfg = LabelledHmmConfig::new(2)
+            .reg_covar(1e-6)
+            .covariance_prior(kappa, 1.0)
+            .use_end(false);
+        let m = LabelledHmm::fit(
+            &cfg,
+            std::slice::from_ref(&train),
+            &[labels.clone()],
+            &mut no_progress,
+        )
+        .expect("fit");
+        m.decode(&test).expect("decode").labels
+    };
+    let ml = decode(0.0);
+    let map = decode(5.0);
+    assert!(ml[10..16].iter().all(|&l| l == 0), "ML: {ml:?}");
+    assert_eq!(&map[10..16], &[1; 6], "with the prior: {map:?}");
+    assert!(
+        map[..10].iter().chain(&map[16..]).all(|&l| l == 0),
+        "{map:?}"
+    );
+    // Settings.
+    let one = || std::slice::from_ref(&train);
+    for (cfg, name) in [
+        (
+            LabelledHmmConfig::new(2).covariance_prior(-1.0, 1.0),
+            "covariance_prior_frames",
+        ),
+        (
+            LabelledHmmConfig::new(2).covariance_prior(f64::NAN, 1.0),
+            "covariance_prior_frames",
+        ),
+        (
+            LabelledHmmConfig::new(2).covariance_prior(5.0, 0.0),
+            "covariance_prior_variance",
+        ),
+        (
+            LabelledHmmConfig::new(2)
+                .covariance_prior(5.0, 1.0)
+                .emission(Emission::Mixture {
+                    n_components: 2,
+                    max_iter: 10,
+                    seed: 0,
+                }),
+            "covariance_prior_frames",
+        ),
+    ] {
+        match LabelledHmm::fit(&cfg, one(), &[labels.clone()], &mut no_progress) {
+            Err(HmmError::InvalidParameter { name: n, .. }) => assert_eq!(n, name),
+            other => panic!("{name}: {other:?}"),
+        }
+    }
+}

@@ -92,6 +92,58 @@ fn grammar_hmm_segments_simulated_suturing() {
     }
 }
 
+/// Seed 314 (found in a sweep of fresh seeds, README issue #5): of its 5 training trials only two
+/// show G5 and G8, so their sub-states are fitted on ~10–30 frames of 14 features. With maximum-
+/// likelihood covariances no evaluation frame of G5 is decoded as G5, the inner CV falls back to
+/// the smallest emission weight and accuracy drops below 80 %; the covariance prior recognises G5
+/// and meets the targets.
+#[test]
+fn the_covariance_prior_recognises_gestures_seen_in_few_training_trials() {
+    let (train, test, labels) = trials(314, Task::Suturing);
+    let g5 = labels.index("G5").expect("G5");
+    let g5_hits = |m: &Segmenter| {
+        let (mut hit, mut n) = (0usize, 0usize);
+        for t in &test {
+            let p = m.segment(&t.features).expect("segment");
+            for (a, b) in t.truth.as_ref().expect("truth").iter().zip(&p) {
+                if *a == Some(g5) {
+                    n += 1;
+                    hit += usize::from(*b == g5);
+                }
+            }
+        }
+        (hit, n)
+    };
+    let fit = |kappa: f64| {
+        SegmentationParams {
+            covariance_prior_frames: kappa,
+            ..Default::default()
+        }
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit")
+    };
+    let ml = fit(0.0);
+    let map = fit(SegmentationParams::default().covariance_prior_frames);
+    let (acc_ml, edit_ml, f1_ml) = scores(&ml, &test);
+    let (acc, edit, f1) = scores(&map, &test);
+    let (hit_ml, n) = g5_hits(&ml);
+    let (hit, _) = g5_hits(&map);
+    eprintln!(
+        "seed 314: ML weight {} {acc_ml:.4}/{edit_ml:.4}/{f1_ml:.4}, G5 {hit_ml}/{n}; \
+         prior weight {} {acc:.4}/{edit:.4}/{f1:.4}, G5 {hit}/{n}",
+        ml.emission_weight, map.emission_weight
+    );
+    assert!(n > 500, "G5 frames in the evaluation trials: {n}");
+    assert_eq!(hit_ml, 0);
+    assert!(hit * 2 > n, "G5 {hit}/{n}");
+    assert!(acc_ml < 0.80, "ML accuracy {acc_ml}");
+    assert!(
+        acc >= 0.80 && edit >= 0.80 && f1 >= 0.85,
+        "{acc} {edit} {f1}"
+    );
+    assert!(acc > acc_ml && edit > edit_ml && f1 > f1_ml);
+}
+
 #[test]
 fn no_annotated_training_is_an_error() {
     let (mut train, _, labels) = trials(2, Task::KnotTying);

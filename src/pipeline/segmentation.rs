@@ -8,6 +8,14 @@
 //! - downsampling to 10 Hz (block means) and a chain of sub-states per gesture;
 //! - an emission weight (an "acoustic scale" on the emission log-likelihoods, ~0.03–0.05 on real
 //!   data) chosen by inner cross-validation on the training users only — never on test scores.
+//!
+//! Beyond that: each sub-state's covariance is shrunk towards the identity (in standardised
+//! units: each feature's variance over the training frames) by a prior worth
+//! `covariance_prior_frames` frames (`core::hmm` documents the MAP formula). With 5 training
+//! trials a gesture such as G5 or G9 is often seen once or twice, ~10 frames per sub-state at
+//! 10 Hz for a 14 × 14 covariance; its ML Gaussian is near-singular and no test frame reaches it,
+//! and with such emissions the inner CV falls back to the smallest emission weight (grammar and
+//! durations decide almost alone). Measured on simulated paper-protocol data (README, issue #5).
 
 use crate::annotate::Track;
 use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
@@ -51,6 +59,10 @@ pub struct SegmentationParams {
     /// Emission weights tried by the inner cross-validation; a single value skips it.
     pub emission_weights: Vec<f64>,
     pub reg_covar: f64,
+    /// κ of the covariance prior of every sub-state's Gaussian (pseudo-frames of unit variance
+    /// in standardised units); 0 = maximum likelihood (models saved before it existed).
+    #[serde(default)]
+    pub covariance_prior_frames: f64,
     pub transition_pseudocount: f64,
 }
 
@@ -61,6 +73,7 @@ impl Default for SegmentationParams {
             substates: 3,
             emission_weights: vec![0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0],
             reg_covar: 1e-3,
+            covariance_prior_frames: 5.0,
             transition_pseudocount: 0.1,
         }
     }
@@ -141,6 +154,8 @@ fn fit_hmm(
         .substates(params.substates)
         .emission_weight(weight)
         .reg_covar(params.reg_covar)
+        // Standardised features: τ = 1 is each feature's variance over the training frames.
+        .covariance_prior(params.covariance_prior_frames, 1.0)
         .transition_pseudocount(params.transition_pseudocount)
         .use_end(false);
     let xs: Vec<Matrix> = pieces.iter().map(|p| p.0.clone()).collect();

@@ -18,7 +18,15 @@
 //!   follows one of the same label, so G[L][L] = 0;
 //! - the start distribution over labels is counted the same way (`start_pseudocount`);
 //! - each sub-state's emission is a full-covariance Gaussian fitted by maximum likelihood
-//!   (covariance divided by n, as scikit-learn) plus `reg_covar`·I on the diagonal.
+//!   (covariance divided by n, as scikit-learn) plus `reg_covar`·I on the diagonal — or, with a
+//!   covariance prior of κ pseudo-frames of variance τ (`covariance_prior`), the posterior mode
+//!   Σ = (S + κτ·I) / (n + κ) + `reg_covar`·I, S the scatter about the sub-state's mean: the
+//!   inverse-Wishart MAP estimate with scale κτ·I and ν + d + 2 = κ (Murphy, *Machine Learning: a
+//!   Probabilistic Perspective*, 2012, §4.6.3 "MAP estimation", with the mean left at its ML
+//!   value), i.e. shrinkage of each sub-state's covariance towards τ·I by κ/(n + κ) (Friedman's
+//!   regularised discriminant analysis, 1989). A sub-state seen in a few frames — a gesture
+//!   that occurs in only one or two training trials — then gets a broad emission instead of a
+//!   near-singular one that rules out every test frame not exactly like its training frames.
 //!
 //! With one sub-state and no pseudocount, A[L][L'] = n(L→L') / frames(L), exactly the frame
 //! transition counts with the end counted as a transition.
@@ -52,6 +60,19 @@ impl FullGaussian {
     /// Maximum-likelihood fit to the rows of `x` (at least one), covariance + `reg_covar`·I.
     /// `Err(pivot)` if the regularised covariance is not positive definite.
     pub fn fit(x: &Matrix, reg_covar: f64) -> Result<Self, usize> {
+        Self::fit_map(x, reg_covar, 0.0, 1.0)
+    }
+
+    /// Fit with an inverse-Wishart prior on the covariance worth `prior_frames` = κ frames of
+    /// variance `prior_variance` = τ in every feature (uncorrelated): mean = the rows' mean,
+    /// Σ = (S + κτ·I) / (n + κ) + `reg_covar`·I with S = Σₜ (xₜ − x̄)(xₜ − x̄)ᵀ (the module
+    /// documentation gives the derivation). κ = 0 is [`fit`](Self::fit).
+    pub fn fit_map(
+        x: &Matrix,
+        reg_covar: f64,
+        prior_frames: f64,
+        prior_variance: f64,
+    ) -> Result<Self, usize> {
         let (n, d) = (x.rows(), x.cols());
         let mut mean = vec![0.0; d];
         for row in x.iter_rows() {
@@ -70,13 +91,15 @@ impl FullGaussian {
                 }
             }
         }
+        // Σ = (S + κτ·I) / (n + κ) + reg·I (κ = 0: the ML covariance S / n).
+        let denom = n as f64 + prior_frames;
         for i in 0..d {
             for j in 0..=i {
-                let v = cov[i * d + j] / n as f64;
+                let v = cov[i * d + j] / denom;
                 cov[i * d + j] = v;
                 cov[j * d + i] = v;
             }
-            cov[i * d + i] += reg_covar;
+            cov[i * d + i] += prior_frames * prior_variance / denom + reg_covar;
         }
         Self::from_mean_cov(mean, cov)
     }
@@ -149,14 +172,23 @@ pub struct LabelledHmmConfig {
     start_pseudocount: f64,
     emission_weight: f64,
     reg_covar: f64,
+    /// κ and τ of the covariance prior of Gaussian emissions (κ = 0: maximum likelihood).
+    #[serde(default)]
+    covariance_prior_frames: f64,
+    #[serde(default = "one")]
+    covariance_prior_variance: f64,
     use_end: bool,
     emission: Emission,
 }
 
+fn one() -> f64 {
+    1.0
+}
+
 impl LabelledHmmConfig {
     /// Labels `0..n_labels`. Defaults: 1 sub-state per label, transition and start
-    /// pseudocounts 0.1, emission weight 1, `reg_covar = 1e-6`, end model on, Gaussian
-    /// emissions.
+    /// pseudocounts 0.1, emission weight 1, `reg_covar = 1e-6`, no covariance prior, end model
+    /// on, Gaussian emissions.
     pub fn new(n_labels: usize) -> Self {
         Self {
             n_labels,
@@ -165,6 +197,8 @@ impl LabelledHmmConfig {
             start_pseudocount: 0.1,
             emission_weight: 1.0,
             reg_covar: 1e-6,
+            covariance_prior_frames: 0.0,
+            covariance_prior_variance: 1.0,
             use_end: true,
             emission: Emission::Gaussian,
         }
@@ -192,6 +226,15 @@ impl LabelledHmmConfig {
     /// Added to the diagonal of every fitted covariance.
     pub fn reg_covar(mut self, r: f64) -> Self {
         self.reg_covar = r;
+        self
+    }
+    /// A prior on each Gaussian emission's covariance worth `frames` (κ) frames of variance
+    /// `variance` (τ) in every feature: Σ = (S + κτ·I) / (n + κ) + `reg_covar`·I (see the module
+    /// documentation). For standardised features τ = 1 is each feature's overall variance.
+    /// Gaussian emissions only (a [`Emission::Mixture`] with κ > 0 is rejected).
+    pub fn covariance_prior(mut self, frames: f64, variance: f64) -> Self {
+        self.covariance_prior_frames = frames;
+        self.covariance_prior_variance = variance;
         self
     }
     /// Model the end of a sequence (the last label must be one that can end a sequence).
@@ -226,6 +269,7 @@ impl LabelledHmmConfig {
             ("transition_pseudocount", self.transition_pseudocount),
             ("start_pseudocount", self.start_pseudocount),
             ("reg_covar", self.reg_covar),
+            ("covariance_prior_frames", self.covariance_prior_frames),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(HmmError::InvalidParameter {
@@ -234,6 +278,20 @@ impl LabelledHmmConfig {
                     expected: "a finite value ≥ 0",
                 });
             }
+        }
+        if !(self.covariance_prior_variance.is_finite() && self.covariance_prior_variance > 0.0) {
+            return Err(HmmError::InvalidParameter {
+                name: "covariance_prior_variance",
+                value: self.covariance_prior_variance,
+                expected: "a finite variance > 0",
+            });
+        }
+        if matches!(self.emission, Emission::Mixture { .. }) && self.covariance_prior_frames > 0.0 {
+            return Err(HmmError::InvalidParameter {
+                name: "covariance_prior_frames",
+                value: self.covariance_prior_frames,
+                expected: "0 with mixture emissions (the covariance prior applies to Gaussian emissions)",
+            });
         }
         if let Emission::Mixture {
             n_components,
@@ -340,7 +398,8 @@ impl LabelledHmm {
     }
 
     /// The emission of sub-state `state` (= label × substates + k) fitted on its frames `xs`
-    /// (at least one row): a full-covariance Gaussian, or a GMM seeded with `seed + state`.
+    /// (at least one row): a full-covariance Gaussian (with the configured covariance prior), or
+    /// a GMM seeded with `seed + state`.
     pub fn fit_emission(
         config: &LabelledHmmConfig,
         state: usize,
@@ -355,7 +414,13 @@ impl LabelledHmm {
         };
         Ok(match config.emission {
             Emission::Gaussian => StateEmission::Gaussian(
-                FullGaussian::fit(xs, config.reg_covar).map_err(|_| singular())?,
+                FullGaussian::fit_map(
+                    xs,
+                    config.reg_covar,
+                    config.covariance_prior_frames,
+                    config.covariance_prior_variance,
+                )
+                .map_err(|_| singular())?,
             ),
             Emission::Mixture {
                 n_components,
