@@ -15,7 +15,10 @@
 //! trials a gesture such as G5 or G9 is often seen once or twice, ~10 frames per sub-state at
 //! 10 Hz for a 14 × 14 covariance; its ML Gaussian is near-singular and no test frame reaches it,
 //! and with such emissions the inner CV falls back to the smallest emission weight (grammar and
-//! durations decide almost alone). Measured on simulated paper-protocol data (README, issue #5).
+//! durations decide almost alone). Measured on simulated paper-protocol data (README, issue #5):
+//! κ = 1 frame (the default) against 2 and 5 over seeds 1–340 gave the highest accuracy, the
+//! binding target, with edit and F1@10 within a point of the others; every κ in 1…10 lifted the
+//! worst seeds well above κ = 0.
 
 use crate::annotate::Track;
 use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
@@ -73,7 +76,7 @@ impl Default for SegmentationParams {
             substates: 3,
             emission_weights: vec![0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0],
             reg_covar: 1e-3,
-            covariance_prior_frames: 5.0,
+            covariance_prior_frames: 1.0,
             transition_pseudocount: 0.1,
         }
     }
