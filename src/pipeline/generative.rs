@@ -22,6 +22,8 @@
 //! surgemes whose data changed.
 
 use std::ops::ControlFlow;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use serde::{Deserialize, Serialize};
 
@@ -683,13 +685,22 @@ fn fit_surgeme(
         label: label.to_string(),
         source,
     };
-    let mut best: Option<(GmmModel, f64)> = None;
-    let mut bic = Vec::new();
-    for &k in &ks {
-        // A K larger than the frames allow is skipped (unless it is the only choice).
-        if k > x.rows() && ks.len() > 1 {
-            continue;
-        }
+    // A K larger than the frames allow is skipped (unless it is the only choice).
+    let fit_ks: Vec<usize> = ks
+        .iter()
+        .copied()
+        .filter(|&k| k <= x.rows() || ks.len() == 1)
+        .collect();
+    // The K candidates are independent fits (each from its own time-bin start, seeded): fitted in
+    // parallel (rayon, nested in the EM's own chunk parallelism; one K is too small a fit to keep
+    // both cores busy, measured in docs/benchmarks.md), then compared in K order, so the BIC choice
+    // is the one the sequential loop made. The fits on this thread report progress and see a
+    // cancel; the others stop at their next EM iteration once this thread has seen one.
+    let stop = AtomicBool::new(false);
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<Result<GmmModel, GmmError>>>> =
+        fit_ks.iter().map(|_| Mutex::new(None)).collect();
+    let fit_k = |k: usize, pass: OnProgress<'_>| -> Result<GmmModel, GmmError> {
         let mut gm = GaussianMixture::new(k)
             .reg_covar(params.reg_covar)
             .max_iter(params.max_iter)
@@ -701,17 +712,55 @@ fn fit_surgeme(
         {
             gm = gm.init(GmmInit::Responsibilities(r));
         }
-        let mut cancelled = false;
-        let mut pass = |p: Progress| {
-            let r = on_progress(p);
-            cancelled |= r.is_break();
-            r
-        };
-        let model = match gm.fit(&x, &mut pass) {
-            Ok(m) => m,
-            Err(_) if cancelled => return Err(GenerativeError::Cancelled),
-            Err(e) => return Err(gmm_err(e)),
-        };
+        gm.fit(&x, pass)
+    };
+    let take = || {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        (i < fit_ks.len()).then_some(i)
+    };
+    let stopped = || stop.load(Ordering::Relaxed);
+    rayon::in_place_scope(|s| {
+        for _ in 1..fit_ks.len().min(rayon::current_num_threads()) {
+            s.spawn(|_| {
+                while let Some(i) = take() {
+                    let mut pass = |_: Progress| {
+                        if stopped() {
+                            ControlFlow::Break(())
+                        } else {
+                            ControlFlow::Continue(())
+                        }
+                    };
+                    let r = fit_k(fit_ks[i], &mut pass);
+                    *slots[i].lock().expect("not poisoned") = Some(r);
+                }
+            });
+        }
+        while let Some(i) = take() {
+            let mut pass = |p: Progress| {
+                if on_progress(p).is_break() {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                if stopped() {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            };
+            let r = fit_k(fit_ks[i], &mut pass);
+            *slots[i].lock().expect("not poisoned") = Some(r);
+        }
+    });
+    if stopped() {
+        return Err(GenerativeError::Cancelled);
+    }
+    let mut best: Option<(GmmModel, f64)> = None;
+    let mut bic = Vec::new();
+    for (slot, &k) in slots.into_iter().zip(&fit_ks) {
+        let model = slot
+            .into_inner()
+            .expect("not poisoned")
+            .expect("every K was fitted")
+            .map_err(gmm_err)?;
         let b = model.bic(&x).map_err(gmm_err)?;
         bic.push((k, b));
         if best.as_ref().is_none_or(|(_, bb)| b < *bb) {
