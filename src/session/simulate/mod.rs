@@ -12,6 +12,7 @@
 //! teleoperation lag, plus the operator's physiological tremor, which reaches the patient side only scaled and
 //! filtered. [`protocol`] writes whole datasets (MCAP + ground-truth annotation files + manifest).
 
+pub mod calibration;
 pub mod force;
 pub mod motion;
 pub mod plan;
@@ -32,7 +33,7 @@ use std::f64::consts::TAU;
 use surgeon::Surgeon;
 
 /// Version of the simulator's output: bump when the same seed gives different data.
-pub const SIMULATOR_VERSION: &str = "1";
+pub const SIMULATOR_VERSION: &str = "2";
 
 /// Annotator name of the ground truth the simulator writes: files are `<id>.simulator.annotation.json`.
 pub const GROUND_TRUTH_ANNOTATOR: &str = "simulator";

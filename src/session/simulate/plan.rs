@@ -84,6 +84,10 @@ pub struct Planner<'a> {
     pub labels: Vec<Label>,
     /// After this many labels, leave an unlabelled pause (the annotator's gap) of this length.
     pub gap_after: Option<(usize, f64)>,
+    /// Multiplier on the nominal durations of the current gesture (a task script sets it before a gesture;
+    /// [`Planner::label`] resets it to 1): how long a gesture takes in one task relative to its primitive,
+    /// calibrated on the real release (docs/simulator-calibration.md).
+    pub pace: f64,
 }
 
 impl<'a> Planner<'a> {
@@ -97,6 +101,7 @@ impl<'a> Planner<'a> {
             t: 0.0,
             labels: Vec::new(),
             gap_after: None,
+            pace: 1.0,
         }
     }
 
@@ -121,7 +126,7 @@ impl<'a> Planner<'a> {
         let v = (self.style.variability * self.gauss())
             .exp()
             .clamp(0.6, 1.7);
-        (nominal * self.style.speed * self.tempo * v).max(0.12)
+        (nominal * self.pace * self.style.speed * self.tempo * v).max(0.12)
     }
 
     /// A hesitation pause (or none) starting at `t`; returns when the motion resumes.
@@ -154,6 +159,7 @@ impl<'a> Planner<'a> {
             label: label.to_string(),
         });
         self.t = end;
+        self.pace = 1.0;
         if let Some((n, gap)) = self.gap_after
             && n == self.labels.len()
         {
@@ -355,12 +361,20 @@ impl<'a> Planner<'a> {
     /// Small fidgets of an otherwise idle tool between `t0` and `t1` (a resting hand is never perfectly
     /// still: people adjust their grip and posture).
     pub fn fidget(&mut self, arm: usize, t0: f64, t1: f64) {
+        self.fidget_within(arm, t0, t1, f64::INFINITY);
+    }
+
+    /// Fidgets scheduled between `t0` and `t1`, of which only those that end by `keep` move the tool (the
+    /// others are drawn and dropped, so the random stream does not depend on `keep`).
+    pub fn fidget_within(&mut self, arm: usize, t0: f64, t1: f64, keep: f64) {
         let mut t = t0 + self.uniform(0.3, 2.0);
         while t + 0.6 < t1 {
             let d = self.gauss_vec(1.2e-3);
             let dur = self.uniform(0.4, 0.9) * self.style.speed;
-            self.push(arm, linear(t, dur, d));
-            self.arms[arm].p += d;
+            if t + dur <= keep {
+                self.push(arm, linear(t, dur, d));
+                self.arms[arm].p += d;
+            }
             t += dur + self.uniform(0.8, 3.0);
         }
     }

@@ -68,21 +68,30 @@ impl Bench {
     }
 }
 
-/// Before labelling starts: the tools wait at rest with small adjustments (labelling starts anywhere from
-/// frame 1 to ~240 in real trials). Returns the time the first gesture starts.
+/// Before labelling starts: the tools wait at rest with small adjustments. In the real release (JIGSAWS,
+/// Gao et al. 2014; `scripts/calibrate/calibrate_sim.py`) labelling starts anywhere from frame 1 to 239 but
+/// mostly at once: the first labelled frame has median 6.5 (suturing) and 26.5 (knot tying), so the lead is
+/// 8 s · u⁴ (median 0.5 s = 15 frames, at most 240 frames). Returns the time the first gesture starts.
+///
+/// The fidgets are scheduled over 8 s · u and kept only within the lead, so the random stream that plans the
+/// gestures is the one simulator version 1 used (the same draws, whatever the lead's length).
 pub fn pre_roll(p: &mut Planner) -> f64 {
-    let pre = p.uniform(0.0, 8.0);
-    p.fidget(RIGHT, 0.0, pre);
-    p.fidget(LEFT, 0.0, pre);
+    let schedule = p.uniform(0.0, 8.0);
+    let pre = 8.0 * (schedule / 8.0).powi(4);
+    p.fidget_within(RIGHT, 0.0, schedule, pre);
+    p.fidget_within(LEFT, 0.0, schedule, pre);
     p.t = pre;
     pre
 }
 
-/// After the last label: the recording goes on (up to ~950 frames in real trials). Returns the end.
+/// After the last label: the recording goes on for up to 951 frames in real trials, but the unlabelled tail
+/// has median 0 (suturing) and 62.5 frames (knot tying) (JIGSAWS; `calibrate_sim.py`), so it is
+/// 31.7 s · u⁵ (median 1 s, at most 951 frames) after the last motion. Returns the end.
 pub fn post_roll(p: &mut Planner) -> f64 {
-    let end = p.motion_end();
+    // From the end of the last label: a recording may stop while a tool still settles.
+    let end = p.t;
     let u: f64 = p.uniform(0.0, 1.0);
-    let post = 0.5 + 31.0 * u * u * u;
+    let post = 31.7 * u.powi(5);
     p.fidget(RIGHT, end, end + post);
     p.fidget(LEFT, end, end + post);
     end + post
@@ -346,7 +355,8 @@ pub fn suturing(p: &mut Planner, b: &Bench) -> f64 {
     let lead: f64 = p.uniform(0.0, 1.0);
     let centre_r = throws[0].center + Vector3::new(0.010, -0.002, 0.012);
     let centre_l = throws[0].center + Vector3::new(-0.014, 0.004, 0.008);
-    // Lead-in: mostly G1 G5 G8; some surgeons skip moving to the centre or orienting the needle.
+    // Lead-in: mostly G1 G5 G8; some surgeons skip moving to the centre or orienting the needle. (The
+    // gesture durations are left as they were: docs/simulator-calibration.md says why.)
     g1(p, b, needle, None);
     if lead < 0.88 {
         g5(p, centre_r, centre_l);
@@ -492,7 +502,10 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
     let err = p.style.error_rate;
     maybe_gap(p, 6);
     pre_roll(p);
-    // G1: the right tool picks up the long strand and lifts it towards the centre.
+    // G1: the right tool picks up the long strand and lifts it towards the centre. The paces bring the
+    // experts' median gesture durations to the real ones (JIGSAWS knot tying, experts: G1 2.7 s, G12 4.4 s,
+    // G13 2.9 s, G15 4.9 s; docs/simulator-calibration.md).
+    p.pace = 0.6;
     {
         let t0 = p.t;
         let t = p.hesitate(t0);
@@ -518,7 +531,8 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
         );
         p.label(t0, t4, "G1");
     }
-    let loops = if p.chance(0.5) { 2 } else { 1 };
+    // Real knot-tying trials throw two loops (JIGSAWS: 2.08 G13 and 2.03 G15 per trial), a few only one.
+    let loops = if p.chance(0.9) { 2 } else { 1 };
     // Where the left tool finds the strand: in the right tool's jaws, or on the pad after a drop.
     let mut strand_at: Option<Vector3<f64>> = None;
     let mut need_g12 = true;
@@ -528,6 +542,7 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
         attempts += 1;
         if need_g12 {
             // G12: the left tool takes the strand (from the right tool, or from the pad).
+            p.pace = 1.45;
             let t0 = p.t;
             let t = p.hesitate(t0);
             let at = strand_at.unwrap_or(p.arms[RIGHT].p + Vector3::new(-0.006, 0.002, 0.0));
@@ -543,6 +558,7 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
             need_g12 = false;
         }
         // G13: the left tool circles the right tool's jaws, wrapping the strand into a C loop.
+        p.pace = 0.55;
         {
             let t0 = p.t;
             let t = p.hesitate(t0);
@@ -589,6 +605,7 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
             p.label(t0, t2, "G14");
         }
         // G15: pull both ends apart to tighten the knot, with a final tug.
+        p.pace = 1.9;
         {
             let t0 = p.t;
             let t = p.hesitate(t0);
@@ -623,7 +640,25 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
             }
             p.label(t0, a.max(c), "G15");
         }
+        if l < loops {
+            // Between the throws real surgeons take the strand again with the left hand (a G12 per loop:
+            // JIGSAWS knot tying has 2.0 G12 per expert trial), often after the right tool has picked it up
+            // once more (an extra G14 in 0.6–1 of the trials per level).
+            if p.chance(0.7) {
+                let t0 = p.t;
+                let t = p.hesitate(t0);
+                let open = p.style.jaw_open * 0.8;
+                p.set_jaw(RIGHT, t, 0.4, open);
+                let at = p.arms[LEFT].p + Vector3::new(0.008, 0.002, -0.002);
+                let t1 = p.reach(RIGHT, t, 1.0, at, None, 0.8e-3);
+                let t2 = p.grasp(RIGHT, t1, SUTURE_WIDTH);
+                p.label(t0, t2, "G14");
+            }
+            need_g12 = true;
+        }
     }
+    // Real knot-tying experts take 2.8 s (median) for the closing G11 (JIGSAWS).
+    p.pace = 1.2;
     g11(p, b);
     post_roll(p)
 }
