@@ -158,3 +158,67 @@ fn no_annotated_training_is_an_error() {
         "{e}"
     );
 }
+
+/// The hybrid segmenter (MLP frame classifier, scaled likelihoods decoded by the grammar HMM)
+/// on the simulated paper protocol, emission weight by inner CV.
+#[test]
+fn hybrid_segmenter_segments_simulated_suturing() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let params = SegmentationParams {
+        emission_weights: vec![0.1, 0.3, 1.0],
+        ..SegmentationParams::hybrid()
+    };
+    let model = params
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    let fm = model.frame_model.as_ref().expect("a frame classifier");
+    assert_eq!(
+        fm.mlp.n_features(),
+        14 * fm.offsets.len() + usize::from(fm.position)
+    );
+    assert_eq!(fm.log_prior.len(), labels.len());
+    let total: f64 = fm.log_prior.iter().map(|l| l.exp()).sum();
+    assert!((total - 1.0).abs() < 1e-9, "priors sum to {total}");
+    assert_eq!(model.weight_scores.len(), 3);
+    let (acc, edit, f1) = scores(&model, &test);
+    eprintln!(
+        "hybrid seed 1: weight {} accuracy {acc:.4} edit {edit:.4} F1@10 {f1:.4}; inner CV {:?}",
+        model.emission_weight, model.weight_scores
+    );
+    assert!(acc >= 0.80, "accuracy {acc}");
+    assert!(edit >= 0.80, "edit {edit}");
+    assert!(f1 >= 0.85, "F1@10 {f1}");
+}
+
+#[test]
+fn hybrid_parameters_are_checked_and_old_files_load() {
+    let (train, _, labels) = trials(2, Task::KnotTying);
+    let mut params = SegmentationParams::hybrid();
+    params.emission_weights = vec![0.3];
+    if let Some(fc) = params.frame_classifier.as_mut() {
+        fc.mlp.hidden = 0;
+    }
+    let e = params
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .unwrap_err();
+    assert!(e.to_string().contains("hidden"), "{e}");
+    // Parameters saved before the hybrid model existed have no `frame_classifier`.
+    let mut old = serde_json::to_value(SegmentationParams::default()).expect("json");
+    old.as_object_mut()
+        .expect("object")
+        .remove("frame_classifier");
+    let back: SegmentationParams = serde_json::from_value(old).expect("old parameters");
+    assert_eq!(back, SegmentationParams::default());
+    assert!(back.frame_classifier.is_none());
+}
+
+#[test]
+fn context_rows_stack_clamped_neighbours() {
+    use surgemark::core::linalg::Matrix;
+    let x = Matrix::new(3, 2, vec![1.0, 10.0, 2.0, 20.0, 3.0, 30.0]).expect("matrix");
+    let c = context_rows(&x, &[-1, 0, 2]);
+    assert_eq!(c.cols(), 6);
+    assert_eq!(c.row(0), &[1.0, 10.0, 1.0, 10.0, 3.0, 30.0]);
+    assert_eq!(c.row(1), &[1.0, 10.0, 2.0, 20.0, 3.0, 30.0]);
+    assert_eq!(c.row(2), &[2.0, 20.0, 3.0, 30.0, 3.0, 30.0]);
+}

@@ -75,6 +75,33 @@ pub struct EvaluateArgs {
     /// comma-separated arm + group (as `surgemark train --gmr-features`).
     #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// Segmenters to evaluate, comma-separated: `quick` (grammar HMM with Gaussian emissions,
+    /// what the TUI retrains), `hybrid` (MLP frame classifier + grammar HMM), or a JSON file of
+    /// `SegmentationParams` (reported as method `custom`).
+    #[arg(long, value_name = "LIST", default_value = "quick,hybrid")]
+    pub segmenters: String,
+}
+
+/// The segmenters `evaluate --segmenters` names: (method name, parameters).
+fn parse_segmenters(list: &str) -> anyhow::Result<Vec<(String, SegmentationParams)>> {
+    let mut out = Vec::new();
+    for item in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        match item {
+            "quick" | "grammar_hmm" => {
+                out.push(("grammar_hmm".to_string(), SegmentationParams::default()))
+            }
+            "hybrid" => out.push(("hybrid".to_string(), SegmentationParams::hybrid())),
+            path => {
+                let text = std::fs::read_to_string(path).with_context(|| {
+                    format!("--segmenters: {path:?} is not quick, hybrid or a readable JSON file")
+                })?;
+                let params: SegmentationParams = serde_json::from_str(&text)
+                    .with_context(|| format!("{path}: not segmentation parameters"))?;
+                out.push(("custom".to_string(), params));
+            }
+        }
+    }
+    Ok(out)
 }
 
 pub use super::table1::Table1Args;
@@ -248,15 +275,16 @@ fn evaluate_segmentation(
     protocol: Protocol,
     fs: &[Fold],
     config: &ReviewConfig,
+    method: &str,
+    params: &SegmentationParams,
 ) -> anyhow::Result<Vec<MethodResult>> {
     let labels = surgeme_labels(items);
     let trials: Vec<SegTrial> = items
         .iter()
         .map(|i| seg_trial(i, &labels))
         .collect::<Result<_, _>>()?;
-    let params = SegmentationParams::default();
     let mut folds = FoldScores::new(&labels, config);
-    let bar = progress_bar(fs.len() as u64, "segmentation");
+    let bar = progress_bar(fs.len() as u64, method);
     for f in fs {
         let train: Vec<SegTrial> = f
             .train
@@ -288,7 +316,7 @@ fn evaluate_segmentation(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    folds.finish(task, "grammar_hmm", protocol)
+    folds.finish(task, method, protocol)
 }
 
 /// One method's cross-validation: the scores of each fold and every test trial, pooled at the end.
@@ -391,8 +419,6 @@ fn evaluate_transfer(
             _ => Ok(None),
         })
         .collect::<anyhow::Result<_>>()?;
-    let template = super::table1::template_for(task, true)?;
-    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let mut folds = FoldScores::new(&labels, config);
     let bar = progress_bar(fs.len() as u64, "dtw-gmr transfer");
     for f in fs {
@@ -416,6 +442,18 @@ fn evaluate_transfer(
         if train.is_empty() {
             continue;
         }
+        // The reference follows the medoid of the training trials' label sequences, not the
+        // vocabulary's task template: real trials repeat, skip and insert gestures (two loops in
+        // knot tying where the template has one), and a reference that lacks half of them
+        // cannot transfer their boundaries.
+        let seqs: Vec<Vec<&str>> = train
+            .iter()
+            .map(|g| g.segments.iter().map(|s| s.0.as_str()).collect())
+            .collect();
+        let Some(template) = crate::pipeline::template_align::medoid_sequence(&seqs) else {
+            continue;
+        };
+        let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
         let model = fit_generative(
             &train,
             &tpl,
@@ -471,6 +509,7 @@ fn sorted_label_names(labels: &LabelSet) -> Vec<String> {
 
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     let groups = super::table1::gmr_features(&a.gmr_features)?;
+    let segmenters = parse_segmenters(&a.segmenters)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
@@ -490,7 +529,11 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
         if is_force_task(&its) {
             results.extend(evaluate_force(&task, &its, protocol, &fs, &config)?);
         } else {
-            results.extend(evaluate_segmentation(&task, &its, protocol, &fs, &config)?);
+            for (method, params) in &segmenters {
+                results.extend(evaluate_segmentation(
+                    &task, &its, protocol, &fs, &config, method, params,
+                )?);
+            }
             results.extend(evaluate_transfer(
                 &task, &its, protocol, &fs, &config, &groups,
             )?);

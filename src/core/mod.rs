@@ -15,3 +15,6 @@ pub mod linalg;
 pub mod hmm;
 pub mod metrics;
 pub mod spectral;
+
+// Frame classifier of the hybrid segmenter.
+pub mod mlp;

@@ -24,6 +24,7 @@ use crate::annotate::Track;
 use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
 use crate::core::linalg::Matrix;
 use crate::core::metrics::{Aggregation, AgreementConfig, Tolerance, agreement};
+use crate::core::mlp::{MlpClassifier, MlpError, MlpParams};
 use crate::core::progress::{OnProgress, Progress};
 use crate::pipeline::features::{
     Standardiser, downsample_labels, downsample_rows, upsample_labels,
@@ -67,6 +68,126 @@ pub struct SegmentationParams {
     #[serde(default)]
     pub covariance_prior_frames: f64,
     pub transition_pseudocount: f64,
+    /// The hybrid model: a frame classifier over a window of frames whose scaled likelihoods
+    /// replace the Gaussian emissions (`None`: Gaussian emissions, as models saved before it).
+    #[serde(default)]
+    pub frame_classifier: Option<FrameClassifierParams>,
+}
+
+/// The frame classifier of the hybrid segmenter: an MLP over the standardised features of the
+/// frames at `offsets` (in frames of the downsampled rate, clamped at the ends of the trial).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameClassifierParams {
+    pub offsets: Vec<i32>,
+    /// Each feature is first averaged over ±`smooth` frames (0: raw), so that the stacked
+    /// neighbours summarise their stretch instead of sampling one noisy frame.
+    #[serde(default)]
+    pub smooth: usize,
+    /// Append the frame's position in the recording, t / T in [0, 1]: where a suturing throw
+    /// sits in the trial tells which throw it is (the recording is whole when it is segmented).
+    #[serde(default)]
+    pub position: bool,
+    pub mlp: MlpParams,
+}
+
+impl Default for FrameClassifierParams {
+    fn default() -> Self {
+        FrameClassifierParams {
+            // ±8 s around the frame at 10 Hz, denser near it, each a ±0.3 s mean; and the
+            // position in the recording. On real JIGSAWS suturing (LOUO, pooled) these widened
+            // the ±2 s window of single frames from 80.0 to 81.1 % accuracy (docs/segmentation.md).
+            offsets: vec![
+                -80, -60, -40, -30, -20, -12, -6, -3, 0, 3, 6, 12, 20, 30, 40, 60, 80,
+            ],
+            smooth: 3,
+            position: true,
+            mlp: MlpParams {
+                hidden: 128,
+                max_epochs: 20,
+                ..MlpParams::default()
+            },
+        }
+    }
+}
+
+impl SegmentationParams {
+    /// The hybrid MLP / grammar-HMM segmenter (the accurate model: seconds per fold).
+    pub fn hybrid() -> Self {
+        SegmentationParams {
+            frame_classifier: Some(FrameClassifierParams::default()),
+            emission_weights: vec![0.05, 0.1, 0.2, 0.3, 0.5],
+            ..SegmentationParams::default()
+        }
+    }
+}
+
+/// The fitted frame classifier with the label priors of its training frames.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct FrameModel {
+    pub offsets: Vec<i32>,
+    #[serde(default)]
+    pub smooth: usize,
+    #[serde(default)]
+    pub position: bool,
+    pub mlp: MlpClassifier,
+    /// ln p(label) over the training frames (the divisor of the scaled likelihood).
+    pub log_prior: Vec<f64>,
+}
+
+/// Rows of `x` stacked at `offsets` around every frame (clamped at the ends): T × (d · |offsets|).
+pub fn context_rows(x: &Matrix, offsets: &[i32]) -> Matrix {
+    let (n, d) = (x.rows(), x.cols());
+    let mut data = Vec::with_capacity(n * d * offsets.len());
+    for t in 0..n {
+        for &o in offsets {
+            let j = (t as i64 + o as i64).clamp(0, n as i64 - 1) as usize;
+            data.extend_from_slice(x.row(j));
+        }
+    }
+    Matrix::new(n, d * offsets.len(), data).expect("n rows of d·|offsets| values")
+}
+
+/// Moving average of every column over ±`h` rows (the window shrinks at the ends).
+pub fn moving_average(x: &Matrix, h: usize) -> Matrix {
+    if h == 0 || x.rows() == 0 {
+        return x.clone();
+    }
+    let (n, d) = (x.rows(), x.cols());
+    // Prefix sums per column: mean over [a, b) = (S[b] − S[a]) / (b − a).
+    let mut prefix = vec![0.0; (n + 1) * d];
+    for t in 0..n {
+        for j in 0..d {
+            prefix[(t + 1) * d + j] = prefix[t * d + j] + x.get(t, j);
+        }
+    }
+    let mut data = Vec::with_capacity(n * d);
+    for t in 0..n {
+        let (a, b) = (t.saturating_sub(h), (t + h + 1).min(n));
+        for j in 0..d {
+            data.push((prefix[b * d + j] - prefix[a * d + j]) / (b - a) as f64);
+        }
+    }
+    Matrix::new(n, d, data).expect("n × d values")
+}
+
+/// The frame classifier's input for a standardised, downsampled trial: smoothed, stacked at the
+/// offsets, with the relative position appended when asked for.
+fn classifier_input(x: &Matrix, offsets: &[i32], smooth: usize, position: bool) -> Matrix {
+    let c = context_rows(&moving_average(x, smooth), offsets);
+    if !position {
+        return c;
+    }
+    let (n, w) = (c.rows(), c.cols());
+    let mut data = Vec::with_capacity(n * (w + 1));
+    for t in 0..n {
+        data.extend_from_slice(c.row(t));
+        data.push(if n > 1 {
+            t as f64 / (n - 1) as f64
+        } else {
+            0.0
+        });
+    }
+    Matrix::new(n, w + 1, data).expect("n × (w + 1) values")
 }
 
 impl Default for SegmentationParams {
@@ -78,6 +199,7 @@ impl Default for SegmentationParams {
             reg_covar: 1e-3,
             covariance_prior_frames: 1.0,
             transition_pseudocount: 0.1,
+            frame_classifier: None,
         }
     }
 }
@@ -90,6 +212,8 @@ pub enum SegmentationError {
     Dimension(String, usize, usize),
     #[error("HMM: {0}")]
     Hmm(#[from] HmmError),
+    #[error("frame classifier: {0}")]
+    Mlp(#[from] MlpError),
     #[error("scoring: {0}")]
     Metrics(#[from] crate::core::metrics::MetricsError),
     #[error("cancelled")]
@@ -104,6 +228,9 @@ pub struct Segmenter {
     pub standardiser: Standardiser,
     pub factor: usize,
     pub hmm: LabelledHmm,
+    /// The hybrid model's frame classifier; `None`: the HMM's own Gaussian emissions.
+    #[serde(default)]
+    pub frame_model: Option<FrameModel>,
     /// The emission weight in use and the inner-CV score (mean of accuracy, edit, F1@10) of each
     /// candidate, when it was chosen by cross-validation.
     pub emission_weight: f64,
@@ -346,6 +473,17 @@ impl SegmentationParams {
         if pieces.is_empty() {
             return Err(SegmentationError::NoTraining);
         }
+        let frame_model = match &self.frame_classifier {
+            None => None,
+            Some(fc) => Some(fit_frame_model(
+                fc,
+                train,
+                &standardiser,
+                factor,
+                labels.len(),
+                on_progress,
+            )?),
+        };
         let hmm = fit_hmm(
             self,
             labels.len(),
@@ -360,10 +498,67 @@ impl SegmentationParams {
             standardiser,
             factor,
             hmm,
+            frame_model,
             emission_weight: weight,
             weight_scores: Vec::new(),
         })
     }
+}
+
+/// Train the frame classifier on the labelled frames of `train` (standardised, downsampled,
+/// stacked at the offsets over the whole trial so that the context crosses unlabelled frames).
+fn fit_frame_model(
+    fc: &FrameClassifierParams,
+    train: &[&SegTrial],
+    standardiser: &Standardiser,
+    factor: usize,
+    n_labels: usize,
+    on_progress: OnProgress<'_>,
+) -> Result<FrameModel, SegmentationError> {
+    let mut data = Vec::new();
+    let mut y = Vec::new();
+    let mut width = 0;
+    for t in train {
+        let xd = downsample_rows(&standardiser.transform(&t.features), factor);
+        let ld = downsample_labels(t.truth.as_deref().expect("annotated"), factor);
+        let cx = classifier_input(&xd, &fc.offsets, fc.smooth, fc.position);
+        width = cx.cols();
+        for (i, l) in ld.iter().enumerate() {
+            if let Some(l) = l {
+                data.extend_from_slice(cx.row(i));
+                y.push(*l);
+            }
+        }
+    }
+    if y.is_empty() {
+        return Err(SegmentationError::NoTraining);
+    }
+    let x = Matrix::new(y.len(), width, data).expect("labelled rows gathered");
+    let mut counts = vec![0usize; n_labels];
+    for &l in &y {
+        counts[l] += 1;
+    }
+    // Unseen labels get a pseudo-frame so the divisor stays finite (their states are never
+    // decoded anyway).
+    let total = y.len() as f64 + n_labels as f64 * 0.5;
+    let log_prior = counts
+        .iter()
+        .map(|&c| ((c as f64 + 0.5) / total).ln())
+        .collect();
+    let mlp = fc
+        .mlp
+        .fit(&x, &y, n_labels, None, on_progress)
+        .map_err(|e| match e {
+            MlpError::Cancelled => SegmentationError::Cancelled,
+            e => SegmentationError::Mlp(e),
+        })?;
+    Ok(FrameModel {
+        offsets: fc.offsets.clone(),
+        smooth: fc.smooth,
+        position: fc.position,
+        mlp,
+        log_prior,
+    })
 }
 
 impl Segmenter {
@@ -377,8 +572,41 @@ impl Segmenter {
             ));
         }
         let x = downsample_rows(&self.standardiser.transform(features), self.factor);
-        let em = self.hmm.emission_log_likelihoods(&x)?;
+        let em = match &self.frame_model {
+            None => self.hmm.emission_log_likelihoods(&x)?,
+            Some(fm) => self.scaled_likelihoods(fm, &x)?,
+        };
         Ok((em, x.rows()))
+    }
+
+    /// Hybrid emissions (Bourlard & Morgan 1994, ch. 7): ln p(xₜ | label) = ln p(label | xₜ) −
+    /// ln p(label) + const, the same for every sub-state of a label; `-∞` for sub-states the
+    /// grammar HMM never saw (so they are never decoded, as with Gaussian emissions).
+    fn scaled_likelihoods(
+        &self,
+        fm: &FrameModel,
+        x: &Matrix,
+    ) -> Result<Vec<f64>, SegmentationError> {
+        let lp =
+            fm.mlp
+                .predict_log_proba(&classifier_input(x, &fm.offsets, fm.smooth, fm.position))?;
+        let nl = fm.log_prior.len();
+        let kk = self.hmm.substates();
+        let ns = self.hmm.n_states();
+        let seen: Vec<bool> = (0..ns)
+            .map(|s| {
+                self.hmm.gaussian(s / kk, s % kk).is_some()
+                    || self.hmm.mixture(s / kk, s % kk).is_some()
+            })
+            .collect();
+        let mut out = vec![f64::NEG_INFINITY; x.rows() * ns];
+        for t in 0..x.rows() {
+            for s in (0..ns).filter(|&s| seen[s]) {
+                let l = s / kk;
+                out[t * ns + s] = lp[t * nl + l] - fm.log_prior[l];
+            }
+        }
+        Ok(out)
     }
 
     /// One label per frame of `features` (at the trial's own rate).

@@ -109,9 +109,70 @@ pub fn align_to_template(template: &[&str], segments: &[SegmentRef<'_>]) -> Temp
     }
 }
 
+/// The medoid of label sequences under the Levenshtein distance: the sequence whose summed edit
+/// distance to all the others is smallest (ties: the earliest). A template read off the data
+/// rather than off a task description: on real JIGSAWS knot tying 33 of 36 trials tie two loops
+/// (G12 G13 G14 G15 twice), which a one-loop template cannot describe.
+pub fn medoid_sequence<S: AsRef<str>>(sequences: &[Vec<S>]) -> Option<Vec<String>> {
+    let n = sequences.len();
+    let mut best: Option<(usize, usize)> = None;
+    for i in 0..n {
+        let total: usize = (0..n)
+            .filter(|&j| j != i)
+            .map(|j| levenshtein(&sequences[i], &sequences[j]))
+            .sum();
+        if best.is_none_or(|(_, b)| total < b) {
+            best = Some((i, total));
+        }
+    }
+    best.map(|(i, _)| {
+        sequences[i]
+            .iter()
+            .map(|s| s.as_ref().to_string())
+            .collect()
+    })
+}
+
+/// Levenshtein distance between two label sequences (unit costs).
+pub fn levenshtein<S: AsRef<str>>(a: &[S], b: &[S]) -> usize {
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    let mut cur = vec![0; b.len() + 1];
+    for (i, x) in a.iter().enumerate() {
+        cur[0] = i + 1;
+        for (j, y) in b.iter().enumerate() {
+            let sub = prev[j] + usize::from(x.as_ref() != y.as_ref());
+            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    prev[b.len()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn medoid_is_the_most_central_sequence() {
+        let seqs = vec![
+            vec![
+                "G12", "G13", "G14", "G15", "G12", "G13", "G14", "G15", "G11",
+            ],
+            vec![
+                "G1", "G12", "G13", "G14", "G15", "G14", "G12", "G13", "G14", "G15", "G11",
+            ],
+            vec![
+                "G1", "G12", "G13", "G14", "G15", "G14", "G12", "G13", "G14", "G15", "G11",
+            ],
+            vec!["G13", "G14", "G15", "G11"],
+        ];
+        assert_eq!(levenshtein(&seqs[0], &seqs[1]), 2);
+        assert_eq!(levenshtein(&seqs[3], &seqs[0]), 5);
+        assert_eq!(levenshtein::<&str>(&[], &seqs[3]), 4);
+        let m = medoid_sequence(&seqs).expect("a medoid");
+        assert_eq!(m, seqs[1]);
+        assert_eq!(medoid_sequence::<&str>(&[]), None);
+    }
 
     fn segs<'a>(labels: &[&'a str]) -> Vec<SegmentRef<'a>> {
         labels
