@@ -40,6 +40,29 @@ pub struct TrainArgs {
     /// whole recording, lead-in + template + lead-out, or the template only.
     #[arg(long, value_enum, default_value_t = super::table1::Coverage::Whole)]
     pub reproduction: super::table1::Coverage,
+    /// The segmenter to fit: `quick` (grammar HMM, Gaussian emissions; what the TUI retrains) or
+    /// `hybrid` (MLP frame classifier + grammar HMM: more accurate, seconds to a minute a task).
+    #[arg(long, value_enum, default_value_t = SegmenterKind::Quick)]
+    pub segmenter: SegmenterKind,
+}
+
+/// The two segmenters of `train` and `segment`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SegmenterKind {
+    Quick,
+    Hybrid,
+}
+
+impl SegmenterKind {
+    fn params(self) -> RetrainParams {
+        RetrainParams {
+            segmentation: match self {
+                SegmenterKind::Quick => SegmentationParams::default(),
+                SegmenterKind::Hybrid => SegmentationParams::hybrid(),
+            },
+            ..RetrainParams::default()
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -53,6 +76,9 @@ pub struct SegmentArgs {
     /// comma-separated arm + group (as `surgemark train --gmr-features`).
     #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// The segmenter to fit (as `surgemark train --segmenter`).
+    #[arg(long, value_enum, default_value_t = SegmenterKind::Quick)]
+    pub segmenter: SegmenterKind,
 }
 
 #[derive(Debug, Args)]
@@ -200,8 +226,41 @@ struct MethodResult {
     /// Per-session scores averaged.
     mean_per_session: Scores,
     folds: Vec<FoldResult>,
+    /// Frame scores of each label, pooled over all test sessions.
+    per_label: Vec<LabelScores>,
     #[serde(skip)]
     review: Option<Review>,
+}
+
+#[derive(Debug, Serialize)]
+struct LabelScores {
+    label: String,
+    /// Frames whose manual label is this one, and frames predicted as it.
+    support: u64,
+    predicted: u64,
+    precision: Option<f64>,
+    recall: Option<f64>,
+    f1: Option<f64>,
+}
+
+fn per_label(r: &Review) -> Vec<LabelScores> {
+    r.pooled
+        .per_class
+        .iter()
+        .filter(|c| c.support > 0 || c.predicted > 0)
+        .map(|c| LabelScores {
+            label: r
+                .labels
+                .get(c.class)
+                .cloned()
+                .unwrap_or_else(|| c.class.to_string()),
+            support: c.support,
+            predicted: c.predicted,
+            precision: c.precision,
+            recall: c.recall,
+            f1: c.f1,
+        })
+        .collect()
 }
 
 fn evaluate_force(
@@ -263,6 +322,7 @@ fn evaluate_force(
             pooled: Scores::from_agreement(&r.pooled),
             mean_per_session: Scores::from_agreement(&r.mean_per_session),
             folds: std::mem::take(&mut fold_results[mi]),
+            per_label: per_label(&r),
             review: Some(r),
         });
     }
@@ -378,6 +438,7 @@ impl<'a> FoldScores<'a> {
             pooled: Scores::from_agreement(&r.pooled),
             mean_per_session: Scores::from_agreement(&r.mean_per_session),
             folds: self.folds,
+            per_label: per_label(&r),
             review: Some(r),
         }])
     }
@@ -442,15 +503,7 @@ fn evaluate_transfer(
         if train.is_empty() {
             continue;
         }
-        // The reference follows the medoid of the training trials' label sequences, not the
-        // vocabulary's task template: real trials repeat, skip and insert gestures (two loops in
-        // knot tying where the template has one), and a reference that lacks half of them
-        // cannot transfer their boundaries.
-        let seqs: Vec<Vec<&str>> = train
-            .iter()
-            .map(|g| g.segments.iter().map(|s| s.0.as_str()).collect())
-            .collect();
-        let Some(template) = crate::pipeline::template_align::medoid_sequence(&seqs) else {
+        let Some(template) = transfer_template(task, &train)? else {
             continue;
         };
         let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
@@ -580,8 +633,8 @@ fn model_root(dataset: &Path) -> PathBuf {
 }
 
 /// Fit and save every task's model through `train::retrain` (the same code the TUI runs).
-fn train_all(items: &[Item], root: &Path) -> anyhow::Result<Retrainer> {
-    let mut r = Retrainer::new(Some(root.to_path_buf()), RetrainParams::default());
+fn train_all(items: &[Item], root: &Path, kind: SegmenterKind) -> anyhow::Result<Retrainer> {
+    let mut r = Retrainer::new(Some(root.to_path_buf()), kind.params());
     let bar = progress_bar(1, "training");
     let report = r.retrain(items, RetrainMode::Full, &mut BarReport(&bar))?;
     bar.finish_and_clear();
@@ -612,7 +665,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
     let groups = super::table1::gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
-    let r = train_all(&items, &root)?;
+    let r = train_all(&items, &root, a.segmenter)?;
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
             train_generative_and_skill(&items, &task, &root, &groups, a.reproduction)?;
@@ -725,7 +778,49 @@ fn train_generative_and_skill(
     Ok(())
 }
 
-/// The DTW-GMR reference for boundary transfer: lead-in, template and lead-out surgemes of the
+/// The surgeme sequence the DTW-GMR transfer reference follows: the vocabulary's template of the
+/// task (lead-in, units, lead-out) or the medoid of the training trials' label sequences,
+/// whichever describes the training trials better (`template_fit`, training trials only). Real
+/// knot-tying trials tie two loops where the template has one (33 of 36 in JIGSAWS); real
+/// suturing trials vary so much that their medoid is a worse reference than the template.
+fn transfer_template(task: &str, train: &[GenTrial]) -> anyhow::Result<Option<Vec<String>>> {
+    use crate::pipeline::template_align::{SegmentRef, medoid_sequence, template_fit};
+    let seqs: Vec<Vec<&str>> = train
+        .iter()
+        .map(|g| g.segments.iter().map(|s| s.0.as_str()).collect())
+        .collect();
+    let segs: Vec<Vec<SegmentRef<'_>>> = train
+        .iter()
+        .map(|g| {
+            g.segments
+                .iter()
+                .map(|(l, a, b)| SegmentRef {
+                    label: l,
+                    start_ns: *a,
+                    end_ns: *b,
+                })
+                .collect()
+        })
+        .collect();
+    let mut candidates: Vec<Vec<String>> = Vec::new();
+    if let Ok(t) = super::table1::template_for(task, true) {
+        candidates.push(t);
+    }
+    if let Some(m) = medoid_sequence(&seqs) {
+        candidates.push(m);
+    }
+    let mut best: Option<(f64, Vec<String>)> = None;
+    for c in candidates {
+        let tpl: Vec<&str> = c.iter().map(String::as_str).collect();
+        let fit = template_fit(&tpl, &segs);
+        if best.as_ref().is_none_or(|(b, _)| fit > *b) {
+            best = Some((fit, c));
+        }
+    }
+    Ok(best.map(|(_, c)| c))
+}
+
+/// The DTW-GMR reference for boundary transfer: the surgemes of `transfer_template` of the
 /// task's expert training trials.
 fn fit_transfer_model(
     items: &[Item],
@@ -737,10 +832,13 @@ fn fit_transfer_model(
     if gmr.is_empty() {
         return Ok(None);
     }
-    let template = super::table1::template_for(task, true)?;
+    let trials = super::table1::gen_trials(&gmr, groups)?;
+    let Some(template) = transfer_template(task, &trials)? else {
+        return Ok(None);
+    };
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let m = fit_generative(
-        &super::table1::gen_trials(&gmr, groups)?,
+        &trials,
         &tpl,
         &GenerativeParams::default(),
         None,
@@ -756,7 +854,7 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
     let groups = super::table1::gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
-    let r = train_all(&items, &root)?;
+    let r = train_all(&items, &root, a.segmenter)?;
     let mut transfer = std::collections::BTreeMap::new();
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {

@@ -133,6 +133,30 @@ pub fn medoid_sequence<S: AsRef<str>>(sequences: &[Vec<S>]) -> Option<Vec<String
     })
 }
 
+/// How well a template describes trials, from their segments alone: the mean over trials of the
+/// alignment's Dice score 2·matched / (|template| + |segments|) (1 when every segment fills a
+/// template position and no position is left empty). Used to choose between candidate templates
+/// on training trials only.
+pub fn template_fit(template: &[&str], trials: &[Vec<SegmentRef<'_>>]) -> f64 {
+    if trials.is_empty() {
+        return 0.0;
+    }
+    let total: f64 = trials
+        .iter()
+        .map(|segs| {
+            let m = align_to_template(template, segs);
+            let matched = m.slots.iter().filter(|s| s.is_some()).count();
+            let denom = template.len() + segs.len();
+            if denom == 0 {
+                0.0
+            } else {
+                2.0 * matched as f64 / denom as f64
+            }
+        })
+        .sum();
+    total / trials.len() as f64
+}
+
 /// Levenshtein distance between two label sequences (unit costs).
 pub fn levenshtein<S: AsRef<str>>(a: &[S], b: &[S]) -> usize {
     let mut prev: Vec<usize> = (0..=b.len()).collect();
@@ -172,6 +196,32 @@ mod tests {
         let m = medoid_sequence(&seqs).expect("a medoid");
         assert_eq!(m, seqs[1]);
         assert_eq!(medoid_sequence::<&str>(&[]), None);
+        // The two-loop medoid describes the two-loop trials better than a one-loop template.
+        let segs: Vec<Vec<SegmentRef<'_>>> = seqs[..3]
+            .iter()
+            .map(|q| {
+                q.iter()
+                    .enumerate()
+                    .map(|(k, l)| SegmentRef {
+                        label: l,
+                        start_ns: k as i64 * 10,
+                        end_ns: k as i64 * 10 + 10,
+                    })
+                    .collect()
+            })
+            .collect();
+        let one_loop = ["G1", "G12", "G13", "G14", "G15", "G11"];
+        let fit_medoid = template_fit(&m.iter().map(String::as_str).collect::<Vec<_>>(), &segs);
+        let fit_one = template_fit(&one_loop, &segs);
+        // Trial 0 (9 segments) against the medoid (11): 9 matched → 18/20; the others 1.
+        assert!(
+            (fit_medoid - (0.9 + 1.0 + 1.0) / 3.0).abs() < 1e-12,
+            "{fit_medoid}"
+        );
+        // Against the one-loop template: 5 of 6 positions (no G1) in trial 0 → 10/15, 6 → 12/17.
+        let expect_one = (10.0 / 15.0 + 12.0 / 17.0 + 12.0 / 17.0) / 3.0;
+        assert!((fit_one - expect_one).abs() < 1e-12, "{fit_one}");
+        assert_eq!(template_fit(&one_loop, &[]), 0.0);
     }
 
     fn segs<'a>(labels: &[&'a str]) -> Vec<SegmentRef<'a>> {
