@@ -1,27 +1,30 @@
-//! `train`, `segment`, `evaluate`, `table1`: the models headless, on a dataset folder (a
-//! `manifest.json` with train / evaluation split) or a JIGSAWS task folder.
+//! `train`, `segment`, `evaluate`: the models headless, on a dataset folder (a `manifest.json`
+//! with train / evaluation split) or a JIGSAWS task folder. The protocols and the cross-validation
+//! are the library's (`pipeline::protocol`, `train::evaluate`, `train::table1`); this module
+//! parses arguments and prints.
+use super::{BarReport, DEFAULT_GMR_FEATURES, fit_both, gmr_features, load_items, progress_bar};
 use crate::annotate::Annotation;
-use crate::annotate::{SURGEME_TRACK, Track, TrackKind};
-use crate::core::progress::Progress;
+use crate::annotate::{Track, TrackKind};
 use crate::pipeline::features::extract;
-use crate::pipeline::force_states::Naming;
-use crate::pipeline::force_states::{
-    ArmSeries, ForceStateModel, ForceStateParams, STATE_NAMES, Smoothing,
-};
-use crate::pipeline::generative::{GenTrial, GenerativeParams, fit_generative};
+use crate::pipeline::force_states::STATE_NAMES;
+use crate::pipeline::generative::{GenerativeParams, fit_generative};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
-use crate::pipeline::protocol::{Fold, Protocol, TrialInfo, folds};
-use crate::pipeline::review::{Review, ReviewConfig, ReviewTrial, Scores, format_review, review};
-use crate::pipeline::segmentation::{SegTrial, SegmentationParams};
+use crate::pipeline::protocol::{Protocol, Provenance, TrialInfo, folds};
+use crate::pipeline::review::{ReviewConfig, format_review_marked, review, trial_from_tracks};
+use crate::train::evaluate::{
+    HeldOutTracks, MethodResult, evaluate_force, evaluate_segmentation, evaluate_transfer,
+    held_out_tracks,
+};
 use crate::train::retrain::{
-    self, Report, RetrainMode, RetrainParams, Retrainer, TaskModel, TrainItem, force_series,
-    is_force_task, seg_trial, surgeme_labels, tasks_of,
+    self, RetrainMode, RetrainParams, Retrainer, TaskModel, TrainItem, gen_trials, gmr_experts,
+    is_force_task, tasks_of,
 };
 use crate::train::store::{Fingerprint, Fingerprinter, ModelFile, save_model};
+use crate::train::table1::{Coverage, skill_trial, template_for};
 use anyhow::Context;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
@@ -34,12 +37,12 @@ pub struct TrainArgs {
     pub task: Option<String>,
     /// Spatial features of the surgeme generative model and the skill HMMs, comma-separated
     /// arm + group (paper 000 used 83 variables; e.g. add "PSM1 orientation, MTML position").
-    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
     /// What the saved generative model reproduces (as `surgemark table1 --reproduction`): the
     /// whole recording, lead-in + template + lead-out, or the template only.
-    #[arg(long, value_enum, default_value_t = super::table1::Coverage::Whole)]
-    pub reproduction: super::table1::Coverage,
+    #[arg(long, value_enum, default_value_t = Coverage::Whole)]
+    pub reproduction: Coverage,
 }
 
 #[derive(Debug, Args)]
@@ -51,8 +54,16 @@ pub struct SegmentArgs {
     pub task: Option<String>,
     /// Spatial features of the DTW-GMR reference the `dtw-gmr-transfer` method aligns to,
     /// comma-separated arm + group (as `surgemark train --gmr-features`).
-    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// Give labelled training sessions the full model's tracks too (in-sample: the model was
+    /// trained on them) instead of their held-out tracks (the model of the fold that left their
+    /// surgeon out).
+    #[arg(long)]
+    pub in_sample: bool,
+    /// Print one JSON object instead of one line per session.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -73,411 +84,19 @@ pub struct EvaluateArgs {
     pub tolerance: f64,
     /// Spatial features of the DTW-GMR reference the `dtw-gmr-transfer` method aligns to,
     /// comma-separated arm + group (as `surgemark train --gmr-features`).
-    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
 }
 
-pub use super::table1::Table1Args;
-
-pub(super) type Item = TrainItem;
-
-/// Load a dataset folder or a JIGSAWS task folder, with a progress bar.
-pub(super) fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<Item>> {
-    let bar = progress_bar(0, "loading");
-    let loaded = retrain::load_dataset(path, task, &mut |i, n| {
-        bar.set_length(n as u64);
-        bar.set_position(i as u64);
-        ControlFlow::Continue(())
-    })
-    .with_context(|| {
-        format!(
-            "no sessions loaded from {}{}",
-            path.display(),
-            task.map(|t| format!(" for task {t}")).unwrap_or_default()
-        )
-    })?;
-    bar.finish_and_clear();
-    for n in &loaded.notes {
-        eprintln!("{n}");
-    }
-    Ok(loaded.items)
-}
-
-/// A retrain's progress on a stderr progress bar.
-struct BarReport<'a>(&'a ProgressBar);
-
-impl Report for BarReport<'_> {
-    fn stage(&mut self, stage: &str) -> ControlFlow<()> {
-        self.0.set_message(stage.to_string());
-        ControlFlow::Continue(())
-    }
-    fn part(&mut self, i: usize, n: usize) -> ControlFlow<()> {
-        self.0.set_length(n as u64);
-        self.0.set_position(i.saturating_sub(1) as u64);
-        ControlFlow::Continue(())
-    }
-    fn fit(&mut self, p: Progress) -> ControlFlow<()> {
-        let _ = p;
-        ControlFlow::Continue(())
-    }
-}
-
-pub(super) fn progress_bar(n: u64, what: &str) -> ProgressBar {
-    let b = ProgressBar::new(n);
-    if let Ok(s) = ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed}") {
-        b.set_style(s.progress_chars("=> "));
-    }
-    b.set_message(what.to_string());
-    b
-}
-
-/// Force-state methods compared by `evaluate`: the paper's (every sample on its own) and with the
-/// sticky-HMM smoothing.
-fn force_methods() -> Vec<(&'static str, Smoothing)> {
-    vec![
-        ("force_gmm_paper", Smoothing::None),
-        ("force_gmm_paper_sticky", Smoothing::Sticky { dwell_s: 2.0 }),
-    ]
-}
-
-fn fit_force(train: &[&Vec<ArmSeries>], bar: &ProgressBar) -> anyhow::Result<ForceStateModel> {
-    let all: Vec<ArmSeries> = train.iter().flat_map(|v| v.iter().cloned()).collect();
-    let params = ForceStateParams::default();
-    bar.set_message("force gmm");
-    let model = params
-        .fit(&all, &mut |p| {
-            bar.set_message(format!("em {} {:.3}", p.step, p.value.unwrap_or(0.0)));
-            ControlFlow::Continue(())
-        })
-        .context("fitting the force-state GMM")?;
-    Ok(model)
-}
-
-#[derive(Debug, Serialize)]
-struct FoldResult {
-    fold: String,
-    n_train: usize,
-    n_test: usize,
-    scores: Scores,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    emission_weight: Option<f64>,
-}
-
-#[derive(Debug, Serialize)]
-struct MethodResult {
-    task: String,
-    method: String,
-    protocol: String,
-    /// Counts summed over every test session of every fold, then scored.
-    pooled: Scores,
-    /// Per-session scores averaged.
-    mean_per_session: Scores,
-    folds: Vec<FoldResult>,
-    #[serde(skip)]
-    review: Option<Review>,
-}
-
-fn evaluate_force(
-    task: &str,
-    items: &[&Item],
-    protocol: Protocol,
-    fs: &[Fold],
-    config: &ReviewConfig,
-) -> anyhow::Result<Vec<MethodResult>> {
-    let series = force_series(items)?;
-    let labels = LabelSet::new(STATE_NAMES);
-    let methods = force_methods();
-    let mut trials: Vec<Vec<ReviewTrial>> = vec![Vec::new(); methods.len()];
-    let mut fold_results: Vec<Vec<FoldResult>> = (0..methods.len()).map(|_| Vec::new()).collect();
-    let bar = progress_bar(fs.len() as u64, "force states");
-    for f in fs {
-        let train: Vec<&Vec<ArmSeries>> = f.train.iter().map(|&i| &series[i]).collect();
-        let model = fit_force(&train, &bar)?;
-        for (mi, (_, smoothing)) in methods.iter().enumerate() {
-            let mut fold_trials = Vec::new();
-            for &i in &f.test {
-                for s in &series[i] {
-                    let Some(truth) = &s.truth else { continue };
-                    let pred = model.states(s, Naming::Statistics, *smoothing)?;
-                    fold_trials.push(ReviewTrial {
-                        session: format!("{} {}", s.session, s.arm),
-                        reference: truth.clone(),
-                        other: pred.into_iter().map(Some).collect(),
-                        rate_hz: s.rate_hz,
-                    });
-                }
-            }
-            if fold_trials.is_empty() {
-                continue;
-            }
-            let r = review(&fold_trials, &labels, config)?;
-            fold_results[mi].push(FoldResult {
-                fold: f.name.clone(),
-                n_train: f.train.len(),
-                n_test: f.test.len(),
-                scores: Scores::from_agreement(&r.pooled),
-                emission_weight: None,
-            });
-            trials[mi].extend(fold_trials);
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    let mut out = Vec::new();
-    for (mi, (name, _)) in methods.iter().enumerate() {
-        if trials[mi].is_empty() {
-            continue;
-        }
-        let r = review(&trials[mi], &labels, config)?;
-        out.push(MethodResult {
-            task: task.to_string(),
-            method: name.to_string(),
-            protocol: protocol.name().to_string(),
-            pooled: Scores::from_agreement(&r.pooled),
-            mean_per_session: Scores::from_agreement(&r.mean_per_session),
-            folds: std::mem::take(&mut fold_results[mi]),
-            review: Some(r),
-        });
-    }
-    Ok(out)
-}
-
-fn evaluate_segmentation(
-    task: &str,
-    items: &[&Item],
-    protocol: Protocol,
-    fs: &[Fold],
-    config: &ReviewConfig,
-) -> anyhow::Result<Vec<MethodResult>> {
-    let labels = surgeme_labels(items);
-    let trials: Vec<SegTrial> = items
-        .iter()
-        .map(|i| seg_trial(i, &labels))
-        .collect::<Result<_, _>>()?;
-    let params = SegmentationParams::default();
-    let mut folds = FoldScores::new(&labels, config);
-    let bar = progress_bar(fs.len() as u64, "segmentation");
-    for f in fs {
-        let train: Vec<SegTrial> = f
-            .train
-            .iter()
-            .filter(|&&i| trials[i].truth.is_some())
-            .map(|&i| trials[i].clone())
-            .collect();
-        let model = params
-            .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
-            .with_context(|| format!("fitting the segmenter for {task}, fold {}", f.name))?;
-        let mut fold_trials = Vec::new();
-        for &i in &f.test {
-            let t = &trials[i];
-            let Some(truth) = &t.truth else { continue };
-            let pred = model.segment(&t.features)?;
-            fold_trials.push(ReviewTrial {
-                session: t.id.clone(),
-                reference: truth.clone(),
-                other: pred.into_iter().map(Some).collect(),
-                rate_hz: t.rate_hz,
-            });
-        }
-        folds.add(
-            &f.name,
-            train.len(),
-            fold_trials,
-            Some(model.emission_weight),
-        )?;
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    folds.finish(task, "grammar_hmm", protocol)
-}
-
-/// One method's cross-validation: the scores of each fold and every test trial, pooled at the end.
-struct FoldScores<'a> {
-    labels: &'a LabelSet,
-    config: &'a ReviewConfig,
-    folds: Vec<FoldResult>,
-    trials: Vec<ReviewTrial>,
-}
-
-impl<'a> FoldScores<'a> {
-    fn new(labels: &'a LabelSet, config: &'a ReviewConfig) -> Self {
-        FoldScores {
-            labels,
-            config,
-            folds: Vec::new(),
-            trials: Vec::new(),
-        }
-    }
-
-    /// Score a fold's test trials (nothing for a fold without any).
-    fn add(
-        &mut self,
-        fold: &str,
-        n_train: usize,
-        trials: Vec<ReviewTrial>,
-        emission_weight: Option<f64>,
-    ) -> anyhow::Result<()> {
-        if trials.is_empty() {
-            return Ok(());
-        }
-        let r = review(&trials, self.labels, self.config)?;
-        self.folds.push(FoldResult {
-            fold: fold.to_string(),
-            n_train,
-            n_test: trials.len(),
-            scores: Scores::from_agreement(&r.pooled),
-            emission_weight,
-        });
-        self.trials.extend(trials);
-        Ok(())
-    }
-
-    /// The method's result over all folds' test trials (none if no fold had any).
-    fn finish(
-        self,
-        task: &str,
-        method: &str,
-        protocol: Protocol,
-    ) -> anyhow::Result<Vec<MethodResult>> {
-        if self.trials.is_empty() {
-            return Ok(Vec::new());
-        }
-        let r = review(&self.trials, self.labels, self.config)?;
-        Ok(vec![MethodResult {
-            task: task.to_string(),
-            method: method.to_string(),
-            protocol: protocol.name().to_string(),
-            pooled: Scores::from_agreement(&r.pooled),
-            mean_per_session: Scores::from_agreement(&r.mean_per_session),
-            folds: self.folds,
-            review: Some(r),
-        }])
-    }
-}
-
-/// Issue #5 part 5, second method: DTW-align each test trial to the DTW-GMR reproduction of the
-/// fold's expert training trials (lead-in, template and lead-out surgemes) and transfer its
-/// surgeme boundaries.
-fn evaluate_transfer(
-    task: &str,
-    items: &[&Item],
-    protocol: Protocol,
-    fs: &[Fold],
-    config: &ReviewConfig,
-    groups: &crate::pipeline::features::GroupList,
-) -> anyhow::Result<Vec<MethodResult>> {
-    fn track_of(i: &Item) -> Option<&Track> {
-        i.truth.as_ref().and_then(|a| {
-            a.track(SURGEME_TRACK)
-                .or(a.track_of_kind(TrackKind::Surgeme))
-                .filter(|t| !t.segments.is_empty())
-        })
-    }
-    let mut labels = LabelSet::default();
-    for i in items {
-        if let Some(t) = track_of(i) {
-            for s in &t.segments {
-                labels.insert(&s.label);
-            }
-        }
-    }
-    let labels = LabelSet::new(sorted_label_names(&labels));
-    let gts: Vec<Option<GenTrial>> = items
-        .iter()
-        .map(|i| match (&i.truth, track_of(i)) {
-            (Some(a), Some(_)) => GenTrial::from_session(&i.session, a, groups)
-                .map(Some)
-                .with_context(|| format!("generative-model features of {}", i.info.id)),
-            _ => Ok(None),
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let template = super::table1::template_for(task, true)?;
-    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
-    let mut folds = FoldScores::new(&labels, config);
-    let bar = progress_bar(fs.len() as u64, "dtw-gmr transfer");
-    for f in fs {
-        let annotated: Vec<usize> = f
-            .train
-            .iter()
-            .copied()
-            .filter(|&i| gts[i].is_some())
-            .collect();
-        let experts: Vec<usize> = annotated
-            .iter()
-            .copied()
-            .filter(|&i| items[i].session.meta.skill == Some(crate::session::Skill::Expert))
-            .collect();
-        let use_idx = if experts.is_empty() {
-            annotated
-        } else {
-            experts
-        };
-        let train: Vec<GenTrial> = use_idx.iter().filter_map(|&i| gts[i].clone()).collect();
-        if train.is_empty() {
-            continue;
-        }
-        let model = fit_generative(
-            &train,
-            &tpl,
-            &GenerativeParams::default(),
-            None,
-            &mut |_| ControlFlow::Continue(()),
-        )
-        .with_context(|| format!("fitting the DTW-GMR reference of {task}, fold {}", f.name))?;
-        let map: Vec<Option<usize>> = model
-            .reproduction
-            .labels
-            .iter()
-            .map(|l| labels.index(l))
-            .collect();
-        let mut fold_trials = Vec::new();
-        for &i in &f.test {
-            let (Some(g), Some(track)) = (&gts[i], track_of(items[i])) else {
-                continue;
-            };
-            let reference = crate::pipeline::labels::frame_labels(&g.times_ns, track, &labels);
-            let pred = model.transfer_labels(&g.data)?;
-            fold_trials.push(ReviewTrial {
-                session: items[i].info.id.clone(),
-                reference,
-                other: pred
-                    .iter()
-                    .map(|&h| map.get(h).copied().flatten())
-                    .collect(),
-                rate_hz: g.rate_hz(),
-            });
-        }
-        folds.add(&f.name, train.len(), fold_trials, None)?;
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    folds.finish(task, "dtw-gmr-transfer", protocol)
-}
-
-/// Label names sorted G1 < G2 < … < G10 (prefix, then the number).
-fn sorted_label_names(labels: &LabelSet) -> Vec<String> {
-    let mut sorted = labels.names.clone();
-    sorted.sort_by_key(|n| {
-        let d: String = n.chars().filter(|c| c.is_ascii_digit()).collect();
-        (
-            n.chars()
-                .take_while(|c| !c.is_ascii_digit())
-                .collect::<String>(),
-            d.parse::<u64>().unwrap_or(0),
-        )
-    });
-    sorted
-}
-
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
-    let groups = super::table1::gmr_features(&a.gmr_features)?;
+    let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
     };
-    let mut results = Vec::new();
+    let mut results: Vec<MethodResult> = Vec::new();
     for task in tasks_of(&items) {
-        let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
+        let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
         let infos: Vec<TrialInfo> = its.iter().map(|i| i.info.clone()).collect();
         let protocol = a
             .protocol
@@ -487,14 +106,24 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                 Protocol::LeaveOneUserOut
             });
         let fs = folds(&infos, protocol).with_context(|| format!("task {task}"))?;
+        let bar = progress_bar(fs.len() as u64, "evaluating");
+        let mut report = BarReport(&bar);
         if is_force_task(&its) {
-            results.extend(evaluate_force(&task, &its, protocol, &fs, &config)?);
+            results.extend(
+                evaluate_force(&task, &its, protocol, &fs, &config, &mut report)
+                    .with_context(|| format!("evaluating the force states of {task}"))?,
+            );
         } else {
-            results.extend(evaluate_segmentation(&task, &its, protocol, &fs, &config)?);
-            results.extend(evaluate_transfer(
-                &task, &its, protocol, &fs, &config, &groups,
-            )?);
+            results.extend(
+                evaluate_segmentation(&task, &its, protocol, &fs, &config, &mut report)
+                    .with_context(|| format!("evaluating the segmenter of {task}"))?,
+            );
+            results.extend(
+                evaluate_transfer(&task, &its, protocol, &fs, &config, &groups, &mut report)
+                    .with_context(|| format!("evaluating the DTW-GMR transfer of {task}"))?,
+            );
         }
+        bar.finish_and_clear();
     }
     if a.json {
         #[derive(Serialize)]
@@ -514,9 +143,10 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             if let Some(rv) = &r.review {
                 println!(
                     "{}",
-                    format_review(
+                    format_review_marked(
                         &format!("{} · {} · protocol {}", r.task, r.method, r.protocol),
-                        rv
+                        rv,
+                        &r.marks(),
                     )
                 );
             }
@@ -537,7 +167,7 @@ fn model_root(dataset: &Path) -> PathBuf {
 }
 
 /// Fit and save every task's model through `train::retrain` (the same code the TUI runs).
-fn train_all(items: &[Item], root: &Path) -> anyhow::Result<Retrainer> {
+fn train_all(items: &[TrainItem], root: &Path) -> anyhow::Result<Retrainer> {
     let mut r = Retrainer::new(Some(root.to_path_buf()), RetrainParams::default());
     let bar = progress_bar(1, "training");
     let report = r.retrain(items, RetrainMode::Full, &mut BarReport(&bar))?;
@@ -566,7 +196,7 @@ fn train_all(items: &[Item], root: &Path) -> anyhow::Result<Retrainer> {
 }
 
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    let groups = super::table1::gmr_features(&a.gmr_features)?;
+    let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
     let r = train_all(&items, &root)?;
@@ -579,7 +209,7 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
 }
 
 /// Fingerprint of the training items (ids, recordings, surgeme tracks) and parameters.
-fn fingerprint_gen(kind: &str, params: &impl Serialize, items: &[&Item]) -> Fingerprint {
+fn fingerprint_gen(kind: &str, params: &impl Serialize, items: &[&TrainItem]) -> Fingerprint {
     let mut f = Fingerprinter::new(kind);
     f.json(params);
     for i in items {
@@ -596,22 +226,21 @@ fn fingerprint_gen(kind: &str, params: &impl Serialize, items: &[&Item]) -> Fing
 /// `train`'s share of paper 000: the surgeme generative model (DTW-GMR and the no-DTW ablation)
 /// of the task's 5 training experts and the skill HMMs of its other trials with a known level.
 fn train_generative_and_skill(
-    items: &[Item],
+    items: &[TrainItem],
     task: &str,
     dataset: &Path,
     groups: &crate::pipeline::features::GroupList,
-    coverage: super::table1::Coverage,
+    coverage: Coverage,
 ) -> anyhow::Result<()> {
     use crate::pipeline::skill::SkillParams;
-    let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
-    let gmr = super::table1::gmr_trials(&its);
+    let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
+    let gmr = gmr_experts(&its);
     if gmr.is_empty() {
         eprintln!("{task}: no expert trial with a surgeme annotation: no generative model");
         return Ok(());
     }
     let ids: Vec<String> = gmr.iter().map(|i| i.info.id.clone()).collect();
-    let (dtw, plain) =
-        super::table1::fit_both_over(task, &super::table1::gen_trials(&gmr, groups)?, coverage)?;
+    let (dtw, plain) = fit_both(task, &gen_trials(&gmr, groups)?, coverage)?;
     for l in dtw.report.lines() {
         eprintln!("{task}: {l}");
     }
@@ -638,15 +267,15 @@ fn train_generative_and_skill(
             path.display()
         );
     }
-    let others: Vec<&Item> = its
+    let others: Vec<&TrainItem> = its
         .iter()
         .copied()
         .filter(|i| i.session.meta.skill.is_some() && !ids.contains(&i.info.id))
         .collect();
     let trials: Vec<crate::pipeline::skill::SkillTrial> = others
         .iter()
-        .map(|i| super::table1::skill_trial(i, groups))
-        .collect::<anyhow::Result<Vec<_>>>()?
+        .map(|i| skill_trial(i, groups))
+        .collect::<Result<Vec<_>, _>>()?
         .into_iter()
         .flatten()
         .collect();
@@ -683,43 +312,114 @@ fn train_generative_and_skill(
 }
 
 /// The DTW-GMR reference for boundary transfer: lead-in, template and lead-out surgemes of the
-/// task's expert training trials.
+/// task's expert training trials, with their ids.
 fn fit_transfer_model(
-    items: &[Item],
+    items: &[TrainItem],
     task: &str,
     groups: &crate::pipeline::features::GroupList,
-) -> anyhow::Result<Option<crate::pipeline::generative::GenerativeModel>> {
+) -> anyhow::Result<Option<(crate::pipeline::generative::GenerativeModel, Vec<String>)>> {
     let its = retrain::train_items(items, task);
-    let gmr = super::table1::gmr_trials(&its);
+    let gmr = gmr_experts(&its);
     if gmr.is_empty() {
         return Ok(None);
     }
-    let template = super::table1::template_for(task, true)?;
+    let template = template_for(task, true)?;
     let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     let m = fit_generative(
-        &super::table1::gen_trials(&gmr, groups)?,
+        &gen_trials(&gmr, groups)?,
         &tpl,
         &GenerativeParams::default(),
         None,
         &mut |_| ControlFlow::Continue(()),
     )
     .with_context(|| format!("fitting the DTW-GMR transfer reference of {task}"))?;
-    Ok(Some(m))
+    Ok(Some((m, gmr.iter().map(|i| i.info.id.clone()).collect())))
 }
 
-/// Write each session's automatic labels as a read-only track in `<id>.auto.annotation.json`
-/// beside the session's recording (or into the models folder for JIGSAWS input).
+/// One automatic track `segment` wrote: where it comes from and, when the session has a manual
+/// track of the same kind, its frame accuracy against it.
+#[derive(Debug, Serialize)]
+struct SegmentedTrack {
+    track: String,
+    segments: usize,
+    held_out: bool,
+    /// "held out (leave-one-user-out, user B)", "in-sample (a training session)", ...
+    provenance: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fold: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    accuracy: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct SegmentedSession {
+    session: String,
+    task: String,
+    path: String,
+    tracks: Vec<SegmentedTrack>,
+}
+
+/// The manual track an automatic one is scored against: `surgemes` for the surgeme tracks, the
+/// arm's force-state track (`force_states PSM1`, or `force_states` for PSM1) for force states.
+fn manual_reference<'a>(truth: &'a Annotation, auto: &Track) -> Option<&'a Track> {
+    let found = match auto.kind {
+        TrackKind::ForceState => {
+            let base = auto.name.trim_end_matches(" (auto)");
+            truth.track(base).or_else(|| {
+                (base.ends_with("PSM1"))
+                    .then(|| truth.track(crate::annotate::FORCE_TRACK))
+                    .flatten()
+            })
+        }
+        _ => retrain::surgeme_track(truth),
+    };
+    found.filter(|t| !t.segments.is_empty() && !t.read_only)
+}
+
+/// Frame accuracy of `auto` against `reference` at 10 Hz over the reference's labelled span.
+fn accuracy_against(id: &str, reference: &Track, auto: &Track) -> anyhow::Result<Option<f64>> {
+    let (Some(first), Some(last)) = (reference.segments.first(), reference.segments.last()) else {
+        return Ok(None);
+    };
+    let step = 100_000_000;
+    let times: Vec<i64> = (0..)
+        .map(|k| first.start_ns + k * step)
+        .take_while(|t| *t < last.end_ns)
+        .collect();
+    let labels = LabelSet::from_tracks([reference, auto]);
+    let t = trial_from_tracks(id, &times, 10.0, reference, auto, &labels);
+    let r = review(&[t], &labels, &ReviewConfig::default())
+        .with_context(|| format!("scoring the automatic track of {id}"))?;
+    Ok(Some(r.pooled.accuracy))
+}
+
+/// Write each session's automatic labels as read-only tracks in `<id>.auto.annotation.json`
+/// beside the session's recording (or into the models folder for JIGSAWS input). A labelled
+/// training session gets the tracks of the model that left it out (`train::evaluate::
+/// held_out_tracks`: its surgeon's fold), unless `--in-sample`; every line says which, with the
+/// accuracy against the session's manual track where it has one.
 pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
-    let groups = super::table1::gmr_features(&a.gmr_features)?;
+    let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
     let r = train_all(&items, &root)?;
-    let mut transfer = std::collections::BTreeMap::new();
+    let mut transfer = BTreeMap::new();
+    let mut held_out: BTreeMap<String, HeldOutTracks> = BTreeMap::new();
+    let params = RetrainParams::default();
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
             transfer.insert(task.clone(), fit_transfer_model(&items, &task, &groups)?);
         }
+        if !a.in_sample && r.model(&task).is_some() {
+            let its = retrain::train_items(&items, &task);
+            let bar = progress_bar(1, "held out");
+            let h = held_out_tracks(&task, &its, &params, &mut BarReport(&bar))
+                .with_context(|| format!("held-out predictions of {task}"))?;
+            bar.finish_and_clear();
+            held_out.insert(task, h);
+        }
     }
+    let mut rows = Vec::new();
     for i in &items {
         let Some(m) = r.model(&i.task) else { continue };
         let mut ann = Annotation::new(
@@ -727,8 +427,22 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             i.session.meta.content_hash.clone(),
             "auto",
         );
-        ann.tracks = retrain::auto_tracks(&m.model, &i.session)?;
-        if let Some(Some(g)) = transfer.get(&i.task) {
+        let held = held_out
+            .get(&i.task)
+            .and_then(|h| h.sessions.get(&i.info.id));
+        let mut provenance = Vec::new();
+        match held {
+            Some(h) => {
+                ann.tracks = h.tracks.clone();
+                provenance.extend(h.tracks.iter().map(|_| h.provenance.clone()));
+            }
+            None => {
+                ann.tracks = retrain::auto_tracks(&m.model, &i.session)?;
+                let p = Provenance::of_model(&i.info.id, &m.trained_on);
+                provenance.extend(ann.tracks.iter().map(|_| p.clone()));
+            }
+        }
+        if let Some(Some((g, experts))) = transfer.get(&i.task) {
             let f = extract(&i.session, &groups)?;
             let names = LabelSet::new(g.reproduction.labels.clone());
             let pred: Vec<Option<usize>> =
@@ -737,6 +451,7 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             t.read_only = true;
             t.segments = segments_from_labels(&f.times_ns, &pred, &names);
             ann.tracks.push(t);
+            provenance.push(Provenance::of_model(&i.info.id, experts));
         }
         let path = if i.session.meta.source.as_os_str().is_empty() {
             crate::train::store::models_dir(&root)
@@ -749,12 +464,55 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
         }
         crate::annotate::store::save(&path, &ann, 1, 0, 0)
             .with_context(|| format!("writing {}", path.display()))?;
-        let n: usize = ann.tracks.iter().map(|t| t.segments.len()).sum();
-        println!("{}: {n} automatic segments → {}", i.info.id, path.display());
+        let mut tracks = Vec::new();
+        for (t, p) in ann.tracks.iter().zip(&provenance) {
+            let accuracy = match i.truth.as_ref().and_then(|tr| manual_reference(tr, t)) {
+                Some(reference) => accuracy_against(&i.info.id, reference, t)?,
+                None => None,
+            };
+            tracks.push(SegmentedTrack {
+                track: t.name.clone(),
+                segments: t.segments.len(),
+                held_out: p.is_held_out(),
+                provenance: p.describe(),
+                fold: p.fold().map(str::to_string),
+                accuracy,
+            });
+        }
+        let row = SegmentedSession {
+            session: i.info.id.clone(),
+            task: i.task.clone(),
+            path: path.display().to_string(),
+            tracks,
+        };
+        if !a.json {
+            let n: usize = row.tracks.iter().map(|t| t.segments).sum();
+            println!("{}: {n} automatic segments → {}", row.session, row.path);
+            for t in &row.tracks {
+                println!(
+                    "  {}: {} segments, {}{}",
+                    t.track,
+                    t.segments,
+                    t.provenance,
+                    t.accuracy
+                        .map(|x| format!(", accuracy {x:.3} against the manual track"))
+                        .unwrap_or_default()
+                );
+            }
+        }
+        rows.push(row);
+    }
+    if a.json {
+        #[derive(Serialize)]
+        struct Out<'a> {
+            dataset: String,
+            sessions: &'a [SegmentedSession],
+        }
+        let out = Out {
+            dataset: a.dataset.display().to_string(),
+            sessions: &rows,
+        };
+        println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
-}
-
-pub fn table1(a: Table1Args) -> anyhow::Result<()> {
-    super::table1::run(a)
 }

@@ -33,7 +33,7 @@ pub struct OpenArgs {
     pub auto_retrain: bool,
     /// Spatial features of the GMR reproductions and the skill HMMs, comma-separated arm + group
     /// (as `surgemark train --gmr-features`).
-    #[arg(long, value_name = "LIST", default_value = super::table1::DEFAULT_GMR_FEATURES)]
+    #[arg(long, value_name = "LIST", default_value = super::DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
 }
 
@@ -46,7 +46,7 @@ pub fn annotator_name(arg: Option<String>) -> String {
 pub fn run(args: OpenArgs) -> anyhow::Result<()> {
     // Everything that can fail is checked before the terminal is taken over.
     let keymap = Keymap::resolve(args.keymap.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let gmr_features = super::table1::gmr_features(&args.gmr_features)?;
+    let gmr_features = super::gmr_features(&args.gmr_features)?;
     let vocab = Vocabularies::load_default().context("loading the vocabularies")?;
     let annotator = annotator_name(args.annotator);
     check_annotator(&annotator)

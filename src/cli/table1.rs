@@ -14,17 +14,12 @@
 //! recordings); `--reproduction full` leaves the unlabelled frames out (the same task part),
 //! `--reproduction template` gives the paper's 16 surgemes only, scored without the duration
 //! term. Measured over seeds 1–260 of the simulated paper protocol in README.md (issue #5).
-use super::learn::{Item, load_items, progress_bar};
-use crate::annotate::vocab::Vocabularies;
-use crate::pipeline::features::{GroupList, parse_groups};
-use crate::pipeline::generative::{
-    AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, fit_generative,
-};
-use crate::pipeline::skill::{
-    DurationTerm, SkillParams, SkillScore, SkillTrial, leave_one_user_out,
-};
+use super::{DEFAULT_GMR_FEATURES, fit_both, gmr_features, load_items};
+use crate::pipeline::protocol::HeldOutScheme;
+use crate::pipeline::skill::{DurationTerm, SkillParams, SkillScore, SkillTrial};
 use crate::session::Skill;
-use crate::train::retrain::{is_force_task, skill_frames, task_span_s, tasks_of};
+use crate::train::retrain::{TrainItem, gen_trials, gmr_experts, is_force_task, tasks_of};
+use crate::train::table1::{Coverage, skill_held_out, skill_trial};
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
@@ -57,38 +52,6 @@ pub struct Table1Args {
     pub gmr_features: String,
 }
 
-/// The default of `--gmr-features` (`features::gmr_groups`).
-pub const DEFAULT_GMR_FEATURES: &str = "PSM1 position,PSM2 position,PSM1 jaw,PSM2 jaw";
-
-/// `--gmr-features` parsed, with the option named in the error.
-pub(super) fn gmr_features(s: &str) -> anyhow::Result<GroupList> {
-    parse_groups(s).map_err(|e| anyhow::anyhow!("--gmr-features: {e}"))
-}
-
-/// The part of a trial the Table I reproduction covers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Coverage {
-    /// Lead-in, the task template and lead-out (`Template::full_sequence`).
-    Full,
-    /// The task template only (`Template::sequence`; the paper's 16 suturing surgemes).
-    Template,
-    /// The whole recording: the unlabelled frames before and after the labels as two more
-    /// pseudo-surgemes around lead-in + template + lead-out (`GenTrial::with_unlabelled_ends`).
-    Whole,
-}
-
-impl Coverage {
-    /// What the reproduction covers, in words.
-    pub fn describe(self) -> &'static str {
-        match self {
-            Coverage::Full => "lead-in + template + lead-out",
-            Coverage::Template => "the template only",
-            Coverage::Whole => "the whole recording (unlabelled start and end included)",
-        }
-    }
-}
-
 /// One Table I row.
 #[derive(Debug, Serialize)]
 pub struct Table1Row {
@@ -107,6 +70,8 @@ pub struct Table1Row {
 pub struct LouoLine {
     pub task: String,
     pub skill_features: String,
+    /// Every trial classified by HMMs that saw none of its surgeon's trials.
+    pub held_out: bool,
     pub accuracy: f64,
     pub correct: usize,
     pub total: usize,
@@ -128,79 +93,6 @@ pub struct DemonstrationsLine {
 
 fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
     ControlFlow::Continue(())
-}
-
-pub(super) use crate::train::retrain::gmr_experts as gmr_trials;
-
-pub(super) fn gen_trials(items: &[&Item], groups: &GroupList) -> anyhow::Result<Vec<GenTrial>> {
-    Ok(crate::train::retrain::gen_trials(items, groups)?)
-}
-
-/// The task's template sequence (data/vocabularies.toml, merged with the user file); with
-/// `full`, lead-in and lead-out included.
-pub(super) fn template_for(task: &str, full: bool) -> anyhow::Result<Vec<String>> {
-    let v = Vocabularies::load_default().context("loading the vocabularies")?;
-    let t = v.template_for_task(task).with_context(|| {
-        format!("no template for task {task} in the vocabularies (add one to vocabularies.toml)")
-    })?;
-    let seq = if full {
-        t.full_sequence()
-    } else {
-        t.sequence()
-    };
-    Ok(seq.into_iter().map(str::to_string).collect())
-}
-
-/// Fit both variants (DTW, no DTW) of the generative model of a task over the template, the full
-/// sequence or the whole recording.
-pub(super) fn fit_both_over(
-    task: &str,
-    trials: &[GenTrial],
-    coverage: Coverage,
-) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
-    let mut template = template_for(task, coverage != Coverage::Template)?;
-    let whole: Vec<GenTrial>;
-    let trials = if coverage == Coverage::Whole {
-        template.insert(0, BEFORE_LABELS.to_string());
-        template.push(AFTER_LABELS.to_string());
-        whole = trials
-            .iter()
-            .map(|t| t.clone().with_unlabelled_ends())
-            .collect();
-        &whole[..]
-    } else {
-        trials
-    };
-    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
-    let params = GenerativeParams::default();
-    let bar = progress_bar(2 * tpl.len() as u64, &format!("{task} gmr"));
-    let mut on = |p: crate::core::progress::Progress| {
-        if p.phase == "surgeme" {
-            bar.inc(1);
-        }
-        ControlFlow::Continue(())
-    };
-    let dtw = fit_generative(trials, &tpl, &params, None, &mut on)
-        .with_context(|| format!("fitting the DTW-GMR model of {task}"))?;
-    let plain = fit_generative(trials, &tpl, &params.without_dtw(), None, &mut on)
-        .with_context(|| format!("fitting the no-DTW GMR model of {task}"))?;
-    bar.finish_and_clear();
-    Ok((dtw, plain))
-}
-
-pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option<SkillTrial>> {
-    let Some(skill) = i.session.meta.skill else {
-        return Ok(None);
-    };
-    let f = skill_frames(i, groups).with_context(|| format!("skill features of {}", i.info.id))?;
-    Ok(Some(SkillTrial {
-        id: i.info.id.clone(),
-        surgeon: i.info.surgeon.clone(),
-        skill,
-        data: f.data,
-        rate_hz: f.rate_hz,
-        task_s: task_span_s(i),
-    }))
 }
 
 /// A row: per level the total, and `[duration part]` where the classifier has a duration term.
@@ -246,11 +138,11 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     let mut demos = Vec::new();
     let mut notes = Vec::new();
     for task in tasks_of(&items) {
-        let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
+        let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
         if is_force_task(&its) {
             continue;
         }
-        let gmr = gmr_trials(&its);
+        let gmr = gmr_experts(&its);
         if gmr.is_empty() {
             notes.push(format!(
                 "{task}: no expert trial with a surgeme annotation, skipped"
@@ -258,14 +150,14 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             continue;
         }
         let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
-        let (dtw, plain) = fit_both_over(&task, &gen_trials(&gmr, &groups)?, a.reproduction)?;
+        let (dtw, plain) = fit_both(&task, &gen_trials(&gmr, &groups)?, a.reproduction)?;
         for l in dtw.report.lines() {
             notes.push(format!("{task}: {l}"));
         }
         let all: Vec<SkillTrial> = its
             .iter()
             .map(|i| skill_trial(i, &groups))
-            .collect::<anyhow::Result<Vec<_>>>()?
+            .collect::<Result<Vec<_>, _>>()?
             .into_iter()
             .flatten()
             .collect();
@@ -326,12 +218,17 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                     .count(),
                 predicted,
             });
-            if all.iter().all(|t| t.surgeon.is_some()) && all.len() > 1 {
-                let r = leave_one_user_out(&all, channels, &params, &mut quiet)
+            let mut surgeons: Vec<Option<&str>> =
+                all.iter().map(|t| t.surgeon.as_deref()).collect();
+            surgeons.sort();
+            surgeons.dedup();
+            if surgeons.len() >= 2 && surgeons.iter().all(Option::is_some) {
+                let (scheme, r) = skill_held_out(&all, channels, &params, &mut quiet)
                     .with_context(|| format!("leave-one-user-out skill evaluation of {task}"))?;
                 louo.push(LouoLine {
                     task: task.clone(),
                     skill_features: v.clone(),
+                    held_out: scheme == HeldOutScheme::LeaveOneUserOut,
                     accuracy: r.accuracy(),
                     correct: r.correct,
                     total: r.total,

@@ -200,27 +200,48 @@ pub fn disagreements(reference: &[Option<usize>], other: &[Option<usize>]) -> Ve
 /// A readable report: headline scores per session and for the whole set, the per-class F1 and the
 /// confusion matrix.
 pub fn format_review(title: &str, r: &Review) -> String {
+    format_review_marked(title, r, &[])
+}
+
+/// As [`format_review`], with a last column `scored` saying per session row how its score was
+/// obtained (`marks[i]` for `r.per_session[i]`: "held out", "in-sample"); the POOLED and MEAN rows
+/// get the common word, or "mixed". Without marks, no column.
+pub fn format_review_marked(title: &str, r: &Review, marks: &[&str]) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "{title}");
-    let _ = writeln!(
+    let marked = !marks.is_empty();
+    let _ = write!(
         s,
         "{:<28} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
         "session", "acc", "F1mac", "kappa", "edit", "F1@10", "F1@25", "F1@50", "bndF1"
     );
-    let row = |s: &mut String, name: &str, a: &Agreement| {
+    if marked {
+        let _ = write!(s, "  scored");
+    }
+    let _ = writeln!(s);
+    let row = |s: &mut String, name: &str, a: &Agreement, mark: Option<&str>| {
         let x = Scores::from_agreement(a);
-        let _ = writeln!(
+        let _ = write!(
             s,
             "{:<28} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3} {:>7.3}",
             name, x.accuracy, x.macro_f1, x.kappa, x.edit, x.f1_10, x.f1_25, x.f1_50, x.boundary_f1
         );
+        if let Some(m) = mark {
+            let _ = write!(s, "  {m}");
+        }
+        let _ = writeln!(s);
     };
-    for (name, a) in &r.per_session {
-        row(&mut s, name, a);
+    for (i, (name, a)) in r.per_session.iter().enumerate() {
+        let mark = marked.then(|| marks.get(i).copied().unwrap_or("?"));
+        row(&mut s, name, a, mark);
     }
-    row(&mut s, "POOLED (counts summed)", &r.pooled);
-    row(&mut s, "MEAN per session", &r.mean_per_session);
+    let common = marked.then(|| match marks.first() {
+        Some(m) if marks.iter().all(|x| x == m) && marks.len() >= r.per_session.len() => *m,
+        _ => "mixed",
+    });
+    row(&mut s, "POOLED (counts summed)", &r.pooled, common);
+    row(&mut s, "MEAN per session", &r.mean_per_session, common);
     let _ = writeln!(
         s,
         "boundary tolerance {:.2} s; edit and F1 as fractions",
@@ -305,5 +326,16 @@ mod tests {
         assert_eq!(r.labels.last().map(String::as_str), Some(NONE_LABEL));
         let text = format_review("t", &r);
         assert!(text.contains("POOLED"), "{text}");
+        assert!(!text.contains("scored"), "{text}");
+        let marked = format_review_marked("t", &r, &["held out"]);
+        let lines: Vec<&str> = marked.lines().collect();
+        assert!(lines[1].ends_with("  scored"), "{marked}");
+        assert!(
+            lines[2].starts_with("s ") && lines[2].ends_with("  held out"),
+            "{marked}"
+        );
+        assert!(lines[3].starts_with("POOLED") && lines[3].ends_with("  held out"));
+        // Without the column the rows are the same up to it.
+        assert_eq!(text.lines().nth(2), lines[2].strip_suffix("  held out"));
     }
 }

@@ -1,9 +1,11 @@
 //! Training jobs: background workers with progress and cancel, the model cache and persisted models.
 //! Adapts `pipeline` (and through it `core`) to the UI. See src/lib.rs for the layering.
 
+pub mod evaluate;
 pub mod job;
 pub mod retrain;
 pub mod store;
+pub mod table1;
 
 pub use job::{
     JobBoard, JobContext, JobError, JobEvent, JobHandle, JobId, JobOptions, JobOutcome,

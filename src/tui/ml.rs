@@ -8,9 +8,11 @@ use crate::annotate::{Annotation, Edit, FORCE_TRACK, SURGEME_TRACK, Segment, Tra
 use crate::keymap::Action;
 use crate::pipeline::generative::{Reproduction, SurgemeModel};
 use crate::pipeline::labels::{LabelSet, frame_labels};
-use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review, review};
+use crate::pipeline::protocol::{HeldOutScheme, Provenance};
+use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review_marked, review};
 use crate::pipeline::skill::{SkillClassifier, SkillScore};
 use crate::session::Skill;
+use crate::train::evaluate::{HeldOutTracks, held_out_fingerprint, held_out_tracks};
 use crate::train::job::{JobContext, JobError, JobEvent, JobProgress};
 use crate::train::retrain::{
     self, Report, RetrainMode, RetrainParams, RetrainReport, Retrainer, SavedState, TrainItem,
@@ -30,6 +32,10 @@ pub enum RetrainKind {
     LoadSaved,
     Quick,
     Full,
+    /// After a retrain: the held-out automatic tracks of the labelled training sessions
+    /// (`train::evaluate::held_out_tracks`, leave-one-user-out), for the tasks whose saved ones
+    /// are stale or missing.
+    HeldOut,
 }
 
 /// Everything a retrain job needs from the App (a snapshot: the job never touches the App).
@@ -56,6 +62,12 @@ pub struct RetrainDone {
     pub reproductions: HashMap<String, Vec<Reproduction>>,
     /// Skill classifications by task.
     pub skill: HashMap<String, SkillView>,
+    /// Where each session's automatic tracks in `auto` come from (held out or in-sample).
+    pub provenance: HashMap<String, Provenance>,
+    /// Tasks whose held-out tracks are not computed yet: a `HeldOut` job follows.
+    pub held_out_stale: Vec<String>,
+    /// Per task the held-out scheme in use and how many sessions it covers.
+    pub held_out: Vec<(String, HeldOutScheme, usize)>,
 }
 
 /// What the skill HMMs of a task (paper 000 §III-D: one categorical HMM per level over FFT
@@ -109,6 +121,10 @@ pub struct MlState {
     pub edits: u64,
     /// Latest automatic tracks per session id.
     pub auto_tracks: HashMap<String, Vec<Track>>,
+    /// Where each session's automatic tracks come from (the review marks scores by it).
+    pub auto_provenance: HashMap<String, Provenance>,
+    /// Per task the held-out scheme of its labelled sessions' automatic tracks and their number.
+    pub held_out: HashMap<String, (HeldOutScheme, usize)>,
     /// GMR reproductions by task (both variants when available).
     pub reproductions: HashMap<String, Vec<Reproduction>>,
     /// Skill classifications by task (the last retrain's).
@@ -259,9 +275,13 @@ pub fn review_text(app: &App) -> Vec<String> {
         .collect();
     // Comparison name → (reference description, trials with their tracks).
     let mut groups: Vec<ComparisonGroup<'_>> = Vec::new();
+    let mut automatic: Vec<String> = Vec::new();
     for d in &docs {
         for (a, r) in pairs(d) {
             let key = format!("automatic {} vs {}", a.name, ref_desc(r));
+            if !automatic.contains(&key) {
+                automatic.push(key.clone());
+            }
             push_group(&mut groups, key, d, r, a);
         }
         // Other annotators' files against this annotator's own tracks.
@@ -318,9 +338,24 @@ pub fn review_text(app: &App) -> Vec<String> {
             " rows: per session · POOLED: counts summed over sessions · MEAN: per-session average · 10 Hz frames"
                 .to_string(),
         );
+        // Model predictions say per row whether the model saw the session.
+        let marks: Vec<&str> = if automatic.contains(&key) {
+            out.extend(provenance_lines(app, &trials));
+            trials
+                .iter()
+                .map(|(d, _, _)| {
+                    app.ml
+                        .auto_provenance
+                        .get(&d.session.meta.id)
+                        .map_or("in-sample?", Provenance::word)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         match review(&rt, &labels, &config) {
             Ok(r) => out.extend(
-                format_review("", &r)
+                format_review_marked("", &r, &marks)
                     .lines()
                     .skip(1)
                     .map(|l| format!(" {l}")),
@@ -424,6 +459,41 @@ pub fn skill_lines(app: &App) -> Vec<String> {
     out
 }
 
+/// What the `scored` column of an automatic comparison means, and whether held-out tracks are
+/// still being computed.
+fn provenance_lines(app: &App, trials: &[(&Doc, &Track, &Track)]) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut seen: Vec<String> = Vec::new();
+    for (d, _, _) in trials {
+        let id = &d.session.meta.id;
+        let text = match app.ml.auto_provenance.get(id) {
+            Some(p) => p.describe(),
+            None => "in-sample? (where it comes from is unknown)".to_string(),
+        };
+        let line = format!(" scored {id}: {text}");
+        if !seen.contains(&line) {
+            seen.push(line.clone());
+            out.push(line);
+        }
+    }
+    out.truncate(3);
+    if trials.len() > 3 {
+        out.push(format!(" … and {} more sessions", trials.len() - 3));
+    }
+    let running = app
+        .ml
+        .running
+        .as_ref()
+        .is_some_and(|j| j.kind == RetrainKind::HeldOut);
+    if running {
+        out.push(
+            " held-out predictions are being computed: in-sample rows are replaced when they finish"
+                .to_string(),
+        );
+    }
+    out
+}
+
 fn ref_desc(r: &Track) -> String {
     if r.read_only {
         format!("{} (another file)", r.name)
@@ -516,6 +586,14 @@ impl App {
     }
 
     fn request_retrain(&mut self, kind: RetrainKind, fx: &mut Vec<Effect>) {
+        // Held-out predictions of models about to change are not worth waiting for.
+        if let Some(j) = &mut self.ml.running
+            && j.kind == RetrainKind::HeldOut
+            && !j.cancel_requested
+        {
+            j.cancel_requested = true;
+            fx.push(Effect::CancelJob);
+        }
         if self.ml.running.is_some() {
             self.ml.queued = Some(match (self.ml.queued, kind) {
                 (Some(RetrainKind::Full), _) | (_, RetrainKind::Full) => RetrainKind::Full,
@@ -592,12 +670,25 @@ impl App {
                 outcome,
                 ..
             } => {
-                self.ml.running = None;
+                let was_held_out = self
+                    .ml
+                    .running
+                    .take()
+                    .is_some_and(|j| j.kind == RetrainKind::HeldOut);
+                let mut held_out_next = false;
                 match outcome {
-                    Ok(done) => self.apply_done(*done, elapsed),
+                    Ok(done) => {
+                        held_out_next = !done.held_out_stale.is_empty()
+                            && done.kind != Some(RetrainKind::HeldOut);
+                        self.apply_done(*done, elapsed);
+                    }
                     Err(JobError::Cancelled) => {
                         self.ml.last_job = Some((format!("{name}: cancelled"), false));
-                        self.info("training cancelled; the previous models stay");
+                        self.info(if was_held_out {
+                            "held-out predictions cancelled; automatic tracks of training sessions stay in-sample"
+                        } else {
+                            "training cancelled; the previous models stay"
+                        });
                     }
                     Err(e) => {
                         let text = format!("{name} failed: {e}");
@@ -605,8 +696,12 @@ impl App {
                         self.error(text);
                     }
                 }
+                // A queued retrain first (its own held-out job follows it), else the held-out
+                // predictions of what this retrain changed.
                 if let Some(k) = self.ml.queued.take() {
                     self.start_job(k, false, fx);
+                } else if held_out_next {
+                    self.start_job(RetrainKind::HeldOut, false, fx);
                 }
             }
         }
@@ -623,10 +718,32 @@ impl App {
         for (id, tracks) in done.auto {
             self.ml.auto_tracks.insert(id, tracks);
         }
+        for (id, p) in done.provenance {
+            self.ml.auto_provenance.insert(id, p);
+        }
+        for (task, scheme, n) in &done.held_out {
+            self.ml.held_out.insert(task.clone(), (*scheme, *n));
+        }
         for i in 0..self.sessions.len() {
             self.attach_auto(i);
         }
         let mut text = match (&done.report, done.kind) {
+            (_, Some(RetrainKind::HeldOut)) => {
+                let parts: Vec<String> = done
+                    .held_out
+                    .iter()
+                    .map(|(task, scheme, n)| format!("{task}: {n} sessions {}", scheme.name()))
+                    .collect();
+                format!(
+                    "held-out automatic tracks ({}) in {:.2} s",
+                    if parts.is_empty() {
+                        "none".to_string()
+                    } else {
+                        parts.join(", ")
+                    },
+                    elapsed.as_secs_f64()
+                )
+            }
             (Some(r), _) => format!(
                 "{}; whole job {:.2} s (with GMR, skill HMMs, automatic tracks)",
                 r.summary(),
@@ -689,6 +806,7 @@ impl App {
                     RetrainKind::LoadSaved => "models".to_string(),
                     RetrainKind::Quick => "quick retrain".to_string(),
                     RetrainKind::Full => "retrain".to_string(),
+                    RetrainKind::HeldOut => "held-out predictions".to_string(),
                 },
                 fraction,
                 detail,
@@ -956,6 +1074,11 @@ pub struct TrainerState {
     /// Skill classifiers per task with the fingerprint of their trials (sessions and levels: the
     /// annotation plays no part, so edits never refit them; a full retrain does).
     pub skill: HashMap<String, (crate::train::Fingerprint, SkillFit)>,
+    /// Held-out automatic tracks per task with their fingerprint
+    /// (`train::evaluate::held_out_fingerprint`).
+    pub held_out: HashMap<String, (crate::train::Fingerprint, HeldOutTracks)>,
+    /// A full retrain ran: the next held-out job refits instead of reading saved files.
+    pub held_out_refit: bool,
 }
 
 /// The fitted skill models of a task: the classifier on all labelled trials, and the sessions'
@@ -985,6 +1108,8 @@ impl TrainerState {
             gmr_cache: [ModelCache::new(), ModelCache::new()],
             reproductions: HashMap::new(),
             skill: HashMap::new(),
+            held_out: HashMap::new(),
+            held_out_refit: false,
         }
     }
 }
@@ -1334,7 +1459,12 @@ pub fn run_retrain(
         kind: Some(req.kind),
         ..Default::default()
     };
+    if req.kind == RetrainKind::HeldOut {
+        overlay_held_out(state, &items, true, ctx, &mut done)?;
+        return Ok(Box::new(done));
+    }
     let mode = match req.kind {
+        RetrainKind::HeldOut => None,
         RetrainKind::Full => Some(RetrainMode::Full),
         RetrainKind::Quick => Some(RetrainMode::Quick),
         RetrainKind::LoadSaved => {
@@ -1381,11 +1511,85 @@ pub fn run_retrain(
         match retrain::auto_tracks(&m.model, &i.session) {
             Ok(t) => {
                 done.auto.insert(i.info.id.clone(), t);
+                done.provenance.insert(
+                    i.info.id.clone(),
+                    Provenance::of_model(&i.info.id, &m.trained_on),
+                );
             }
             Err(e) => done.notes.push(format!("{}: {e}", i.info.id)),
         }
     }
+    if full {
+        state.held_out.clear();
+        state.held_out_refit = true;
+    }
+    overlay_held_out(state, &items, false, ctx, &mut done)?;
     Ok(Box::new(done))
+}
+
+/// Put the held-out automatic tracks of every task with a model over `done.auto` (sessions the
+/// task model trained on get the tracks of the fold's model that left their surgeon out). Tracks
+/// of an unchanged task come from memory or from `<task>-tui_held_out.json`; with `compute`, the
+/// others are fitted (`train::evaluate::held_out_tracks`) and saved, else their tasks go to
+/// `done.held_out_stale` for a `HeldOut` job.
+fn overlay_held_out(
+    state: &mut TrainerState,
+    items: &[TrainItem],
+    compute: bool,
+    ctx: &mut JobContext<Box<RetrainDone>>,
+    done: &mut RetrainDone,
+) -> Result<(), JobError> {
+    let refit = compute && std::mem::take(&mut state.held_out_refit);
+    for task in retrain::tasks_of(items) {
+        if state.retrainer.model(&task).is_none() {
+            continue;
+        }
+        let its = retrain::train_items(items, &task);
+        let fp = held_out_fingerprint(&its, &state.retrainer.params);
+        let name = format!("{task}-tui_held_out");
+        let mut found = state
+            .held_out
+            .get(&task)
+            .filter(|(f, _)| *f == fp)
+            .map(|(_, h)| h.clone());
+        if found.is_none()
+            && !refit
+            && let Some(root) = &state.dataset
+        {
+            found = load_saved::<HeldOutTracks>(root, &name, &fp, &mut done.notes);
+        }
+        let h = match found {
+            Some(h) => h,
+            None if compute => {
+                let params = state.retrainer.params.clone();
+                let h = held_out_tracks(&task, &its, &params, ctx).map_err(|e| match e {
+                    retrain::RetrainError::Cancelled => JobError::Cancelled,
+                    e => JobError::Failed(format!("held-out predictions of {task}: {e}")),
+                })?;
+                if let Some(root) = &state.dataset {
+                    let ids = its.iter().map(|i| i.info.id.clone()).collect();
+                    let file = ModelFile::new("tui_held_out", fp.clone(), &params, ids, &h);
+                    if let Err(e) = save_model(root, &name, &file) {
+                        done.notes
+                            .push(format!("{task} held-out tracks not saved: {e}"));
+                    }
+                }
+                h
+            }
+            None => {
+                done.held_out_stale.push(task);
+                continue;
+            }
+        };
+        for (id, s) in &h.sessions {
+            done.auto.insert(id.clone(), s.tracks.clone());
+            done.provenance.insert(id.clone(), s.provenance.clone());
+        }
+        done.held_out
+            .push((task.clone(), h.scheme, h.sessions.len()));
+        state.held_out.insert(task, (fp, h));
+    }
+    Ok(())
 }
 
 /// Find the dataset folder of the paths given to `surgemark open`: a given folder with `manifest.json`, or

@@ -281,6 +281,7 @@ impl Runtime {
             RetrainKind::LoadSaved => "models",
             RetrainKind::Quick => "quick-retrain",
             RetrainKind::Full => "retrain",
+            RetrainKind::HeldOut => "held-out",
         };
         let handle = spawn_job(
             name,

@@ -1,0 +1,608 @@
+//! Cross-validation of the models on training items, free of any UI: the held-out scores of
+//! `surgemark evaluate` ([`evaluate_segmentation`], [`evaluate_transfer`], [`evaluate_force`])
+//! and the held-out automatic tracks of labelled sessions that `surgemark segment` writes and the
+//! TUI shows ([`held_out_tracks`]). The folds come from `pipeline::protocol`; every model is
+//! fitted through [`cross_val_predict`] on its training indices only, and every score row says
+//! whether it is held out.
+
+use crate::annotate::{SURGEME_TRACK, Track, TrackKind};
+use crate::core::progress::Progress;
+use crate::pipeline::features::GroupList;
+use crate::pipeline::force_states::{
+    ArmSeries, ForceStateModel, ForceStateParams, Naming, STATE_NAMES, Smoothing,
+};
+use crate::pipeline::generative::{GenTrial, GenerativeParams, fit_generative};
+use crate::pipeline::labels::{LabelSet, frame_labels};
+use crate::pipeline::protocol::{
+    Fold, FoldOutput, HeldOutScheme, Protocol, Provenance, TrialInfo, cross_val_predict,
+    held_out_folds,
+};
+use crate::pipeline::review::{Review, ReviewConfig, ReviewTrial, Scores, review};
+use crate::pipeline::segmentation::{SegTrial, SegmentationParams};
+use crate::session::Skill;
+use crate::train::retrain::{
+    ModelKind, Report, RetrainError, RetrainParams, TaskModel, TrainItem, auto_tracks,
+    fingerprint_items, force_series, is_force_task, seg_trial, surgeme_labels, surgeme_track,
+};
+use crate::train::store::Fingerprint;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::sync::Arc;
+
+fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
+    RetrainError::Fit {
+        task: task.to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Cancel from a report's `Break`.
+fn go(c: ControlFlow<()>) -> Result<(), RetrainError> {
+    match c {
+        ControlFlow::Continue(()) => Ok(()),
+        ControlFlow::Break(()) => Err(RetrainError::Cancelled),
+    }
+}
+
+/// One fold's scores.
+#[derive(Debug, Clone, Serialize)]
+pub struct FoldResult {
+    pub fold: String,
+    pub n_train: usize,
+    pub n_test: usize,
+    /// No test session of the fold is among its training sessions.
+    pub held_out: bool,
+    pub scores: Scores,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub emission_weight: Option<f64>,
+}
+
+/// One test session's scores.
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionResult {
+    pub session: String,
+    pub fold: String,
+    pub held_out: bool,
+    pub scores: Scores,
+}
+
+/// One method's cross-validated result on a task.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodResult {
+    pub task: String,
+    pub method: String,
+    pub protocol: String,
+    /// Every score below is of sessions their fold's model did not train on.
+    pub held_out: bool,
+    /// Counts summed over every test session of every fold, then scored.
+    pub pooled: Scores,
+    /// Per-session scores averaged.
+    pub mean_per_session: Scores,
+    pub folds: Vec<FoldResult>,
+    pub sessions: Vec<SessionResult>,
+    #[serde(skip)]
+    pub review: Option<Review>,
+}
+
+impl MethodResult {
+    /// Per session row of `review`, "held out" or "in-sample" (`format_review_marked`).
+    pub fn marks(&self) -> Vec<&'static str> {
+        self.sessions
+            .iter()
+            .map(|s| if s.held_out { "held out" } else { "in-sample" })
+            .collect()
+    }
+}
+
+/// One method's cross-validation: the scores of each fold and every test trial, pooled at the end.
+struct FoldScores<'a> {
+    labels: &'a LabelSet,
+    config: &'a ReviewConfig,
+    folds: Vec<FoldResult>,
+    trials: Vec<ReviewTrial>,
+    /// Per trial: its fold and whether the fold holds it out.
+    rows: Vec<(String, bool)>,
+}
+
+impl<'a> FoldScores<'a> {
+    fn new(labels: &'a LabelSet, config: &'a ReviewConfig) -> Self {
+        FoldScores {
+            labels,
+            config,
+            folds: Vec::new(),
+            trials: Vec::new(),
+            rows: Vec::new(),
+        }
+    }
+
+    /// Score a fold's test trials (nothing for a fold without any).
+    fn add(
+        &mut self,
+        fold: &Fold,
+        n_train: usize,
+        trials: Vec<ReviewTrial>,
+        emission_weight: Option<f64>,
+    ) -> Result<(), RetrainError> {
+        if trials.is_empty() {
+            return Ok(());
+        }
+        let r = review(&trials, self.labels, self.config).map_err(|e| fit_err(&fold.name, e))?;
+        let held_out = fold.is_held_out();
+        self.folds.push(FoldResult {
+            fold: fold.name.clone(),
+            n_train,
+            n_test: trials.len(),
+            held_out,
+            scores: Scores::from_agreement(&r.pooled),
+            emission_weight,
+        });
+        self.rows
+            .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
+        self.trials.extend(trials);
+        Ok(())
+    }
+
+    /// The method's result over all folds' test trials (none if no fold had any).
+    fn finish(
+        self,
+        task: &str,
+        method: &str,
+        protocol: Protocol,
+    ) -> Result<Option<MethodResult>, RetrainError> {
+        if self.trials.is_empty() {
+            return Ok(None);
+        }
+        let r = review(&self.trials, self.labels, self.config).map_err(|e| fit_err(task, e))?;
+        let sessions = r
+            .per_session
+            .iter()
+            .zip(&self.rows)
+            .map(|((session, a), (fold, held_out))| SessionResult {
+                session: session.clone(),
+                fold: fold.clone(),
+                held_out: *held_out,
+                scores: Scores::from_agreement(a),
+            })
+            .collect();
+        Ok(Some(MethodResult {
+            task: task.to_string(),
+            method: method.to_string(),
+            protocol: protocol.name().to_string(),
+            held_out: self.rows.iter().all(|(_, h)| *h),
+            pooled: Scores::from_agreement(&r.pooled),
+            mean_per_session: Scores::from_agreement(&r.mean_per_session),
+            folds: self.folds,
+            sessions,
+            review: Some(r),
+        }))
+    }
+}
+
+/// Force-state methods compared by `evaluate`: the paper's (every sample on its own) and with the
+/// sticky-HMM smoothing.
+pub fn force_methods() -> Vec<(&'static str, Smoothing)> {
+    vec![
+        ("force_gmm_paper", Smoothing::None),
+        ("force_gmm_paper_sticky", Smoothing::Sticky { dwell_s: 2.0 }),
+    ]
+}
+
+fn fit_force(
+    task: &str,
+    params: &ForceStateParams,
+    train: &[&Vec<ArmSeries>],
+    report: &mut dyn Report,
+) -> Result<ForceStateModel, RetrainError> {
+    let all: Vec<ArmSeries> = train.iter().flat_map(|v| v.iter().cloned()).collect();
+    params
+        .fit(&all, &mut |p| report.fit(p))
+        .map_err(|e| match e {
+            crate::pipeline::force_states::ForceStateError::Cancelled => RetrainError::Cancelled,
+            e => fit_err(task, format!("fitting the force-state GMM: {e}")),
+        })
+}
+
+/// `surgemark evaluate` of a force-state task: per fold the GMM fitted on the training sessions'
+/// series, each method's states of the test sessions against their manual labels.
+pub fn evaluate_force(
+    task: &str,
+    items: &[&TrainItem],
+    protocol: Protocol,
+    fs: &[Fold],
+    config: &ReviewConfig,
+    report: &mut dyn Report,
+) -> Result<Vec<MethodResult>, RetrainError> {
+    let series = force_series(items)?;
+    let labels = LabelSet::new(STATE_NAMES);
+    let methods = force_methods();
+    let params = ForceStateParams::default();
+    go(report.stage("force states"))?;
+    let n = fs.len();
+    let mut k = 0;
+    let out = cross_val_predict::<_, _, RetrainError>(
+        fs,
+        |train| {
+            k += 1;
+            go(report.part(k, n))?;
+            let train: Vec<&Vec<ArmSeries>> = train.iter().map(|&i| &series[i]).collect();
+            fit_force(task, &params, &train, &mut *report).map(Some)
+        },
+        |model, i| {
+            // Per method, the test session's arms with a manual force-state track.
+            let mut per_method = Vec::with_capacity(methods.len());
+            for (_, smoothing) in &methods {
+                let mut arms = Vec::new();
+                for s in &series[i] {
+                    let Some(truth) = &s.truth else { continue };
+                    let pred = model
+                        .states(s, Naming::Statistics, *smoothing)
+                        .map_err(|e| fit_err(task, e))?;
+                    arms.push(ReviewTrial {
+                        session: format!("{} {}", s.session, s.arm),
+                        reference: truth.clone(),
+                        other: pred.into_iter().map(Some).collect(),
+                        rate_hz: s.rate_hz,
+                    });
+                }
+                per_method.push(arms);
+            }
+            Ok(Some(per_method))
+        },
+    )?;
+    let mut results = Vec::new();
+    for (mi, (name, _)) in methods.iter().enumerate() {
+        let mut scores = FoldScores::new(&labels, config);
+        for fo in &out {
+            let f = &fs[fo.fold];
+            let trials: Vec<ReviewTrial> = fo
+                .predictions
+                .iter()
+                .flat_map(|(_, per_method)| per_method[mi].iter().cloned())
+                .collect();
+            scores.add(f, f.train.len(), trials, None)?;
+        }
+        results.extend(scores.finish(task, name, protocol)?);
+    }
+    Ok(results)
+}
+
+/// `surgemark evaluate` of a surgeme task with the grammar-HMM segmenter: per fold the segmenter
+/// fitted on the training sessions with a manual surgeme track (its emission weight by inner
+/// cross-validation on those alone), scored on the labelled test sessions.
+pub fn evaluate_segmentation(
+    task: &str,
+    items: &[&TrainItem],
+    protocol: Protocol,
+    fs: &[Fold],
+    config: &ReviewConfig,
+    report: &mut dyn Report,
+) -> Result<Vec<MethodResult>, RetrainError> {
+    let labels = surgeme_labels(items);
+    let trials: Vec<SegTrial> = items
+        .iter()
+        .map(|i| seg_trial(i, &labels))
+        .collect::<Result<_, _>>()?;
+    let params = SegmentationParams::default();
+    go(report.stage("segmentation"))?;
+    let n = fs.len();
+    let mut k = 0;
+    let out = cross_val_predict::<_, _, RetrainError>(
+        fs,
+        |train| {
+            k += 1;
+            go(report.part(k, n))?;
+            let train: Vec<SegTrial> = train
+                .iter()
+                .filter(|&&i| trials[i].truth.is_some())
+                .map(|&i| trials[i].clone())
+                .collect();
+            let model = params
+                .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+                .map_err(|e| fit_err(task, format!("fitting the segmenter, fold {k}: {e}")))?;
+            Ok(Some((model, train.len())))
+        },
+        |(model, _), i| {
+            let t = &trials[i];
+            let Some(truth) = &t.truth else {
+                return Ok(None);
+            };
+            let pred = model.segment(&t.features).map_err(|e| fit_err(task, e))?;
+            Ok(Some(ReviewTrial {
+                session: t.id.clone(),
+                reference: truth.clone(),
+                other: pred.into_iter().map(Some).collect(),
+                rate_hz: t.rate_hz,
+            }))
+        },
+    )?;
+    let mut scores = FoldScores::new(&labels, config);
+    for fo in out {
+        let (model, n_train) = fo.model;
+        let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
+        scores.add(&fs[fo.fold], n_train, trials, Some(model.emission_weight))?;
+    }
+    Ok(scores
+        .finish(task, "grammar_hmm", protocol)?
+        .into_iter()
+        .collect())
+}
+
+/// Label names sorted G1 < G2 < … < G10 (prefix, then the number).
+fn sorted_label_names(labels: &LabelSet) -> Vec<String> {
+    let mut sorted = labels.names.clone();
+    sorted.sort_by_key(|n| {
+        let d: String = n.chars().filter(|c| c.is_ascii_digit()).collect();
+        (
+            n.chars()
+                .take_while(|c| !c.is_ascii_digit())
+                .collect::<String>(),
+            d.parse::<u64>().unwrap_or(0),
+        )
+    });
+    sorted
+}
+
+/// Issue #5 part 5, second method: DTW-align each test trial to the DTW-GMR reproduction of the
+/// fold's expert training trials (lead-in, template and lead-out surgemes; all annotated training
+/// trials when the fold has no expert) and transfer its surgeme boundaries.
+pub fn evaluate_transfer(
+    task: &str,
+    items: &[&TrainItem],
+    protocol: Protocol,
+    fs: &[Fold],
+    config: &ReviewConfig,
+    groups: &GroupList,
+    report: &mut dyn Report,
+) -> Result<Vec<MethodResult>, RetrainError> {
+    fn track_of(i: &TrainItem) -> Option<&Track> {
+        i.truth.as_ref().and_then(|a| {
+            a.track(SURGEME_TRACK)
+                .or(a.track_of_kind(TrackKind::Surgeme))
+                .filter(|t| !t.segments.is_empty())
+        })
+    }
+    let mut labels = LabelSet::default();
+    for i in items {
+        if let Some(t) = track_of(i) {
+            for s in &t.segments {
+                labels.insert(&s.label);
+            }
+        }
+    }
+    let labels = LabelSet::new(sorted_label_names(&labels));
+    let gts: Vec<Option<GenTrial>> = items
+        .iter()
+        .map(|i| match (&i.truth, track_of(i)) {
+            (Some(a), Some(_)) => GenTrial::from_session(&i.session, a, groups)
+                .map(Some)
+                .map_err(|e| {
+                    fit_err(
+                        task,
+                        format!("generative-model features of {}: {e}", i.info.id),
+                    )
+                }),
+            _ => Ok(None),
+        })
+        .collect::<Result<_, _>>()?;
+    let template = crate::train::table1::template_for(task, true).map_err(|e| fit_err(task, e))?;
+    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
+    go(report.stage("dtw-gmr transfer"))?;
+    let n = fs.len();
+    let mut k = 0;
+    let out = cross_val_predict::<_, _, RetrainError>(
+        fs,
+        |train| {
+            k += 1;
+            go(report.part(k, n))?;
+            let annotated: Vec<usize> = train
+                .iter()
+                .copied()
+                .filter(|&i| gts[i].is_some())
+                .collect();
+            let experts: Vec<usize> = annotated
+                .iter()
+                .copied()
+                .filter(|&i| items[i].session.meta.skill == Some(Skill::Expert))
+                .collect();
+            let use_idx = if experts.is_empty() {
+                annotated
+            } else {
+                experts
+            };
+            let train: Vec<GenTrial> = use_idx.iter().filter_map(|&i| gts[i].clone()).collect();
+            if train.is_empty() {
+                return Ok(None);
+            }
+            let model = fit_generative(
+                &train,
+                &tpl,
+                &GenerativeParams::default(),
+                None,
+                &mut |_| ControlFlow::Continue(()),
+            )
+            .map_err(|e| {
+                fit_err(
+                    task,
+                    format!("fitting the DTW-GMR reference, fold {k}: {e}"),
+                )
+            })?;
+            let map: Vec<Option<usize>> = model
+                .reproduction
+                .labels
+                .iter()
+                .map(|l| labels.index(l))
+                .collect();
+            Ok(Some((model, map, train.len())))
+        },
+        |(model, map, _), i| {
+            let (Some(g), Some(track)) = (&gts[i], track_of(items[i])) else {
+                return Ok(None);
+            };
+            let reference = frame_labels(&g.times_ns, track, &labels);
+            let pred = model
+                .transfer_labels(&g.data)
+                .map_err(|e| fit_err(task, e))?;
+            Ok(Some(ReviewTrial {
+                session: items[i].info.id.clone(),
+                reference,
+                other: pred
+                    .iter()
+                    .map(|&h| map.get(h).copied().flatten())
+                    .collect(),
+                rate_hz: g.rate_hz(),
+            }))
+        },
+    )?;
+    let mut scores = FoldScores::new(&labels, config);
+    for fo in out {
+        let (_, _, n_train) = fo.model;
+        let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
+        scores.add(&fs[fo.fold], n_train, trials, None)?;
+    }
+    Ok(scores
+        .finish(task, "dtw-gmr-transfer", protocol)?
+        .into_iter()
+        .collect())
+}
+
+/// The held-out automatic tracks of one task's training sessions ([`held_out_tracks`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct HeldOutTracks {
+    pub task: String,
+    pub scheme: HeldOutScheme,
+    /// Per session id the tracks of the fold's model that left it out, with where they come from
+    /// and the ids that model was trained on.
+    pub sessions: BTreeMap<String, HeldOutSession>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct HeldOutSession {
+    pub provenance: Provenance,
+    pub trained_on: Vec<String>,
+    pub tracks: Vec<Track>,
+}
+
+/// Fingerprint of [`held_out_tracks`] for a task's training items: the task model's fingerprint
+/// (its kind, parameters, sessions and the tracks it learns from) under another tag.
+pub fn held_out_fingerprint(its: &[&TrainItem], params: &RetrainParams) -> Fingerprint {
+    if is_force_task(its) {
+        fingerprint_items(
+            ModelKind::ForceStates,
+            &("held out", &params.force),
+            its,
+            TrackKind::ForceState,
+        )
+    } else {
+        fingerprint_items(
+            ModelKind::Segmentation,
+            &("held out", &params.segmentation),
+            its,
+            TrackKind::Surgeme,
+        )
+    }
+}
+
+/// The sessions a task's model learns from: for the segmenter those with a manual surgeme track
+/// (the others are never seen), for the force-state GMM (unsupervised) all of them.
+fn learned_from(its: &[&TrainItem], force: bool) -> Vec<usize> {
+    (0..its.len())
+        .filter(|&i| {
+            force
+                || its[i]
+                    .truth
+                    .as_ref()
+                    .and_then(surgeme_track)
+                    .is_some_and(|t| !t.segments.is_empty())
+        })
+        .collect()
+}
+
+/// Held-out automatic tracks of a task's training sessions (`its`, as `retrain::train_items`
+/// gives them): the sessions the task model learns from are split by `protocol::held_out_folds`
+/// (leave-one-user-out; leave-one-session-out without surgeons or with one; none for a single
+/// session), each fold's model (the task model's kind and parameters) is fitted on the other
+/// folds' sessions and gives the automatic tracks of its test sessions. Sessions the task model
+/// never learns from are not in the result: the task model's own tracks are held out for them.
+pub fn held_out_tracks(
+    task: &str,
+    its: &[&TrainItem],
+    params: &RetrainParams,
+    report: &mut dyn Report,
+) -> Result<HeldOutTracks, RetrainError> {
+    let force = is_force_task(its);
+    let learned = learned_from(its, force);
+    let infos: Vec<TrialInfo> = learned.iter().map(|&i| its[i].info.clone()).collect();
+    let (scheme, folds) = held_out_folds(&infos);
+    let mut out = HeldOutTracks {
+        task: task.to_string(),
+        scheme,
+        sessions: BTreeMap::new(),
+    };
+    if folds.is_empty() {
+        return Ok(out);
+    }
+    let sub: Vec<&TrainItem> = learned.iter().map(|&i| its[i]).collect();
+    let n = folds.len();
+    let mut k = 0;
+    go(report.stage(&format!("{task}: held-out predictions ({})", scheme.name())))?;
+    let labels = surgeme_labels(&sub);
+    let seg_trials: Vec<SegTrial> = if force {
+        Vec::new()
+    } else {
+        sub.iter()
+            .map(|i| seg_trial(i, &labels))
+            .collect::<Result<_, _>>()?
+    };
+    let series = if force {
+        force_series(&sub)?
+    } else {
+        Vec::new()
+    };
+    let fitted: Vec<FoldOutput<(TaskModel, Vec<String>), Vec<Track>>> = cross_val_predict(
+        &folds,
+        |train| {
+            k += 1;
+            go(report.part(k, n))?;
+            let ids: Vec<String> = train.iter().map(|&i| sub[i].info.id.clone()).collect();
+            let model = if force {
+                let tr: Vec<&Vec<ArmSeries>> = train.iter().map(|&i| &series[i]).collect();
+                TaskModel::ForceStates(Arc::new(fit_force(task, &params.force, &tr, report)?))
+            } else {
+                let tr: Vec<SegTrial> = train.iter().map(|&i| seg_trials[i].clone()).collect();
+                let m = params
+                    .segmentation
+                    .fit(&tr, &labels, &mut |p: Progress| report.fit(p))
+                    .map_err(|e| match e {
+                        crate::pipeline::segmentation::SegmentationError::Cancelled => {
+                            RetrainError::Cancelled
+                        }
+                        e => fit_err(
+                            task,
+                            format!("fitting the held-out segmenter, fold {k}: {e}"),
+                        ),
+                    })?;
+                TaskModel::Segmenter(Arc::new(m))
+            };
+            Ok(Some((model, ids)))
+        },
+        |(model, _), i| auto_tracks(model, &sub[i].session).map(Some),
+    )?;
+    for fo in fitted {
+        let (_, trained_on) = fo.model;
+        for (i, tracks) in fo.predictions {
+            out.sessions.insert(
+                sub[i].info.id.clone(),
+                HeldOutSession {
+                    provenance: Provenance::HeldOut {
+                        scheme,
+                        fold: folds[fo.fold].name.clone(),
+                    },
+                    trained_on: trained_on.clone(),
+                    tracks,
+                },
+            );
+        }
+    }
+    Ok(out)
+}
