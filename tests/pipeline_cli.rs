@@ -46,6 +46,35 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
     assert!(r["pooled"]["accuracy"].as_f64().expect("acc") > 0.75);
     assert!(r["pooled"]["edit"].as_f64().expect("edit") > 0.8);
     assert_eq!(r["folds"].as_array().expect("folds").len(), 1);
+    // Every score row says it is held out: the split's evaluation sessions are not trained on.
+    assert_eq!(r["held_out"], true);
+    assert_eq!(r["folds"][0]["held_out"], true);
+    let sessions = r["sessions"].as_array().expect("per-session rows");
+    assert!(!sessions.is_empty());
+    for s in sessions {
+        assert_eq!(s["held_out"], true, "{s}");
+        assert_eq!(s["fold"], "split", "{s}");
+        assert!(s["scores"]["accuracy"].as_f64().is_some(), "{s}");
+    }
+    // The text tables carry the same word in a last column.
+    let o = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["evaluate", "--task", "suturing"])
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let header = text
+        .lines()
+        .find(|l| l.starts_with("session "))
+        .expect("a table header");
+    assert!(header.ends_with("  scored"), "{header}");
+    let pooled = text
+        .lines()
+        .find(|l| l.starts_with("POOLED"))
+        .expect("a pooled row");
+    assert!(pooled.ends_with("  held out"), "{pooled}");
 
     Command::cargo_bin("surgemark")
         .expect("binary")
@@ -99,4 +128,83 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
         .expect("run");
     assert_eq!(e.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&e.stderr).contains("missing"));
+}
+
+/// `surgemark segment --json`: a labelled training session gets the automatic track of the model
+/// of the fold that left its surgeon out (held out), an evaluation session the full model's (never
+/// trained on it: held out too); `--in-sample` gives training sessions the full model's tracks,
+/// which are then marked in-sample.
+#[test]
+fn segment_says_per_session_whether_its_tracks_are_held_out() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("ds");
+    Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["simulate", "--protocol", "sample", "--seed", "2", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("manifest.json")).expect("manifest"),
+    )
+    .expect("json");
+    let entry = |id: &str| {
+        manifest["sessions"]
+            .as_array()
+            .expect("sessions")
+            .iter()
+            .find(|e| e["id"] == id)
+            .cloned()
+            .expect("a manifest entry")
+    };
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let o = Command::cargo_bin("surgemark")
+            .expect("binary")
+            .args(["segment", "--json", "--task", "suturing"])
+            .args(extra)
+            .arg(&out)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("json")
+    };
+    let v = run(&[]);
+    let sessions = v["sessions"].as_array().expect("sessions");
+    let (mut train, mut eval) = (0, 0);
+    for s in sessions {
+        let id = s["session"].as_str().expect("id");
+        let e = entry(id);
+        let auto = &s["tracks"][0];
+        assert_eq!(auto["track"], "surgemes (auto)", "{s}");
+        assert_eq!(auto["held_out"], true, "{s}");
+        assert!(auto["accuracy"].as_f64().is_some(), "labelled: scored {s}");
+        if e["split"] == "train" {
+            train += 1;
+            let surgeon = e["surgeon"].as_str().expect("surgeon");
+            assert_eq!(auto["fold"], format!("user {surgeon}"), "{s}");
+            assert!(
+                auto["provenance"]
+                    .as_str()
+                    .is_some_and(|p| p.starts_with("held out (leave-one-user-out")),
+                "{s}"
+            );
+        } else {
+            eval += 1;
+            assert!(auto.get("fold").is_none(), "{s}");
+            assert_eq!(auto["provenance"], "held out (not a training session)");
+        }
+    }
+    assert!(
+        train >= 2 && eval >= 1,
+        "{train} training, {eval} evaluation sessions"
+    );
+    let v = run(&["--in-sample"]);
+    for s in v["sessions"].as_array().expect("sessions") {
+        let e = entry(s["session"].as_str().expect("id"));
+        assert_eq!(
+            s["tracks"][0]["held_out"],
+            e["split"] != "train",
+            "in-sample exactly for the training sessions: {s}"
+        );
+    }
 }

@@ -10,7 +10,7 @@ use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::annotate::{SURGEME_TRACK, Track};
 use surgemark::keymap::Keymap;
-use surgemark::pipeline::protocol::Role;
+use surgemark::pipeline::protocol::{HeldOutScheme, Provenance, Role};
 use surgemark::session::simulate::Task;
 use surgemark::train::job::{JobError, JobEvent, JobOptions, spawn_job};
 use surgemark::train::retrain::{AUTO_SURGEME_TRACK, RetrainReport, TrainItem};
@@ -114,9 +114,30 @@ fn message(app: &App) -> String {
         .unwrap_or_default()
 }
 
-/// Run a retrain job on a real job thread, feeding its events to the App as the runtime does. Returns the
-/// report and the number of progress events.
+/// Run a retrain job on a real job thread, feeding its events to the App as the runtime does, and then the
+/// held-out job the App starts after it (if any). Returns the first job's report and its number of progress
+/// events.
 fn run_job(f: &mut Fixture, req: RetrainRequest) -> (Option<RetrainReport>, usize) {
+    let (report, progress, mut fx) = run_one_job(f, req);
+    while let Some(next) = fx.iter().find_map(|e| match e {
+        Effect::StartRetrain(r) => Some(r.clone()),
+        _ => None,
+    }) {
+        assert_eq!(
+            next.kind,
+            RetrainKind::HeldOut,
+            "only a held-out job follows"
+        );
+        fx = run_one_job(f, next).2;
+    }
+    (report, progress)
+}
+
+/// Run one job as `run_job` does; also returns the effects of its final event.
+fn run_one_job(
+    f: &mut Fixture,
+    req: RetrainRequest,
+) -> (Option<RetrainReport>, usize, Vec<Effect>) {
     let (tx, rx) = mpsc::channel();
     let state = std::mem::replace(
         &mut f.state,
@@ -139,6 +160,7 @@ fn run_job(f: &mut Fixture, req: RetrainRequest) -> (Option<RetrainReport>, usiz
     .expect("job thread");
     let mut progress = 0;
     let mut report = None;
+    let mut fx = Vec::new();
     for ev in rx {
         let last = matches!(ev, JobEvent::Finished { .. });
         if let JobEvent::Finished {
@@ -149,7 +171,7 @@ fn run_job(f: &mut Fixture, req: RetrainRequest) -> (Option<RetrainReport>, usiz
         } else if !last {
             progress += 1;
         }
-        f.app.update(Event::Job(ev));
+        fx = f.app.update(Event::Job(ev));
         if !last {
             assert!(!f.app.jobs.is_empty(), "the status bar shows the job");
         }
@@ -159,8 +181,13 @@ fn run_job(f: &mut Fixture, req: RetrainRequest) -> (Option<RetrainReport>, usiz
     }
     handle.join();
     f.state = srx.recv().expect("state back");
-    assert!(f.app.jobs.is_empty());
-    (report, progress)
+    let follows = fx.iter().any(|e| matches!(e, Effect::StartRetrain(_)));
+    assert_eq!(
+        f.app.jobs.is_empty(),
+        !follows,
+        "a started job is on the status bar"
+    );
+    (report, progress, fx)
 }
 
 fn start_request(fx: Vec<Effect>) -> RetrainRequest {
@@ -589,4 +616,115 @@ fn reproductions_and_skill_models_persist_and_reload_without_fitting() {
     );
     assert_eq!(reps[0].channels.len(), 8, "{:?}", reps[0].channels);
     assert_eq!(other.skill["knot_tying"].reproductions.len(), 2);
+}
+
+/// After `R` the open training session's automatic track first comes from the model trained on it
+/// (marked in-sample in the review panel), then the App starts the held-out job: the track is replaced
+/// by the prediction of the fold's model that left the session's surgeon out, and the panel marks the
+/// score held out. The held-out tracks are saved, and a quick retrain with nothing changed reuses them.
+#[test]
+fn after_a_retrain_the_review_panel_marks_held_out_scores() {
+    let mut f = fixture(120, 40);
+    let id = f.app.doc().expect("doc").session.meta.id.clone();
+    let items = f.state.items.clone().expect("items");
+    let surgeon = items
+        .iter()
+        .find(|i| i.info.id == id)
+        .and_then(|i| i.info.surgeon.clone())
+        .expect("the session's surgeon");
+    let req = start_request(press(&mut f.app, "R"));
+    let (_, _, fx) = run_one_job(&mut f, req);
+    let next = start_request(fx);
+    assert_eq!(next.kind, RetrainKind::HeldOut);
+    assert_eq!(
+        f.app.ml.auto_provenance.get(&id),
+        Some(&Provenance::InSample)
+    );
+    let in_sample_track = doc_track(&f.app, AUTO_SURGEME_TRACK).clone();
+    press(&mut f.app, "v");
+    let row = |app: &App| -> String {
+        app.ml
+            .review
+            .iter()
+            .find(|l| l.trim_start().starts_with(&id))
+            .cloned()
+            .unwrap_or_else(|| panic!("a row of {id}: {:?}", app.ml.review))
+    };
+    assert!(row(&f.app).ends_with("  in-sample"), "{}", row(&f.app));
+    assert!(
+        f.app
+            .ml
+            .review
+            .iter()
+            .any(|l| l.contains("held-out predictions are being computed")),
+        "{:?}",
+        f.app.ml.review
+    );
+    assert!(
+        screen(&f.app).contains("held-out predictions"),
+        "the status bar names the job"
+    );
+
+    let (_, progress, fx) = run_one_job(&mut f, next);
+    assert!(fx.is_empty(), "nothing follows a held-out job: {fx:?}");
+    assert!(progress >= 1, "the held-out job reports progress");
+    let want = Provenance::HeldOut {
+        scheme: HeldOutScheme::LeaveOneUserOut,
+        fold: format!("user {surgeon}"),
+    };
+    assert_eq!(f.app.ml.auto_provenance.get(&id), Some(&want));
+    assert!(
+        message(&f.app).contains("held-out automatic tracks (knot_tying:"),
+        "{}",
+        message(&f.app)
+    );
+    // The model behind the track never saw the surgeon's trials.
+    let s = f.state.held_out["knot_tying"].1.sessions[&id].clone();
+    assert!(!s.trained_on.is_empty());
+    for t in &s.trained_on {
+        let other = items.iter().find(|i| &i.info.id == t).expect("a trial");
+        assert_ne!(other.info.surgeon.as_deref(), Some(surgeon.as_str()), "{t}");
+    }
+    let shown = doc_track(&f.app, AUTO_SURGEME_TRACK);
+    assert_eq!(
+        shown.segments, s.tracks[0].segments,
+        "the held-out track is shown"
+    );
+    assert_ne!(
+        shown.segments, in_sample_track.segments,
+        "a model without the session predicts it differently"
+    );
+    let r = row(&f.app);
+    assert!(r.ends_with("  held out"), "{r}");
+    assert!(
+        f.app.ml.review.iter().any(|l| l.contains(&format!(
+            "scored {id}: held out (leave-one-user-out, user {surgeon})"
+        ))),
+        "{:?}",
+        f.app.ml.review
+    );
+    let pooled = f
+        .app
+        .ml
+        .review
+        .iter()
+        .find(|l| l.trim_start().starts_with("POOLED"))
+        .expect("pooled row");
+    assert!(pooled.ends_with("  held out"), "{pooled}");
+    let saved = f
+        ._dir
+        .path()
+        .join(".surgemark/models/knot_tying-tui_held_out.json");
+    assert!(saved.is_file(), "{} saved", saved.display());
+
+    // Nothing changed: a quick retrain keeps the held-out tracks and starts no held-out job.
+    press(&mut f.app, "v");
+    let req = start_request(press(&mut f.app, "r"));
+    let (_, _, fx) = run_one_job(&mut f, req);
+    assert!(fx.is_empty(), "{fx:?}");
+    assert_eq!(f.app.ml.auto_provenance.get(&id), Some(&want));
+    assert_eq!(
+        doc_track(&f.app, AUTO_SURGEME_TRACK).segments,
+        s.tracks[0].segments
+    );
 }
