@@ -220,7 +220,7 @@ fn retrain_accept_undo_disagreements_and_quick_retrain_refits_only_changed_parts
         1,
         "the open session's annotation goes along"
     );
-    let (report, progress) = run_job(&mut f, req);
+    let (report, progress, fx) = run_one_job(&mut f, req);
     let full = report.expect("a report");
     assert!(progress >= 2, "progress events: {progress}");
     let all = full.parts_fitted();
@@ -230,6 +230,8 @@ fn retrain_accept_undo_disagreements_and_quick_retrain_refits_only_changed_parts
         "{}",
         message(&f.app)
     );
+    // The held-out predictions follow (after_a_retrain_the_review_panel_marks_held_out_scores).
+    run_job(&mut f, start_request(fx));
     let auto = doc_track(&f.app, AUTO_SURGEME_TRACK).clone();
     assert!(auto.read_only);
     assert!(auto.segments.len() >= 3);

@@ -1264,7 +1264,7 @@ fn fit_skill(
     ctx: &mut JobContext<Box<RetrainDone>>,
     notes: &mut Vec<String>,
 ) -> Result<HashMap<String, SkillView>, JobError> {
-    use crate::pipeline::skill::{SkillParams, SkillTrial, leave_one_user_out};
+    use crate::pipeline::skill::{SkillParams, SkillTrial};
     let params = SkillParams::default();
     let groups = state.gmr_features.clone();
     let features = "default (as `surgemark table1`)".to_string();
@@ -1343,8 +1343,13 @@ fn fit_skill(
                 let louo = trials.iter().all(|t| t.surgeon.is_some()) && users.len() >= 2;
                 let mut sessions = HashMap::new();
                 if louo {
-                    let r = leave_one_user_out(&trials, &channels, &params, &mut |p| ctx.fit(p))
-                        .map_err(cancel)?;
+                    let (_, r) = crate::train::table1::skill_held_out(
+                        &trials,
+                        &channels,
+                        &params,
+                        &mut |p| ctx.fit(p),
+                    )
+                    .map_err(cancel)?;
                     for (id, level, s) in r.trials {
                         sessions.insert(id, (level, s));
                     }
