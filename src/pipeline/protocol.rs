@@ -575,7 +575,7 @@ mod tests {
         let out = cross_val_predict(
             &folds,
             |train| Ok::<_, String>((!train.is_empty()).then(|| train.to_vec())),
-            |m, i| Ok((i != 2).then(|| m.len())),
+            |m, i| Ok((i != 2).then_some(m.len())),
         )
         .expect("ok");
         assert_eq!(out.len(), 2, "fold c has no training trial");

@@ -518,6 +518,9 @@ fn learned_from(its: &[&TrainItem], force: bool) -> Vec<usize> {
         .collect()
 }
 
+/// One fold's model (with the ids it was trained on) and its test sessions' tracks.
+type HeldOutFold = FoldOutput<(TaskModel, Vec<String>), Vec<Track>>;
+
 /// Held-out automatic tracks of a task's training sessions (`its`, as `retrain::train_items`
 /// gives them): the sessions the task model learns from are split by `protocol::held_out_folds`
 /// (leave-one-user-out; leave-one-session-out without surgeons or with one; none for a single
@@ -559,7 +562,7 @@ pub fn held_out_tracks(
     } else {
         Vec::new()
     };
-    let fitted: Vec<FoldOutput<(TaskModel, Vec<String>), Vec<Track>>> = cross_val_predict(
+    let fitted: Vec<HeldOutFold> = cross_val_predict(
         &folds,
         |train| {
             k += 1;
