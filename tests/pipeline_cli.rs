@@ -13,7 +13,14 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
         .success();
     let o = Command::cargo_bin("surgemark")
         .expect("binary")
-        .args(["evaluate", "--json", "--task", "suturing"])
+        .args([
+            "evaluate",
+            "--json",
+            "--task",
+            "suturing",
+            "--segmenters",
+            "quick",
+        ])
         .arg(&out)
         .output()
         .expect("run");
@@ -59,7 +66,7 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
     // The text tables carry the same word in a last column.
     let o = Command::cargo_bin("surgemark")
         .expect("binary")
-        .args(["evaluate", "--task", "suturing"])
+        .args(["evaluate", "--task", "suturing", "--segmenters", "quick"])
         .arg(&out)
         .output()
         .expect("run");

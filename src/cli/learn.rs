@@ -11,6 +11,7 @@ use crate::pipeline::generative::{GenerativeParams, fit_generative};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
 use crate::pipeline::protocol::{Protocol, Provenance, TrialInfo, folds};
 use crate::pipeline::review::{ReviewConfig, format_review_marked, review, trial_from_tracks};
+use crate::pipeline::segmentation::SegmentationParams;
 use crate::train::evaluate::{
     HeldOutTracks, MethodResult, evaluate_force, evaluate_segmentation, evaluate_transfer,
     held_out_tracks,
@@ -86,10 +87,38 @@ pub struct EvaluateArgs {
     /// comma-separated arm + group (as `surgemark train --gmr-features`).
     #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// Segmenters to evaluate, comma-separated: `quick` (grammar HMM with Gaussian emissions,
+    /// what the TUI retrains), `hybrid` (MLP frame classifier + grammar HMM), or a JSON file of
+    /// `SegmentationParams` (reported as method `custom`).
+    #[arg(long, value_name = "LIST", default_value = "quick,hybrid")]
+    pub segmenters: String,
+}
+
+/// The segmenters `evaluate --segmenters` names: (method name, parameters).
+fn parse_segmenters(list: &str) -> anyhow::Result<Vec<(String, SegmentationParams)>> {
+    let mut out = Vec::new();
+    for item in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        match item {
+            "quick" | "grammar_hmm" => {
+                out.push(("grammar_hmm".to_string(), SegmentationParams::default()))
+            }
+            "hybrid" => out.push(("hybrid".to_string(), SegmentationParams::hybrid())),
+            path => {
+                let text = std::fs::read_to_string(path).with_context(|| {
+                    format!("--segmenters: {path:?} is not quick, hybrid or a readable JSON file")
+                })?;
+                let params: SegmentationParams = serde_json::from_str(&text)
+                    .with_context(|| format!("{path}: not segmentation parameters"))?;
+                out.push(("custom".to_string(), params));
+            }
+        }
+    }
+    Ok(out)
 }
 
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     let groups = gmr_features(&a.gmr_features)?;
+    let segmenters = parse_segmenters(&a.segmenters)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
@@ -114,10 +143,21 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                     .with_context(|| format!("evaluating the force states of {task}"))?,
             );
         } else {
-            results.extend(
-                evaluate_segmentation(&task, &its, protocol, &fs, &config, &mut report)
-                    .with_context(|| format!("evaluating the segmenter of {task}"))?,
-            );
+            for (method, params) in &segmenters {
+                results.extend(
+                    evaluate_segmentation(
+                        &task,
+                        &its,
+                        protocol,
+                        &fs,
+                        &config,
+                        method,
+                        params,
+                        &mut report,
+                    )
+                    .with_context(|| format!("evaluating the {method} segmenter of {task}"))?,
+                );
+            }
             results.extend(
                 evaluate_transfer(&task, &its, protocol, &fs, &config, &groups, &mut report)
                     .with_context(|| format!("evaluating the DTW-GMR transfer of {task}"))?,

@@ -276,6 +276,8 @@ pub fn evaluate_segmentation(
     protocol: Protocol,
     fs: &[Fold],
     config: &ReviewConfig,
+    method: &str,
+    params: &SegmentationParams,
     report: &mut dyn Report,
 ) -> Result<Vec<MethodResult>, RetrainError> {
     let labels = surgeme_labels(items);
@@ -283,8 +285,7 @@ pub fn evaluate_segmentation(
         .iter()
         .map(|i| seg_trial(i, &labels))
         .collect::<Result<_, _>>()?;
-    let params = SegmentationParams::default();
-    go(report.stage("segmentation"))?;
+    go(report.stage(method))?;
     let n = fs.len();
     let mut k = 0;
     let out = cross_val_predict::<_, _, RetrainError>(
@@ -322,10 +323,7 @@ pub fn evaluate_segmentation(
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
         scores.add(&fs[fo.fold], n_train, trials, Some(model.emission_weight))?;
     }
-    Ok(scores
-        .finish(task, "grammar_hmm", protocol)?
-        .into_iter()
-        .collect())
+    Ok(scores.finish(task, method, protocol)?.into_iter().collect())
 }
 
 /// Label names sorted G1 < G2 < … < G10 (prefix, then the number).
@@ -385,8 +383,6 @@ pub fn evaluate_transfer(
             _ => Ok(None),
         })
         .collect::<Result<_, _>>()?;
-    let template = crate::train::table1::template_for(task, true).map_err(|e| fit_err(task, e))?;
-    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
     go(report.stage("dtw-gmr transfer"))?;
     let n = fs.len();
     let mut k = 0;
@@ -414,6 +410,18 @@ pub fn evaluate_transfer(
             if train.is_empty() {
                 return Ok(None);
             }
+            // The reference follows the medoid of the training trials' label sequences, not the
+            // vocabulary's task template: real trials repeat, skip and insert gestures (two loops
+            // in knot tying where the template has one), and a reference that lacks half of them
+            // cannot transfer their boundaries.
+            let seqs: Vec<Vec<&str>> = train
+                .iter()
+                .map(|g| g.segments.iter().map(|s| s.0.as_str()).collect())
+                .collect();
+            let Some(template) = crate::pipeline::template_align::medoid_sequence(&seqs) else {
+                return Ok(None);
+            };
+            let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
             let model = fit_generative(
                 &train,
                 &tpl,
