@@ -9,6 +9,7 @@ pub mod dtw;
 pub mod gmm;
 pub mod gmr;
 pub mod kmeans;
+pub mod lda;
 pub mod linalg;
 
 // core-b: HMMs, sliding-window FFT symbols, agreement metrics.
