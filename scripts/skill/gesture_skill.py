@@ -305,14 +305,14 @@ def main():
             "all": FAMS,
         }
         results = {}
-        for sname, fams in sets.items():
+        for sname, fams in (sets.items() if "--select-only" not in sys.argv else []):
             cols = np.concatenate([col[k] for k in fams])
             for kind, grid in GRIDS.items():
                 pred = nested(trials, X[:, cols], y, kind, grid)
                 results[(sname, kind)] = report(f"{kind:<9} {sname}", trials, pred, y)
-        if "--select" in sys.argv:
+        if "--select" in sys.argv or "--select-only" in sys.argv:
             # Feature families also chosen inside (nested): every set above is a candidate.
-            for kind in ["lda", "logreg", "centroid"]:
+            for kind in ["svm", "lda", "centroid", "knn"]:
                 choices = [np.concatenate([col[k] for k in f]) for f in sets.values()]
                 pred = nested(trials, X, y, kind, GRIDS[kind],
                               fams_choices=[(slice(None), c) for c in choices])

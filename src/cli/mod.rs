@@ -13,6 +13,7 @@ pub mod learn;
 pub mod open;
 pub mod simulate;
 pub mod table1;
+mod table1_gesture;
 
 #[derive(Debug, Parser)]
 #[command(

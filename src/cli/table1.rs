@@ -38,10 +38,12 @@ pub struct Table1Args {
     /// Only this task.
     #[arg(long)]
     pub task: Option<String>,
-    /// Skill-classifier features: default (= displacement), paper, paper_normalised, speeds,
-    /// speeds_normalised_log, speeds_lowband, speeds_lowband_log, tempo, displacement; `all`
-    /// compares them.
-    #[arg(long, default_value = "default")]
+    /// Skill classifier: `gesture` (per-gesture features of the trial's surgeme track and a
+    /// linear SVM, C by nested leave-one-user-out; docs/skill-real.md), `gesture_lda` (the same
+    /// features, shrinkage LDA), or one of the per-level HMM variants: default (=
+    /// displacement), paper, paper_normalised, speeds, speeds_normalised_log, speeds_lowband,
+    /// speeds_lowband_log, tempo, displacement; `all` compares the HMM variants.
+    #[arg(long, default_value = "gesture")]
     pub skill: String,
     /// Print one JSON object instead of the table.
     #[arg(long)]
@@ -203,6 +205,16 @@ pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option
     }))
 }
 
+/// The gesture-wise model of `--skill gesture` / `gesture_lda`.
+fn gesture_params(name: &str) -> Option<crate::pipeline::gesture_skill::GestureSkillParams> {
+    use crate::pipeline::gesture_skill::GestureSkillParams;
+    match name {
+        "gesture" => Some(GestureSkillParams::default()),
+        "gesture_lda" => Some(GestureSkillParams::lda()),
+        _ => None,
+    }
+}
+
 /// A row: per level the total, and `[duration part]` where the classifier has a duration term.
 fn fmt_row(task: &str, row: &Table1Row) -> String {
     let mut s = format!("{task:<16} {:<7}", if row.dtw { "DTW" } else { "no DTW" });
@@ -225,6 +237,9 @@ fn fmt_row(task: &str, row: &Table1Row) -> String {
 pub fn run(a: Table1Args) -> anyhow::Result<()> {
     let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
+    if let Some(params) = gesture_params(&a.skill) {
+        return super::table1_gesture::run(&a, &groups, &items, &params);
+    }
     let variants: Vec<String> = if a.skill == "all" {
         SkillParams::VARIANTS
             .iter()
@@ -233,7 +248,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     } else {
         if SkillParams::variant(&a.skill).is_none() {
             bail!(
-                "unknown --skill {}: use one of default, {}, all",
+                "unknown --skill {}: use one of gesture, gesture_lda, default, {}, all",
                 a.skill,
                 SkillParams::VARIANTS.join(", ")
             );

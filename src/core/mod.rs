@@ -16,3 +16,4 @@ pub mod linalg;
 pub mod hmm;
 pub mod metrics;
 pub mod spectral;
+pub mod svm;

@@ -4,6 +4,7 @@
 pub mod features;
 pub mod force_states;
 pub mod generative;
+pub mod gesture_skill;
 pub mod labels;
 pub mod protocol;
 pub mod review;

@@ -175,6 +175,42 @@ pub fn skill_frames(item: &TrainItem, groups: &GroupList) -> Result<Frames, Feat
     })
 }
 
+/// What the gesture-wise skill model sees of a trial: [`skill_frames`] and the surgeme track's
+/// segments as rows of those frames, in time order. `None` without a surgeme track (the model
+/// needs the gestures).
+pub fn gesture_trial(
+    item: &TrainItem,
+    groups: &GroupList,
+) -> Result<Option<(crate::pipeline::gesture_skill::GestureTrial, Vec<String>)>, FeatureError> {
+    use crate::pipeline::gesture_skill::{GestureSpan, GestureTrial};
+    let Some(track) = item.truth.as_ref().and_then(surgeme_track) else {
+        return Ok(None);
+    };
+    let f = skill_frames(item, groups)?;
+    let mut segs: Vec<&crate::annotate::Segment> = track.segments.iter().collect();
+    segs.sort_by_key(|s| s.start_ns);
+    let segments = segs
+        .iter()
+        .map(|s| GestureSpan {
+            label: s.label.clone(),
+            start: f.times_ns.partition_point(|&t| t < s.start_ns),
+            end: f.times_ns.partition_point(|&t| t < s.end_ns),
+        })
+        .filter(|s| s.end > s.start)
+        .collect();
+    Ok(Some((
+        GestureTrial {
+            id: item.info.id.clone(),
+            surgeon: item.info.surgeon.clone(),
+            skill: item.session.meta.skill,
+            data: f.data,
+            rate_hz: f.rate_hz,
+            segments,
+        },
+        f.names,
+    )))
+}
+
 /// The generative model's view of trials that have a manual annotation (`gmr_experts`), with
 /// the spatial features `groups`; an error names the trial.
 pub fn gen_trials(

@@ -9,6 +9,7 @@ use crate::keymap::Action;
 use crate::pipeline::generative::{Reproduction, SurgemeModel};
 use crate::pipeline::labels::{LabelSet, frame_labels};
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review, review};
+use crate::pipeline::gesture_skill::GestureSkillScore;
 use crate::pipeline::skill::{SkillClassifier, SkillScore};
 use crate::session::Skill;
 use crate::train::job::{JobContext, JobError, JobEvent, JobProgress};
@@ -75,6 +76,13 @@ pub struct SkillView {
     pub louo: bool,
     /// Per reproduction: DTW or not, and its classification.
     pub reproductions: Vec<(bool, SkillScore)>,
+    /// The gesture-wise model (`pipeline::gesture_skill`, `surgemark table1`'s default) per
+    /// session id: its level and the classification with its evidence; leave-one-user-out when
+    /// `gesture_louo`, else in-sample.
+    pub gesture: HashMap<String, (Skill, GestureSkillScore)>,
+    pub gesture_louo: bool,
+    /// The gesture-wise model (fitted on all labelled trials) on each reproduction.
+    pub gesture_reproductions: Vec<(bool, GestureSkillScore)>,
 }
 
 /// The GMR overlay's mode (cycled by `toggle_overlay`).
@@ -411,6 +419,26 @@ pub fn skill_lines(app: &App) -> Vec<String> {
         None => {
             out.push(" this session: no skill level in its metadata, not classified".to_string())
         }
+    }
+    if let Some((_, s)) = v.gesture.get(&d.session.meta.id) {
+        out.push(format!(
+            " gesture model (linear SVM on per-gesture features, C by nested LOUO): {} ({})",
+            s.predicted.name(),
+            if v.gesture_louo {
+                "leave-one-user-out"
+            } else {
+                "in-sample: it is a training trial"
+            }
+        ));
+        out.push(format!("   {}", s.evidence()));
+    }
+    for (dtw, s) in &v.gesture_reproductions {
+        out.push(format!(
+            " {} reproduction, gesture model: {}",
+            if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
+            s.predicted.name()
+        ));
+        out.push(format!("   {}", s.evidence()));
     }
     for (dtw, s) in &v.reproductions {
         out.push(format!(
@@ -1261,7 +1289,16 @@ fn fit_skill(
             sessions: fit.sessions.clone(),
             louo: fit.louo,
             reproductions: Vec::new(),
+            ..SkillView::default()
         };
+        gesture_skill_view(
+            &its,
+            &groups,
+            &fit.channels,
+            reproductions.get(&task).map(Vec::as_slice).unwrap_or(&[]),
+            &mut view,
+            notes,
+        );
         for r in reproductions.get(&task).into_iter().flatten() {
             if r.channels != fit.channels {
                 notes.push(format!(
@@ -1277,6 +1314,66 @@ fn fit_skill(
         out.insert(task, view);
     }
     Ok(out)
+}
+
+/// The gesture-wise skill model of a task (`pipeline::gesture_skill`, as `surgemark table1`
+/// runs it) into `view`: the sessions leave-one-user-out (C by leave-one-user-out on the other
+/// surgeons), the reproductions under the model fitted on all of them. It reads the manual
+/// surgeme tracks and costs milliseconds, so it is refitted every time rather than cached with
+/// the HMMs (whose fingerprint ignores the annotation).
+fn gesture_skill_view(
+    its: &[&TrainItem],
+    groups: &crate::pipeline::features::GroupList,
+    channels: &[String],
+    reproductions: &[Reproduction],
+    view: &mut SkillView,
+    notes: &mut Vec<String>,
+) {
+    use crate::pipeline::gesture_skill::{GestureSkillParams, GestureTrial, leave_one_user_out};
+    let params = GestureSkillParams::default();
+    let mut trials = Vec::new();
+    for i in its {
+        match retrain::gesture_trial(i, groups) {
+            Ok(Some((t, names))) if names == channels && !t.segments.is_empty() => trials.push(t),
+            Ok(_) => {}
+            Err(e) => notes.push(format!("{}: gesture skill features: {e}", i.info.id)),
+        }
+    }
+    let mut users: Vec<&str> = trials.iter().filter_map(|t| t.surgeon.as_deref()).collect();
+    users.sort_unstable();
+    users.dedup();
+    if trials.iter().all(|t| t.surgeon.is_some()) && users.len() >= 2 {
+        match leave_one_user_out(&trials, channels, &params) {
+            Ok(r) => {
+                for (id, _, level, s) in r.trials {
+                    view.gesture.insert(id, (level, s));
+                }
+                view.gesture_louo = true;
+            }
+            Err(e) => notes.push(format!("gesture-wise skill model, leave-one-user-out: {e}")),
+        }
+    }
+    let refs: Vec<&GestureTrial> = trials.iter().collect();
+    let model = match params.fit(&refs, channels) {
+        Ok(m) => m,
+        Err(e) => {
+            notes.push(format!("gesture-wise skill model: {e}"));
+            return;
+        }
+    };
+    if !view.gesture_louo {
+        for t in &trials {
+            if let (Some(level), Ok(s)) = (t.skill, model.classify(t)) {
+                view.gesture.insert(t.id.clone(), (level, s));
+            }
+        }
+    }
+    for r in reproductions.iter().filter(|r| r.channels == channels) {
+        match model.classify(&GestureTrial::from_reproduction(r)) {
+            Ok(s) => view.gesture_reproductions.push((r.dtw, s)),
+            Err(e) => notes.push(format!("reproduction, gesture-wise skill: {e}")),
+        }
+    }
 }
 
 /// The annotator's annotation of an item: the open session's (from the request), else its file next to the
