@@ -92,14 +92,21 @@ fn shrinkage_lda_matches_scikit_learn() {
     for c in cases() {
         for r in c.v["lda"].as_array().expect("lda") {
             let a = r["shrinkage"].as_f64().expect("a");
-            let m = ShrinkageLda::new(a).fit(&c.z, &c.y, c.n_classes).expect("fit");
+            let m = ShrinkageLda::new(a)
+                .fit(&c.z, &c.y, c.n_classes)
+                .expect("fit");
             let coef = rows(&r["coef"]);
             let icpt = vec_f(&r["intercept"]);
             let pred = vec_f(&r["predict"]);
             if c.n_classes == 2 {
                 // scikit-learn keeps one row for two classes: class 1 less class 0.
                 for j in 0..m.n_features() {
-                    close(m.coef.get(1, j) - m.coef.get(0, j), coef[0][j], 1e-9, "coef");
+                    close(
+                        m.coef.get(1, j) - m.coef.get(0, j),
+                        coef[0][j],
+                        1e-9,
+                        "coef",
+                    );
                 }
                 close(m.intercept[1] - m.intercept[0], icpt[0], 1e-9, "intercept");
                 let dec = vec_f(&r["decision"]);
@@ -133,7 +140,9 @@ fn linear_svc_matches_scikit_learn() {
     for c in cases() {
         for r in c.v["svm"].as_array().expect("svm") {
             let cc = r["c"].as_f64().expect("C");
-            let m = LinearSvc::new(cc).fit(&c.z, &c.y, c.n_classes).expect("fit");
+            let m = LinearSvc::new(cc)
+                .fit(&c.z, &c.y, c.n_classes)
+                .expect("fit");
             assert!(m.converged.iter().all(|&v| v), "C {cc}");
             let coef = rows(&r["coef"]);
             let icpt = vec_f(&r["intercept"]);

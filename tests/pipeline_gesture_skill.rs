@@ -61,7 +61,11 @@ fn features_have_known_values() {
         "t",
         "A",
         Skill::Novice,
-        &[("G1", 20, 0.0, 0.0), ("G2", 30, 0.1, 0.5), ("G1", 10, 0.0, 0.0)],
+        &[
+            ("G1", 20, 0.0, 0.0),
+            ("G2", 30, 0.1, 0.5),
+            ("G1", 10, 0.0, 0.0),
+        ],
     );
     let f = GestureFeatures {
         vocab: vec!["G1".into(), "G2".into(), "G3".into()],
@@ -71,11 +75,23 @@ fn features_have_known_values() {
     let names = f.names();
     let v = f.extract(&t).expect("features");
     assert_eq!(v.len(), names.len());
-    let get = |n: &str| v[names.iter().position(|m| m == n).unwrap_or_else(|| panic!("{n}"))];
+    let get = |n: &str| {
+        v[names
+            .iter()
+            .position(|m| m == n)
+            .unwrap_or_else(|| panic!("{n}"))]
+    };
     assert!((get("global:ln T") - 6.0f64.ln()).abs() < 1e-12);
     assert!((get("share:G1") - 0.5).abs() < 1e-12 && (get("share:G2") - 0.5).abs() < 1e-12);
-    assert_eq!(get("share:G3"), 0.0, "a gesture never performed has share 0");
-    assert!(get("duration:G3").is_nan() && get("speed:G3:tip1").is_nan(), "and is missing");
+    assert_eq!(
+        get("share:G3"),
+        0.0,
+        "a gesture never performed has share 0"
+    );
+    assert!(
+        get("duration:G3").is_nan() && get("speed:G3:tip1").is_nan(),
+        "and is missing"
+    );
     assert!((get("counts:G1") - 2.0f64.ln_1p()).abs() < 1e-12);
     assert!((get("counts:ln segments") - 3.0f64.ln()).abs() < 1e-12);
     // Mean ln duration of G1: (ln 2 + ln 1) / 2.
@@ -102,9 +118,13 @@ fn features_have_known_values() {
 /// novices' 60 (with a little per-trial variation), everything else alike.
 fn cohort() -> Vec<GestureTrial> {
     let mut out = Vec::new();
-    for (li, (level, g2)) in [(Skill::Expert, 20), (Skill::Intermediate, 40), (Skill::Novice, 60)]
-        .into_iter()
-        .enumerate()
+    for (li, (level, g2)) in [
+        (Skill::Expert, 20),
+        (Skill::Intermediate, 40),
+        (Skill::Novice, 60),
+    ]
+    .into_iter()
+    .enumerate()
     {
         for s in 0..4 {
             for k in 0..2 {
@@ -143,7 +163,9 @@ fn nested_louo_separates_levels_by_a_gesture_duration() {
             assert!(s.drivers.windows(2).all(|w| w[0].2 >= w[1].2));
             assert_eq!(s.drivers.len(), 3);
             assert!(
-                s.drivers.iter().any(|d| d.0.contains("G2") || d.0.contains("ln T")),
+                s.drivers
+                    .iter()
+                    .any(|d| d.0.contains("G2") || d.0.contains("ln T")),
                 "{:?}",
                 s.drivers
             );
@@ -163,7 +185,10 @@ fn a_task_with_one_level_is_an_error_naming_it() {
     let e = GestureSkillParams::default()
         .fit(&refs, &channels())
         .expect_err("one level");
-    assert!(matches!(e, GestureSkillError::OneLevel(Skill::Novice)), "{e}");
+    assert!(
+        matches!(e, GestureSkillError::OneLevel(Skill::Novice)),
+        "{e}"
+    );
     assert!(e.to_string().contains("at least two levels"));
 }
 
@@ -172,10 +197,7 @@ fn a_surgeon_with_one_trial_and_an_unseen_gesture_are_classified() {
     let mut trials = cohort();
     // Surgeon N3 keeps one trial; it also performs a gesture nobody else does.
     trials.retain(|t| t.id != "N3_1");
-    let lone = trials
-        .iter_mut()
-        .find(|t| t.id == "N3_0")
-        .expect("N3_0");
+    let lone = trials.iter_mut().find(|t| t.id == "N3_0").expect("N3_0");
     lone.segments.push(GestureSpan {
         label: "G99".into(),
         start: lone.data.rows() - 5,
@@ -190,8 +212,7 @@ fn a_surgeon_with_one_trial_and_an_unseen_gesture_are_classified() {
     let s = m.classify(lone).expect("classify");
     assert_eq!(s.predicted, Skill::Novice);
     assert_eq!(s.n_segments, 4);
-    let r = leave_one_user_out(&trials, &channels(), &GestureSkillParams::default())
-        .expect("louo");
+    let r = leave_one_user_out(&trials, &channels(), &GestureSkillParams::default()).expect("louo");
     assert_eq!(r.total, 23);
     assert!(r.per_surgeon().iter().any(|(u, _, n)| u == "N3" && *n == 1));
 }
@@ -235,13 +256,20 @@ fn bad_input_is_an_error() {
     let refs: Vec<&GestureTrial> = trials.iter().collect();
     assert!(matches!(
         GestureSkillParams::default().fit(&refs, &channels()[..6]),
-        Err(GestureSkillError::Channels { expected: 6, got: 8, .. })
+        Err(GestureSkillError::Channels {
+            expected: 6,
+            got: 8,
+            ..
+        })
     ));
     let empty = GestureSkillParams {
         grid: vec![],
         ..GestureSkillParams::default()
     };
-    assert!(matches!(empty.fit(&refs, &channels()), Err(GestureSkillError::EmptyGrid)));
+    assert!(matches!(
+        empty.fit(&refs, &channels()),
+        Err(GestureSkillError::EmptyGrid)
+    ));
     assert!(matches!(
         GestureSkillParams::default().fit(&[], &channels()),
         Err(GestureSkillError::NoTrials)
@@ -250,7 +278,10 @@ fn bad_input_is_an_error() {
         grid: vec![-1.0],
         ..GestureSkillParams::default()
     };
-    assert!(matches!(bad_c.fit(&refs, &channels()), Err(GestureSkillError::Svm(_))));
+    assert!(matches!(
+        bad_c.fit(&refs, &channels()),
+        Err(GestureSkillError::Svm(_))
+    ));
     // Segments beyond the frames are clipped, not a panic.
     let mut long = trials[0].clone();
     long.segments[2].end += 1000;

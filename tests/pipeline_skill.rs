@@ -225,7 +225,14 @@ fn bad_inputs_are_errors() {
 fn table1_cli_on_the_sample_sessions() {
     let o = Command::cargo_bin("surgemark")
         .expect("binary")
-        .args(["table1", "--task", "knot_tying", "sample_sessions"])
+        .args([
+            "table1",
+            "--skill",
+            "default",
+            "--task",
+            "knot_tying",
+            "sample_sessions",
+        ])
         .output()
         .expect("run");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -254,6 +261,8 @@ fn table1_cli_on_the_sample_sessions() {
         .expect("binary")
         .args([
             "table1",
+            "--skill",
+            "default",
             "--json",
             "--task",
             "knot_tying",
@@ -308,6 +317,8 @@ fn table1_cli_on_the_sample_sessions() {
         .expect("binary")
         .args([
             "table1",
+            "--skill",
+            "default",
             "--json",
             "--reproduction",
             "template",
@@ -752,4 +763,69 @@ fn table1_and_train_take_a_feature_list() {
             "{cmd}: {err}"
         );
     }
+}
+
+/// `table1`'s default skill model is the gesture-wise one (`pipeline::gesture_skill`): each
+/// reproduction and each leave-one-user-out trial comes with its per-level decision values and
+/// the features that drove it; on the simulated sample set (no evaluation experts) the
+/// reproductions cannot read expert.
+#[test]
+fn table1_gesture_model_shows_its_evidence() {
+    let j = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args([
+            "table1",
+            "--json",
+            "--task",
+            "knot_tying",
+            "sample_sessions",
+        ])
+        .output()
+        .expect("run");
+    assert!(j.status.success(), "{}", String::from_utf8_lossy(&j.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&j.stdout).expect("json");
+    assert_eq!(v["skill"], "gesture");
+    assert_eq!(v["simulated"], true);
+    let rows = v["table1"].as_array().expect("rows");
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        let scores = r["score"]["scores"].as_array().expect("scores");
+        assert_eq!(scores.len(), 2, "intermediate and novice only: {r}");
+        assert!(r["score"]["predicted"] != "expert", "{r}");
+        let drivers = r["score"]["drivers"].as_array().expect("drivers");
+        assert_eq!(drivers.len(), 3, "{r}");
+        assert!(
+            drivers[0][0].as_str().is_some_and(|n| n.contains(':')),
+            "{r}"
+        );
+    }
+    let l = &v["louo"][0];
+    assert_eq!(l["total"], 7);
+    let per: usize = l["per_surgeon"]
+        .as_array()
+        .expect("per surgeon")
+        .iter()
+        .map(|p| p[2].as_u64().expect("n") as usize)
+        .sum();
+    assert_eq!(per, 7);
+    assert_eq!(l["trials"].as_array().map(Vec::len), Some(7));
+    // One fold per surgeon, each with a C from the grid.
+    for f in l["folds"].as_array().expect("folds") {
+        let c = f[1].as_f64().expect("C");
+        assert!([0.003, 0.01, 0.03, 0.1].contains(&c), "{f}");
+    }
+    let t = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["table1", "--task", "knot_tying", "sample_sessions"])
+        .output()
+        .expect("run");
+    assert!(t.status.success());
+    let out = String::from_utf8_lossy(&t.stdout);
+    assert!(out.contains("SIMULATED"), "{out}");
+    assert!(
+        out.contains("leave-one-user-out skill accuracy (nested), knot_tying"),
+        "{out}"
+    );
+    assert!(out.contains("drivers: "), "{out}");
+    assert!(out.contains("C chosen without the surgeon"), "{out}");
 }

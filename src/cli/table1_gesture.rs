@@ -129,7 +129,8 @@ pub(super) fn run(
 ) -> anyhow::Result<()> {
     let simulated = items.iter().any(|i| i.session.meta.simulated);
     let grs = grs_totals(&a.dataset);
-    let (mut rows, mut louo, mut demos, mut notes) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut rows, mut louo, mut demos, mut notes) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for task in tasks_of(items) {
         let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
         if is_force_task(&its) {
@@ -137,7 +138,9 @@ pub(super) fn run(
         }
         let gmr = gmr_trials(&its);
         if gmr.is_empty() {
-            notes.push(format!("{task}: no expert trial with a surgeme annotation, skipped"));
+            notes.push(format!(
+                "{task}: no expert trial with a surgeme annotation, skipped"
+            ));
             continue;
         }
         let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
@@ -203,7 +206,10 @@ pub(super) fn run(
         }
         demos.push(Demos {
             task: task.clone(),
-            expert: predicted.iter().filter(|(_, l)| *l == Skill::Expert).count(),
+            expert: predicted
+                .iter()
+                .filter(|(_, l)| *l == Skill::Expert)
+                .count(),
             predicted,
         });
         if all.iter().all(|t| t.surgeon.is_some()) && all.len() > 1 {

@@ -19,7 +19,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::linalg::{Matrix, backward_substitute_transposed, cholesky_in_place, forward_substitute};
+use super::linalg::{
+    Matrix, backward_substitute_transposed, cholesky_in_place, forward_substitute,
+};
 
 /// Problems fitting or applying the discriminant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -80,7 +82,10 @@ impl ShrinkageLda {
             return Err(LdaError::Empty);
         }
         if y.len() != n {
-            return Err(LdaError::Labels { rows: n, labels: y.len() });
+            return Err(LdaError::Labels {
+                rows: n,
+                labels: y.len(),
+            });
         }
         if let Some(&label) = y.iter().find(|&&l| l >= n_classes) {
             return Err(LdaError::Label { label, n_classes });
@@ -110,7 +115,12 @@ impl ShrinkageLda {
         for k in 0..n_classes {
             let mut s = vec![0.0; d * d];
             for (i, _) in y.iter().enumerate().filter(|(_, l)| **l == k) {
-                let r: Vec<f64> = x.row(i).iter().zip(means.row(k)).map(|(v, m)| v - m).collect();
+                let r: Vec<f64> = x
+                    .row(i)
+                    .iter()
+                    .zip(means.row(k))
+                    .map(|(v, m)| v - m)
+                    .collect();
                 for p in 0..d {
                     for q in 0..d {
                         s[p * d + q] += r[p] * r[q];
@@ -169,7 +179,13 @@ impl LdaModel {
         }
         Ok((0..self.n_classes())
             .map(|k| {
-                self.coef.row(k).iter().zip(x).map(|(w, v)| w * v).sum::<f64>() + self.intercept[k]
+                self.coef
+                    .row(k)
+                    .iter()
+                    .zip(x)
+                    .map(|(w, v)| w * v)
+                    .sum::<f64>()
+                    + self.intercept[k]
             })
             .collect())
     }
@@ -218,7 +234,11 @@ impl Standardizer {
         let mut mean = vec![0.0; d];
         let mut scale = vec![1.0; d];
         for j in 0..d {
-            let v: Vec<f64> = x.iter_rows().map(|r| r[j]).filter(|v| v.is_finite()).collect();
+            let v: Vec<f64> = x
+                .iter_rows()
+                .map(|r| r[j])
+                .filter(|v| v.is_finite())
+                .collect();
             if v.is_empty() {
                 continue;
             }
@@ -269,7 +289,9 @@ mod tests {
         // Class 0 at (0, ±1), class 1 at (4, ±1): S₀ = S₁ = diag(0, 1), tr/d = ½.
         // α = ½: Σ = diag(¼, ¾); w₀ = 0, w₁ = (16, 0); b₀ = ln ½, b₁ = −32 + ln ½.
         let x = m(&[&[0.0, 1.0], &[0.0, -1.0], &[4.0, 1.0], &[4.0, -1.0]]);
-        let f = ShrinkageLda::new(0.5).fit(&x, &[0, 0, 1, 1], 2).expect("fit");
+        let f = ShrinkageLda::new(0.5)
+            .fit(&x, &[0, 0, 1, 1], 2)
+            .expect("fit");
         assert!(f.coef.row(0).iter().all(|v| v.abs() < 1e-12));
         assert!((f.coef.get(1, 0) - 16.0).abs() < 1e-12 && f.coef.get(1, 1).abs() < 1e-12);
         assert!((f.intercept[0] - 0.5f64.ln()).abs() < 1e-12);
@@ -286,17 +308,33 @@ mod tests {
         // α = 1: Σ = σ² I with σ² = Σₖ πₖ tr Sₖ / d. Class 0: (0, 0), (1, 3), mean (½, 3/2), variances
         // ¼ and 9/4; class 1: (5, 1), (6, 2), variances ¼, ¼; class 2: one point. σ² = (0.4 · 2.5 +
         // 0.4 · 0.5) / 2 = 0.6. Then δₖ − δⱼ = −(‖x − μₖ‖² − ‖x − μⱼ‖²) / (2σ²) + ln(πₖ / πⱼ).
-        let x = m(&[&[0.0, 0.0], &[1.0, 3.0], &[5.0, 1.0], &[6.0, 2.0], &[3.0, 9.0]]);
-        let f = ShrinkageLda::new(1.0).fit(&x, &[0, 0, 1, 1, 2], 3).expect("fit");
+        let x = m(&[
+            &[0.0, 0.0],
+            &[1.0, 3.0],
+            &[5.0, 1.0],
+            &[6.0, 2.0],
+            &[3.0, 9.0],
+        ]);
+        let f = ShrinkageLda::new(1.0)
+            .fit(&x, &[0, 0, 1, 1, 2], 3)
+            .expect("fit");
         let s2 = 0.6;
         for probe in [[0.5, 1.0], [4.0, 4.0], [2.0, 8.0]] {
             let d = f.decision_function(&probe).expect("δ");
             let q = |k: usize| -> f64 {
-                probe.iter().zip(f.means.row(k)).map(|(a, b)| (a - b).powi(2)).sum()
+                probe
+                    .iter()
+                    .zip(f.means.row(k))
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum()
             };
             for k in 1..3 {
                 let want = -(q(k) - q(0)) / (2.0 * s2) + (f.priors[k] / f.priors[0]).ln();
-                assert!((d[k] - d[0] - want).abs() < 1e-9, "{k}: {} vs {want}", d[k] - d[0]);
+                assert!(
+                    (d[k] - d[0] - want).abs() < 1e-9,
+                    "{k}: {} vs {want}",
+                    d[k] - d[0]
+                );
             }
         }
     }
@@ -304,8 +342,14 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let x = m(&[&[0.0], &[1.0]]);
-        assert_eq!(ShrinkageLda::new(0.0).fit(&x, &[0, 1], 2), Err(LdaError::Shrinkage(0.0)));
-        assert_eq!(ShrinkageLda::new(1.5).fit(&x, &[0, 1], 2), Err(LdaError::Shrinkage(1.5)));
+        assert_eq!(
+            ShrinkageLda::new(0.0).fit(&x, &[0, 1], 2),
+            Err(LdaError::Shrinkage(0.0))
+        );
+        assert_eq!(
+            ShrinkageLda::new(1.5).fit(&x, &[0, 1], 2),
+            Err(LdaError::Shrinkage(1.5))
+        );
         assert!(matches!(
             ShrinkageLda::new(f64::NAN).fit(&x, &[0, 1], 2),
             Err(LdaError::Shrinkage(_))
@@ -314,10 +358,16 @@ mod tests {
             ShrinkageLda::new(0.5).fit(&x, &[0], 2),
             Err(LdaError::Labels { rows: 2, labels: 1 })
         );
-        assert_eq!(ShrinkageLda::new(0.5).fit(&x, &[0, 0], 2), Err(LdaError::EmptyClass(1)));
+        assert_eq!(
+            ShrinkageLda::new(0.5).fit(&x, &[0, 0], 2),
+            Err(LdaError::EmptyClass(1))
+        );
         assert_eq!(
             ShrinkageLda::new(0.5).fit(&x, &[0, 2], 2),
-            Err(LdaError::Label { label: 2, n_classes: 2 })
+            Err(LdaError::Label {
+                label: 2,
+                n_classes: 2
+            })
         );
         let nan = m(&[&[0.0], &[f64::NAN]]);
         assert_eq!(
@@ -325,13 +375,19 @@ mod tests {
             Err(LdaError::NonFinite { row: 1, col: 0 })
         );
         // One sample per class: every Sₖ is 0, so is Σ.
-        assert_eq!(ShrinkageLda::new(0.5).fit(&x, &[0, 1], 2), Err(LdaError::Singular));
+        assert_eq!(
+            ShrinkageLda::new(0.5).fit(&x, &[0, 1], 2),
+            Err(LdaError::Singular)
+        );
         let f = ShrinkageLda::new(0.5)
             .fit(&m(&[&[0.0], &[1.0], &[5.0], &[7.0]]), &[0, 0, 1, 1], 2)
             .expect("fit");
         assert_eq!(
             f.decision_function(&[1.0, 2.0]),
-            Err(LdaError::Features { expected: 1, got: 2 })
+            Err(LdaError::Features {
+                expected: 1,
+                got: 2
+            })
         );
     }
 
@@ -339,7 +395,11 @@ mod tests {
     fn standardizer_imputes_and_scales_like_scikit_learn() {
         // Column 0: 1, 3, NaN → mean 2, imputed row at 2, sd √(2/3). Column 1 constant → scale 1.
         // Column 2 all missing → mean 0, scale 1.
-        let x = m(&[&[1.0, 5.0, f64::NAN], &[3.0, 5.0, f64::NAN], &[f64::NAN, 5.0, f64::NAN]]);
+        let x = m(&[
+            &[1.0, 5.0, f64::NAN],
+            &[3.0, 5.0, f64::NAN],
+            &[f64::NAN, 5.0, f64::NAN],
+        ]);
         let s = Standardizer::fit(&x);
         assert_eq!(s.mean, vec![2.0, 5.0, 0.0]);
         assert!((s.scale[0] - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);

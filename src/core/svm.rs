@@ -96,7 +96,10 @@ impl LinearSvc {
             return Err(SvmError::Empty);
         }
         if y.len() != n {
-            return Err(SvmError::Labels { rows: n, labels: y.len() });
+            return Err(SvmError::Labels {
+                rows: n,
+                labels: y.len(),
+            });
         }
         if let Some(&label) = y.iter().find(|&&l| l >= n_classes) {
             return Err(SvmError::Label { label, n_classes });
@@ -179,7 +182,13 @@ impl SvmModel {
         }
         Ok((0..self.n_classes())
             .map(|k| {
-                self.coef.row(k).iter().zip(x).map(|(w, v)| w * v).sum::<f64>() + self.intercept[k]
+                self.coef
+                    .row(k)
+                    .iter()
+                    .zip(x)
+                    .map(|(w, v)| w * v)
+                    .sum::<f64>()
+                    + self.intercept[k]
             })
             .collect())
     }
@@ -215,7 +224,11 @@ mod tests {
         // objective ½w² + 2(1 − w)² is least at w = 4/5.
         let x = m(&[&[-1.0], &[1.0]]);
         let f = LinearSvc::new(1.0).fit(&x, &[0, 1], 2).expect("fit");
-        assert!((f.coef.get(1, 0) - 0.8).abs() < 1e-9, "{}", f.coef.get(1, 0));
+        assert!(
+            (f.coef.get(1, 0) - 0.8).abs() < 1e-9,
+            "{}",
+            f.coef.get(1, 0)
+        );
         assert!(f.intercept[1].abs() < 1e-9);
         // Two classes: the rest-classifier of class 0 is the mirror image.
         assert!((f.coef.get(0, 0) + 0.8).abs() < 1e-9);
@@ -250,7 +263,10 @@ mod tests {
                     } else {
                         b2 += h;
                     }
-                    assert!(primal(&x, &y, k, c, &w2, b2) >= at - 1e-12, "class {k} coord {j}");
+                    assert!(
+                        primal(&x, &y, k, c, &w2, b2) >= at - 1e-12,
+                        "class {k} coord {j}"
+                    );
                 }
             }
         }
@@ -259,31 +275,49 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let x = m(&[&[0.0], &[1.0]]);
-        assert_eq!(LinearSvc::new(0.0).fit(&x, &[0, 1], 2), Err(SvmError::C(0.0)));
-        assert_eq!(LinearSvc::new(f64::INFINITY).fit(&x, &[0, 1], 2), Err(SvmError::C(f64::INFINITY)));
+        assert_eq!(
+            LinearSvc::new(0.0).fit(&x, &[0, 1], 2),
+            Err(SvmError::C(0.0))
+        );
+        assert_eq!(
+            LinearSvc::new(f64::INFINITY).fit(&x, &[0, 1], 2),
+            Err(SvmError::C(f64::INFINITY))
+        );
         let bad_tol = LinearSvc {
             tol: 0.0,
             ..LinearSvc::default()
         };
         assert_eq!(bad_tol.fit(&x, &[0, 1], 2), Err(SvmError::Tol(0.0)));
-        assert_eq!(LinearSvc::new(1.0).fit(&x, &[0, 0], 2), Err(SvmError::OneClass(1)));
+        assert_eq!(
+            LinearSvc::new(1.0).fit(&x, &[0, 0], 2),
+            Err(SvmError::OneClass(1))
+        );
         assert_eq!(
             LinearSvc::new(1.0).fit(&x, &[0], 2),
             Err(SvmError::Labels { rows: 2, labels: 1 })
         );
         assert_eq!(
             LinearSvc::new(1.0).fit(&x, &[0, 3], 2),
-            Err(SvmError::Label { label: 3, n_classes: 2 })
+            Err(SvmError::Label {
+                label: 3,
+                n_classes: 2
+            })
         );
         assert_eq!(
             LinearSvc::new(1.0).fit(&m(&[&[0.0], &[f64::NAN]]), &[0, 1], 2),
             Err(SvmError::NonFinite { row: 1, col: 0 })
         );
-        assert_eq!(LinearSvc::new(1.0).fit(&Matrix::zeros(0, 1), &[], 2), Err(SvmError::Empty));
+        assert_eq!(
+            LinearSvc::new(1.0).fit(&Matrix::zeros(0, 1), &[], 2),
+            Err(SvmError::Empty)
+        );
         let f = LinearSvc::new(1.0).fit(&x, &[0, 1], 2).expect("fit");
         assert_eq!(
             f.decision_function(&[1.0, 2.0]),
-            Err(SvmError::Features { expected: 1, got: 2 })
+            Err(SvmError::Features {
+                expected: 1,
+                got: 2
+            })
         );
     }
 }

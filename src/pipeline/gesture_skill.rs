@@ -133,7 +133,11 @@ impl GestureTrial {
     }
 
     fn rate(&self) -> f64 {
-        if self.rate_hz > 0.0 { self.rate_hz } else { 30.0 }
+        if self.rate_hz > 0.0 {
+            self.rate_hz
+        } else {
+            30.0
+        }
     }
 
     /// The segments clipped to the frames, empty ones dropped.
@@ -331,7 +335,11 @@ impl GestureFeatures {
                     }
                 }
                 Family::Speed | Family::Jaw => {
-                    let (k0, k) = if *f == Family::Speed { (0, nt) } else { (nt, ns) };
+                    let (k0, k) = if *f == Family::Speed {
+                        (0, nt)
+                    } else {
+                        (nt, ns)
+                    };
                     let floor = if *f == Family::Speed { 1e-4 } else { 1e-3 };
                     for arm in 0..k {
                         for g in &self.vocab {
@@ -489,7 +497,10 @@ impl GestureSkillScore {
     pub const N_DRIVERS: usize = 3;
 
     pub fn score(&self, level: Skill) -> Option<f64> {
-        self.scores.iter().find(|(l, _)| *l == level).map(|(_, v)| *v)
+        self.scores
+            .iter()
+            .find(|(l, _)| *l == level)
+            .map(|(_, v)| *v)
     }
 
     /// One line: per level the decision value, the class and its lead, the drivers with their
@@ -628,15 +639,25 @@ impl GestureSkillParams {
                         continue;
                     }
                     // Classes the inner training part lacks are left out of its fit.
-                    let remap: Vec<Option<usize>> =
-                        (0..levels.len()).map(|k| present.iter().position(|&p| p == k)).collect();
+                    let remap: Vec<Option<usize>> = (0..levels.len())
+                        .map(|k| present.iter().position(|&p| p == k))
+                        .collect();
                     let ytr: Vec<usize> = ytr.iter().map(|&k| remap[k].expect("present")).collect();
                     let xtr = Matrix::from_rows(
-                        &f.train.iter().map(|&i| x.row(i).to_vec()).collect::<Vec<_>>(),
+                        &f.train
+                            .iter()
+                            .map(|&i| x.row(i).to_vec())
+                            .collect::<Vec<_>>(),
                     )
                     .expect("same width");
                     let sc = Standardizer::fit(&xtr);
-                    let m = fit_at(self.classifier, h, &sc.transform_rows(&xtr), &ytr, present.len())?;
+                    let m = fit_at(
+                        self.classifier,
+                        h,
+                        &sc.transform_rows(&xtr),
+                        &ytr,
+                        present.len(),
+                    )?;
                     for &i in &f.test {
                         let d = m.decision(&sc.transform(x.row(i)))?;
                         if present[argmax(&d)] == y[i] {
@@ -801,7 +822,10 @@ pub fn leave_one_user_out(
         }
         let m = params.fit(&train, channels)?;
         out.folds.push((u.clone(), m.chosen, m.inner_accuracy));
-        for t in trials.iter().filter(|t| t.surgeon.as_deref() == Some(u.as_str())) {
+        for t in trials
+            .iter()
+            .filter(|t| t.surgeon.as_deref() == Some(u.as_str()))
+        {
             let Some(level) = t.skill else {
                 return Err(GestureSkillError::NoLevel(t.id.clone()));
             };
