@@ -114,14 +114,16 @@ fn features_have_known_values() {
     assert!((get("jaw:G2:jaw1") - ((29.0 * 0.5 + 0.25) / 30.0 + 1e-3f64).ln()).abs() < 1e-12);
 }
 
-/// 4 surgeons per level, 2 trials each; experts' G2 takes 20 frames, intermediates' 40,
-/// novices' 60 (with a little per-trial variation), everything else alike.
+/// 4 surgeons per level, 2 trials each. Experts' G2 takes 20 frames (others 50), novices' G3
+/// 60 (others 25), with a little per-trial variation, everything else alike: each level differs
+/// from the rest along a line (a one-vs-rest linear model needs that; with one cue ordered
+/// E < I < N the middle level would not be linearly separable from the rest).
 fn cohort() -> Vec<GestureTrial> {
     let mut out = Vec::new();
-    for (li, (level, g2)) in [
-        (Skill::Expert, 20),
-        (Skill::Intermediate, 40),
-        (Skill::Novice, 60),
+    for (li, (level, g2, g3)) in [
+        (Skill::Expert, 20, 25),
+        (Skill::Intermediate, 50, 25),
+        (Skill::Novice, 50, 60),
     ]
     .into_iter()
     .enumerate()
@@ -137,7 +139,7 @@ fn cohort() -> Vec<GestureTrial> {
                     &[
                         ("G1", 15 + (s + k) % 4, 0.0, 0.0),
                         ("G2", g2 + jitter, 0.05, 0.2),
-                        ("G3", 25 + (s * k) % 5, 0.02, 0.0),
+                        ("G3", g3 + (s * k) % 5, 0.02, 0.0),
                     ],
                 ));
             }
@@ -147,7 +149,7 @@ fn cohort() -> Vec<GestureTrial> {
 }
 
 #[test]
-fn nested_louo_separates_levels_by_a_gesture_duration() {
+fn nested_louo_separates_levels_by_gesture_durations() {
     let trials = cohort();
     for params in [GestureSkillParams::default(), GestureSkillParams::lda()] {
         let r = leave_one_user_out(&trials, &channels(), &params).expect("louo");
@@ -156,8 +158,8 @@ fn nested_louo_separates_levels_by_a_gesture_duration() {
         assert_eq!(r.folds.len(), 12, "one fold per surgeon");
         assert_eq!(r.per_surgeon().iter().map(|p| p.2).sum::<usize>(), 24);
         for (_, _, level, s) in &r.trials {
-            // The winner's score is the largest, the drivers are sorted and the first names a
-            // G2 or global duration cue.
+            // The winner's score is the largest, the drivers are sorted and one of them is a
+            // G2 / G3 or global duration cue.
             assert_eq!(s.predicted, *level);
             assert!(s.margin() > 0.0);
             assert!(s.drivers.windows(2).all(|w| w[0].2 >= w[1].2));
@@ -165,7 +167,7 @@ fn nested_louo_separates_levels_by_a_gesture_duration() {
             assert!(
                 s.drivers
                     .iter()
-                    .any(|d| d.0.contains("G2") || d.0.contains("ln T")),
+                    .any(|d| d.0.contains("G2") || d.0.contains("G3") || d.0.contains("ln T")),
                 "{:?}",
                 s.drivers
             );
