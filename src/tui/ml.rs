@@ -337,6 +337,44 @@ pub fn review_text(app: &App) -> Vec<String> {
         }
         out.push(String::new());
     }
+    out.extend(gesture_skill_lines(app));
+    out
+}
+
+/// The gesture-wise skill model's evidence for the open session and the reproductions
+/// (`pipeline::gesture_skill`, `surgemark table1`'s default): per level the decision value, the
+/// winner's lead and the features that drove it.
+pub fn gesture_skill_lines(app: &App) -> Vec<String> {
+    let Some(d) = app.doc() else {
+        return Vec::new();
+    };
+    let Some(task) = super::actions::session_task(&d.session.meta, &app.vocab) else {
+        return Vec::new();
+    };
+    let Some(v) = app.ml.skill.get(&task) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    if let Some((_, s)) = v.gesture.get(&d.session.meta.id) {
+        out.push(format!(
+            " gesture model (linear SVM on per-gesture features, C by nested LOUO): {} ({})",
+            s.predicted.name(),
+            if v.gesture_louo {
+                "leave-one-user-out"
+            } else {
+                "in-sample: it is a training trial"
+            }
+        ));
+        out.push(format!("   {}", s.evidence()));
+    }
+    for (dtw, s) in &v.gesture_reproductions {
+        out.push(format!(
+            " {} reproduction, gesture model: {}",
+            if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
+            s.predicted.name()
+        ));
+        out.push(format!("   {}", s.evidence()));
+    }
     out
 }
 
@@ -404,8 +442,19 @@ pub fn skill_lines(app: &App) -> Vec<String> {
     ];
     match v.sessions.get(&d.session.meta.id) {
         Some((level, s)) => {
+            let gesture = v
+                .gesture
+                .get(&d.session.meta.id)
+                .map(|(_, g)| {
+                    format!(
+                        "; gesture model: {} by {:.2} (evidence at the end)",
+                        g.predicted.name(),
+                        g.margin()
+                    )
+                })
+                .unwrap_or_default();
             out.push(format!(
-                " this session, labelled {}: {} ({})",
+                " this session, labelled {}: {} ({}){gesture}",
                 level.name(),
                 s.predicted.name(),
                 if v.louo {
@@ -419,26 +468,6 @@ pub fn skill_lines(app: &App) -> Vec<String> {
         None => {
             out.push(" this session: no skill level in its metadata, not classified".to_string())
         }
-    }
-    if let Some((_, s)) = v.gesture.get(&d.session.meta.id) {
-        out.push(format!(
-            " gesture model (linear SVM on per-gesture features, C by nested LOUO): {} ({})",
-            s.predicted.name(),
-            if v.gesture_louo {
-                "leave-one-user-out"
-            } else {
-                "in-sample: it is a training trial"
-            }
-        ));
-        out.push(format!("   {}", s.evidence()));
-    }
-    for (dtw, s) in &v.gesture_reproductions {
-        out.push(format!(
-            " {} reproduction, gesture model: {}",
-            if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
-            s.predicted.name()
-        ));
-        out.push(format!("   {}", s.evidence()));
     }
     for (dtw, s) in &v.reproductions {
         out.push(format!(
