@@ -2,6 +2,9 @@
 //! scripts/fixtures/make_skill_fixtures.py): shrinkage LDA (`solver="lsqr"`), the one-vs-rest
 //! squared-hinge linear SVM (`LinearSVC`), and the mean-imputing standardisation.
 
+// Indices walk the fixture's rows and the model's matrices side by side.
+#![allow(clippy::needless_range_loop)]
+
 use serde_json::Value;
 use surgemark::core::lda::{ShrinkageLda, Standardizer};
 use surgemark::core::linalg::Matrix;

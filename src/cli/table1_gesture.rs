@@ -295,7 +295,7 @@ pub(super) fn run(
         },
         hyper_name(params.classifier)
     );
-    println!("{:<16} {:<7} {}", "task", "model", "evidence");
+    println!("{:<16} {:<7} evidence", "task", "model");
     for r in &rows {
         println!(
             "{:<16} {:<7} {}",

@@ -142,12 +142,12 @@ impl ShrinkageLda {
         cholesky_in_place(&mut sigma, d).map_err(|_| LdaError::Singular)?;
         let mut coef = Matrix::zeros(n_classes, d);
         let mut intercept = Vec::with_capacity(n_classes);
-        for k in 0..n_classes {
+        for (k, prior) in priors.iter().enumerate() {
             let mut w = means.row(k).to_vec();
             forward_substitute(&sigma, d, &mut w);
             backward_substitute_transposed(&sigma, d, &mut w);
             let quad: f64 = w.iter().zip(means.row(k)).map(|(a, b)| a * b).sum();
-            intercept.push(-0.5 * quad + priors[k].ln());
+            intercept.push(-0.5 * quad + prior.ln());
             coef.row_mut(k).copy_from_slice(&w);
         }
         Ok(LdaModel {
