@@ -9,12 +9,14 @@ pub mod dtw;
 pub mod gmm;
 pub mod gmr;
 pub mod kmeans;
+pub mod lda;
 pub mod linalg;
 
 // core-b: HMMs, sliding-window FFT symbols, agreement metrics.
 pub mod hmm;
 pub mod metrics;
 pub mod spectral;
+pub mod svm;
 
 // Frame classifier of the hybrid segmenter.
 pub mod mlp;

@@ -7,6 +7,7 @@ use super::app::{App, Doc, Effect, LoadState, Overlay};
 use crate::annotate::{Annotation, Edit, FORCE_TRACK, SURGEME_TRACK, Segment, Track, TrackKind};
 use crate::keymap::Action;
 use crate::pipeline::generative::{Reproduction, SurgemeModel};
+use crate::pipeline::gesture_skill::GestureSkillScore;
 use crate::pipeline::labels::{LabelSet, frame_labels};
 use crate::pipeline::protocol::{HeldOutScheme, Provenance};
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review_marked, review};
@@ -87,6 +88,13 @@ pub struct SkillView {
     pub louo: bool,
     /// Per reproduction: DTW or not, and its classification.
     pub reproductions: Vec<(bool, SkillScore)>,
+    /// The gesture-wise model (`pipeline::gesture_skill`, `surgemark table1`'s default) per
+    /// session id: its level and the classification with its evidence; leave-one-user-out when
+    /// `gesture_louo`, else in-sample.
+    pub gesture: HashMap<String, (Skill, GestureSkillScore)>,
+    pub gesture_louo: bool,
+    /// The gesture-wise model (fitted on all labelled trials) on each reproduction.
+    pub gesture_reproductions: Vec<(bool, GestureSkillScore)>,
 }
 
 /// The GMR overlay's mode (cycled by `toggle_overlay`).
@@ -364,6 +372,44 @@ pub fn review_text(app: &App) -> Vec<String> {
         }
         out.push(String::new());
     }
+    out.extend(gesture_skill_lines(app));
+    out
+}
+
+/// The gesture-wise skill model's evidence for the open session and the reproductions
+/// (`pipeline::gesture_skill`, `surgemark table1`'s default): per level the decision value, the
+/// winner's lead and the features that drove it.
+pub fn gesture_skill_lines(app: &App) -> Vec<String> {
+    let Some(d) = app.doc() else {
+        return Vec::new();
+    };
+    let Some(task) = super::actions::session_task(&d.session.meta, &app.vocab) else {
+        return Vec::new();
+    };
+    let Some(v) = app.ml.skill.get(&task) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    if let Some((_, s)) = v.gesture.get(&d.session.meta.id) {
+        out.push(format!(
+            " gesture model (linear SVM on per-gesture features, C by nested LOUO): {} ({})",
+            s.predicted.name(),
+            if v.gesture_louo {
+                "leave-one-user-out"
+            } else {
+                "in-sample: it is a training trial"
+            }
+        ));
+        out.push(format!("   {}", s.evidence()));
+    }
+    for (dtw, s) in &v.gesture_reproductions {
+        out.push(format!(
+            " {} reproduction, gesture model: {}",
+            if *dtw { "DTW-GMR" } else { "no-DTW GMR" },
+            s.predicted.name()
+        ));
+        out.push(format!("   {}", s.evidence()));
+    }
     out
 }
 
@@ -431,8 +477,19 @@ pub fn skill_lines(app: &App) -> Vec<String> {
     ];
     match v.sessions.get(&d.session.meta.id) {
         Some((level, s)) => {
+            let gesture = v
+                .gesture
+                .get(&d.session.meta.id)
+                .map(|(_, g)| {
+                    format!(
+                        "; gesture model: {} by {:.2} (evidence at the end)",
+                        g.predicted.name(),
+                        g.margin()
+                    )
+                })
+                .unwrap_or_default();
             out.push(format!(
-                " this session, labelled {}: {} ({})",
+                " this session, labelled {}: {} ({}){gesture}",
                 level.name(),
                 s.predicted.name(),
                 if v.louo {
@@ -1391,7 +1448,16 @@ fn fit_skill(
             sessions: fit.sessions.clone(),
             louo: fit.louo,
             reproductions: Vec::new(),
+            ..SkillView::default()
         };
+        gesture_skill_view(
+            &its,
+            &groups,
+            &fit.channels,
+            reproductions.get(&task).map(Vec::as_slice).unwrap_or(&[]),
+            &mut view,
+            notes,
+        );
         for r in reproductions.get(&task).into_iter().flatten() {
             if r.channels != fit.channels {
                 notes.push(format!(
@@ -1407,6 +1473,66 @@ fn fit_skill(
         out.insert(task, view);
     }
     Ok(out)
+}
+
+/// The gesture-wise skill model of a task (`pipeline::gesture_skill`, as `surgemark table1`
+/// runs it) into `view`: the sessions leave-one-user-out (C by leave-one-user-out on the other
+/// surgeons), the reproductions under the model fitted on all of them. It reads the manual
+/// surgeme tracks and costs milliseconds, so it is refitted every time rather than cached with
+/// the HMMs (whose fingerprint ignores the annotation).
+fn gesture_skill_view(
+    its: &[&TrainItem],
+    groups: &crate::pipeline::features::GroupList,
+    channels: &[String],
+    reproductions: &[Reproduction],
+    view: &mut SkillView,
+    notes: &mut Vec<String>,
+) {
+    use crate::pipeline::gesture_skill::{GestureSkillParams, GestureTrial, leave_one_user_out};
+    let params = GestureSkillParams::default();
+    let mut trials = Vec::new();
+    for i in its {
+        match retrain::gesture_trial(i, groups) {
+            Ok(Some((t, names))) if names == channels && !t.segments.is_empty() => trials.push(t),
+            Ok(_) => {}
+            Err(e) => notes.push(format!("{}: gesture skill features: {e}", i.info.id)),
+        }
+    }
+    let mut users: Vec<&str> = trials.iter().filter_map(|t| t.surgeon.as_deref()).collect();
+    users.sort_unstable();
+    users.dedup();
+    if trials.iter().all(|t| t.surgeon.is_some()) && users.len() >= 2 {
+        match leave_one_user_out(&trials, channels, &params) {
+            Ok(r) => {
+                for (id, _, level, s) in r.trials {
+                    view.gesture.insert(id, (level, s));
+                }
+                view.gesture_louo = true;
+            }
+            Err(e) => notes.push(format!("gesture-wise skill model, leave-one-user-out: {e}")),
+        }
+    }
+    let refs: Vec<&GestureTrial> = trials.iter().collect();
+    let model = match params.fit(&refs, channels) {
+        Ok(m) => m,
+        Err(e) => {
+            notes.push(format!("gesture-wise skill model: {e}"));
+            return;
+        }
+    };
+    if !view.gesture_louo {
+        for t in &trials {
+            if let (Some(level), Ok(s)) = (t.skill, model.classify(t)) {
+                view.gesture.insert(t.id.clone(), (level, s));
+            }
+        }
+    }
+    for r in reproductions.iter().filter(|r| r.channels == channels) {
+        match model.classify(&GestureTrial::from_reproduction(r)) {
+            Ok(s) => view.gesture_reproductions.push((r.dtw, s)),
+            Err(e) => notes.push(format!("reproduction, gesture-wise skill: {e}")),
+        }
+    }
 }
 
 /// The annotator's annotation of an item: the open session's (from the request), else its file next to the
