@@ -10,15 +10,15 @@
 //! Spearman's ρ between the model's expert-minus-novice score and the GRS.
 use super::fit_both;
 use super::table1::Table1Args;
-use crate::train::retrain::{TrainItem as Item, gen_trials, gmr_experts as gmr_trials};
-use crate::train::table1::Coverage;
 use crate::pipeline::features::GroupList;
 use crate::pipeline::gesture_skill::{
     Classifier, GestureSkillParams, GestureSkillScore, GestureTrial, leave_one_user_out,
 };
 use crate::session::Skill;
 use crate::session::dataset::Dataset;
+use crate::train::retrain::{TrainItem as Item, gen_trials, gmr_experts as gmr_trials};
 use crate::train::retrain::{gesture_trial, is_force_task, tasks_of};
+use crate::train::table1::Coverage;
 use anyhow::Context;
 use serde::Serialize;
 use std::collections::HashMap;

@@ -189,7 +189,13 @@ mod tests {
                 "G1", "G12", "G13", "G14", "G15", "G14", "G12", "G13", "G14", "G15", "G11",
             ],
             vec!["G13", "G14", "G15", "G11"],
+            vec![
+                "G1", "G12", "G13", "G14", "G15", "G14", "G12", "G13", "G14", "G15", "G11",
+            ],
         ];
+        // Summed distances: seqs[0] 2 + 2 + 5 + 2 = 11, seqs[1] 2 + 0 + 7 + 0 = 9 (the medoid;
+        // seqs[4] ties it and comes later), seqs[3] 5 + 7 + 7 + 7 = 26.
+        assert_eq!(levenshtein(&seqs[1], &seqs[3]), 7);
         assert_eq!(levenshtein(&seqs[0], &seqs[1]), 2);
         assert_eq!(levenshtein(&seqs[3], &seqs[0]), 5);
         assert_eq!(levenshtein::<&str>(&[], &seqs[3]), 4);
