@@ -347,6 +347,7 @@ pub fn evaluate_force(
 /// `surgemark evaluate` of a surgeme task with the grammar-HMM segmenter: per fold the segmenter
 /// fitted on the training sessions with a manual surgeme track (its emission weight by inner
 /// cross-validation on those alone), scored on the labelled test sessions.
+#[allow(clippy::too_many_arguments)] // the method (name, parameters) beside the fold set and config
 pub fn evaluate_segmentation(
     task: &str,
     items: &[&TrainItem],
