@@ -177,17 +177,11 @@ impl LdaModel {
                 got: x.len(),
             });
         }
-        Ok((0..self.n_classes())
-            .map(|k| {
-                self.coef
-                    .row(k)
-                    .iter()
-                    .zip(x)
-                    .map(|(w, v)| w * v)
-                    .sum::<f64>()
-                    + self.intercept[k]
-            })
-            .collect())
+        Ok(crate::core::linalg::linear_scores(
+            &self.coef,
+            &self.intercept,
+            x,
+        ))
     }
 
     /// softmax(δ(x)): the posterior P(k | x) under the model (`predict_proba`).

@@ -216,6 +216,14 @@ pub fn backward_substitute_transposed(l: &[f64], d: usize, b: &mut [f64]) {
 
 /// Natural logarithm of `Σ exp(v)`, stable for any finite input; `-∞` for an empty slice or
 /// when every value is `-∞`.
+/// Scores of a linear model, `coef · x + intercept` per row of `coef` (one row a class), as
+/// scikit-learn's linear `decision_function`. `x.len()` must equal `coef.cols()`.
+pub fn linear_scores(coef: &Matrix, intercept: &[f64], x: &[f64]) -> Vec<f64> {
+    (0..coef.rows())
+        .map(|k| coef.row(k).iter().zip(x).map(|(w, v)| w * v).sum::<f64>() + intercept[k])
+        .collect()
+}
+
 pub fn log_sum_exp(v: &[f64]) -> f64 {
     let m = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if m == f64::NEG_INFINITY {

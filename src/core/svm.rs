@@ -180,17 +180,11 @@ impl SvmModel {
                 got: x.len(),
             });
         }
-        Ok((0..self.n_classes())
-            .map(|k| {
-                self.coef
-                    .row(k)
-                    .iter()
-                    .zip(x)
-                    .map(|(w, v)| w * v)
-                    .sum::<f64>()
-                    + self.intercept[k]
-            })
-            .collect())
+        Ok(crate::core::linalg::linear_scores(
+            &self.coef,
+            &self.intercept,
+            x,
+        ))
     }
 
     /// The class of the largest decision value (the first on ties).
