@@ -14,17 +14,12 @@
 //! recordings); `--reproduction full` leaves the unlabelled frames out (the same task part),
 //! `--reproduction template` gives the paper's 16 surgemes only, scored without the duration
 //! term. Measured over seeds 1–260 of the simulated paper protocol in README.md (issue #5).
-use super::learn::{Item, load_items, progress_bar};
-use crate::annotate::vocab::Vocabularies;
-use crate::pipeline::features::{GroupList, parse_groups};
-use crate::pipeline::generative::{
-    AFTER_LABELS, BEFORE_LABELS, GenTrial, GenerativeModel, GenerativeParams, fit_generative,
-};
-use crate::pipeline::skill::{
-    DurationTerm, SkillParams, SkillScore, SkillTrial, leave_one_user_out,
-};
+use super::{DEFAULT_GMR_FEATURES, fit_both, gmr_features, load_items};
+use crate::pipeline::protocol::HeldOutScheme;
+use crate::pipeline::skill::{DurationTerm, SkillParams, SkillScore, SkillTrial};
 use crate::session::Skill;
-use crate::train::retrain::{is_force_task, skill_frames, task_span_s, tasks_of};
+use crate::train::retrain::{TrainItem, gen_trials, gmr_experts, is_force_task, tasks_of};
+use crate::train::table1::{Coverage, skill_held_out, skill_trial};
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
@@ -38,10 +33,12 @@ pub struct Table1Args {
     /// Only this task.
     #[arg(long)]
     pub task: Option<String>,
-    /// Skill-classifier features: default (= displacement), paper, paper_normalised, speeds,
-    /// speeds_normalised_log, speeds_lowband, speeds_lowband_log, tempo, displacement; `all`
-    /// compares them.
-    #[arg(long, default_value = "default")]
+    /// Skill classifier: `gesture` (per-gesture features of the trial's surgeme track and a
+    /// linear SVM, C by nested leave-one-user-out; docs/skill-real.md), `gesture_lda` (the same
+    /// features, shrinkage LDA), or one of the per-level HMM variants: default (=
+    /// displacement), paper, paper_normalised, speeds, speeds_normalised_log, speeds_lowband,
+    /// speeds_lowband_log, tempo, displacement; `all` compares the HMM variants.
+    #[arg(long, default_value = "gesture")]
     pub skill: String,
     /// Print one JSON object instead of the table.
     #[arg(long)]
@@ -55,38 +52,6 @@ pub struct Table1Args {
     /// Spatial features of the generative model and the skill HMMs, comma-separated arm + group.
     #[arg(long, value_name = "LIST", default_value = DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
-}
-
-/// The default of `--gmr-features` (`features::gmr_groups`).
-pub const DEFAULT_GMR_FEATURES: &str = "PSM1 position,PSM2 position,PSM1 jaw,PSM2 jaw";
-
-/// `--gmr-features` parsed, with the option named in the error.
-pub(super) fn gmr_features(s: &str) -> anyhow::Result<GroupList> {
-    parse_groups(s).map_err(|e| anyhow::anyhow!("--gmr-features: {e}"))
-}
-
-/// The part of a trial the Table I reproduction covers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Coverage {
-    /// Lead-in, the task template and lead-out (`Template::full_sequence`).
-    Full,
-    /// The task template only (`Template::sequence`; the paper's 16 suturing surgemes).
-    Template,
-    /// The whole recording: the unlabelled frames before and after the labels as two more
-    /// pseudo-surgemes around lead-in + template + lead-out (`GenTrial::with_unlabelled_ends`).
-    Whole,
-}
-
-impl Coverage {
-    /// What the reproduction covers, in words.
-    pub fn describe(self) -> &'static str {
-        match self {
-            Coverage::Full => "lead-in + template + lead-out",
-            Coverage::Template => "the template only",
-            Coverage::Whole => "the whole recording (unlabelled start and end included)",
-        }
-    }
 }
 
 /// One Table I row.
@@ -107,6 +72,8 @@ pub struct Table1Row {
 pub struct LouoLine {
     pub task: String,
     pub skill_features: String,
+    /// Every trial classified by HMMs that saw none of its surgeon's trials.
+    pub held_out: bool,
     pub accuracy: f64,
     pub correct: usize,
     pub total: usize,
@@ -130,77 +97,14 @@ fn quiet(_: crate::core::progress::Progress) -> ControlFlow<()> {
     ControlFlow::Continue(())
 }
 
-pub(super) use crate::train::retrain::gmr_experts as gmr_trials;
-
-pub(super) fn gen_trials(items: &[&Item], groups: &GroupList) -> anyhow::Result<Vec<GenTrial>> {
-    Ok(crate::train::retrain::gen_trials(items, groups)?)
-}
-
-/// The task's template sequence (data/vocabularies.toml, merged with the user file); with
-/// `full`, lead-in and lead-out included.
-pub(super) fn template_for(task: &str, full: bool) -> anyhow::Result<Vec<String>> {
-    let v = Vocabularies::load_default().context("loading the vocabularies")?;
-    let t = v.template_for_task(task).with_context(|| {
-        format!("no template for task {task} in the vocabularies (add one to vocabularies.toml)")
-    })?;
-    let seq = if full {
-        t.full_sequence()
-    } else {
-        t.sequence()
-    };
-    Ok(seq.into_iter().map(str::to_string).collect())
-}
-
-/// Fit both variants (DTW, no DTW) of the generative model of a task over the template, the full
-/// sequence or the whole recording.
-pub(super) fn fit_both_over(
-    task: &str,
-    trials: &[GenTrial],
-    coverage: Coverage,
-) -> anyhow::Result<(GenerativeModel, GenerativeModel)> {
-    let mut template = template_for(task, coverage != Coverage::Template)?;
-    let whole: Vec<GenTrial>;
-    let trials = if coverage == Coverage::Whole {
-        template.insert(0, BEFORE_LABELS.to_string());
-        template.push(AFTER_LABELS.to_string());
-        whole = trials
-            .iter()
-            .map(|t| t.clone().with_unlabelled_ends())
-            .collect();
-        &whole[..]
-    } else {
-        trials
-    };
-    let tpl: Vec<&str> = template.iter().map(String::as_str).collect();
-    let params = GenerativeParams::default();
-    let bar = progress_bar(2 * tpl.len() as u64, &format!("{task} gmr"));
-    let mut on = |p: crate::core::progress::Progress| {
-        if p.phase == "surgeme" {
-            bar.inc(1);
-        }
-        ControlFlow::Continue(())
-    };
-    let dtw = fit_generative(trials, &tpl, &params, None, &mut on)
-        .with_context(|| format!("fitting the DTW-GMR model of {task}"))?;
-    let plain = fit_generative(trials, &tpl, &params.without_dtw(), None, &mut on)
-        .with_context(|| format!("fitting the no-DTW GMR model of {task}"))?;
-    bar.finish_and_clear();
-    Ok((dtw, plain))
-}
-
-pub(super) fn skill_trial(i: &Item, groups: &GroupList) -> anyhow::Result<Option<SkillTrial>> {
-    let Some(skill) = i.session.meta.skill else {
-        return Ok(None);
-    };
-    let f = skill_frames(i, groups).with_context(|| format!("skill features of {}", i.info.id))?;
-    Ok(Some(SkillTrial {
-        id: i.info.id.clone(),
-        surgeon: i.info.surgeon.clone(),
-        skill,
-        data: f.data,
-        rate_hz: f.rate_hz,
-        task_s: task_span_s(i),
-    }))
+/// The gesture-wise model of `--skill gesture` / `gesture_lda`.
+fn gesture_params(name: &str) -> Option<crate::pipeline::gesture_skill::GestureSkillParams> {
+    use crate::pipeline::gesture_skill::GestureSkillParams;
+    match name {
+        "gesture" => Some(GestureSkillParams::default()),
+        "gesture_lda" => Some(GestureSkillParams::lda()),
+        _ => None,
+    }
 }
 
 /// A row: per level the total, and `[duration part]` where the classifier has a duration term.
@@ -225,6 +129,9 @@ fn fmt_row(task: &str, row: &Table1Row) -> String {
 pub fn run(a: Table1Args) -> anyhow::Result<()> {
     let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
+    if let Some(params) = gesture_params(&a.skill) {
+        return super::table1_gesture::run(&a, &groups, &items, &params);
+    }
     let variants: Vec<String> = if a.skill == "all" {
         SkillParams::VARIANTS
             .iter()
@@ -233,7 +140,7 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     } else {
         if SkillParams::variant(&a.skill).is_none() {
             bail!(
-                "unknown --skill {}: use one of default, {}, all",
+                "unknown --skill {}: use one of gesture, gesture_lda, default, {}, all",
                 a.skill,
                 SkillParams::VARIANTS.join(", ")
             );
@@ -246,11 +153,11 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
     let mut demos = Vec::new();
     let mut notes = Vec::new();
     for task in tasks_of(&items) {
-        let its: Vec<&Item> = items.iter().filter(|i| i.task == task).collect();
+        let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
         if is_force_task(&its) {
             continue;
         }
-        let gmr = gmr_trials(&its);
+        let gmr = gmr_experts(&its);
         if gmr.is_empty() {
             notes.push(format!(
                 "{task}: no expert trial with a surgeme annotation, skipped"
@@ -258,14 +165,14 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
             continue;
         }
         let gmr_ids: Vec<&str> = gmr.iter().map(|i| i.info.id.as_str()).collect();
-        let (dtw, plain) = fit_both_over(&task, &gen_trials(&gmr, &groups)?, a.reproduction)?;
+        let (dtw, plain) = fit_both(&task, &gen_trials(&gmr, &groups)?, a.reproduction)?;
         for l in dtw.report.lines() {
             notes.push(format!("{task}: {l}"));
         }
         let all: Vec<SkillTrial> = its
             .iter()
             .map(|i| skill_trial(i, &groups))
-            .collect::<anyhow::Result<Vec<_>>>()?
+            .collect::<Result<Vec<_>, _>>()?
             .into_iter()
             .flatten()
             .collect();
@@ -326,12 +233,17 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                     .count(),
                 predicted,
             });
-            if all.iter().all(|t| t.surgeon.is_some()) && all.len() > 1 {
-                let r = leave_one_user_out(&all, channels, &params, &mut quiet)
+            let mut surgeons: Vec<Option<&str>> =
+                all.iter().map(|t| t.surgeon.as_deref()).collect();
+            surgeons.sort();
+            surgeons.dedup();
+            if surgeons.len() >= 2 && surgeons.iter().all(Option::is_some) {
+                let (scheme, r) = skill_held_out(&all, channels, &params, &mut quiet)
                     .with_context(|| format!("leave-one-user-out skill evaluation of {task}"))?;
                 louo.push(LouoLine {
                     task: task.clone(),
                     skill_features: v.clone(),
+                    held_out: scheme == HeldOutScheme::LeaveOneUserOut,
                     accuracy: r.accuracy(),
                     correct: r.correct,
                     total: r.total,
