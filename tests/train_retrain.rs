@@ -236,20 +236,37 @@ fn the_skill_hmms_see_a_trial_from_its_first_label_to_its_last() {
     let mut its = items(4, &[Task::KnotTying]);
     let groups = gmr_groups();
     let whole = extract(&its[0].session, &groups).expect("features");
+    // Like the real release, the simulator labels some trials from their first frames to their last
+    // (simulator version 2: this one has 6 unlabelled frames in all). Make the unlabelled ends here: the
+    // first label starts a second later and the last ends a second earlier.
+    {
+        let t = its[0]
+            .truth
+            .as_mut()
+            .and_then(|x| x.track_mut(SURGEME_TRACK))
+            .expect("surgemes");
+        let first = (0..t.segments.len())
+            .min_by_key(|&k| t.segments[k].start_ns)
+            .expect("labels");
+        t.segments[first].start_ns += 1_000_000_000;
+        let last = (0..t.segments.len())
+            .max_by_key(|&k| t.segments[k].end_ns)
+            .expect("labels");
+        t.segments[last].end_ns -= 1_000_000_000;
+        assert!(t.segments.iter().all(|s| s.start_ns < s.end_ns));
+    }
     let (a, b) = task_span_ns(&its[0]).expect("labels");
     let task = skill_frames(&its[0], &groups).expect("features");
-    // Every frame of the span [a, b) and no other; the recording runs on at both ends.
+    // The recording runs on at both ends, by more than 10 frames each.
+    let before = whole.times_ns.partition_point(|&t| t < a);
+    let after = whole.times_ns.len() - whole.times_ns.partition_point(|&t| t < b);
+    assert!(before > 10 && after > 10, "{before} before, {after} after");
+    // Every frame of the span [a, b) and no other.
     let inside = whole.times_ns.iter().filter(|&&t| a <= t && t < b).count();
+    assert_eq!(inside + before + after, whole.times_ns.len());
     assert_eq!(task.times_ns.len(), inside);
     assert!(task.times_ns.iter().all(|&t| a <= t && t < b));
-    assert!(whole.times_ns[0] < a && *whole.times_ns.last().expect("frames") >= b);
-    assert!(
-        inside + 10 < whole.times_ns.len(),
-        "{inside} of {}",
-        whole.times_ns.len()
-    );
-    let k = whole.times_ns.partition_point(|&t| t < a);
-    assert_eq!(task.data.row(0), whole.data.row(k));
+    assert_eq!(task.data.row(0), whole.data.row(before));
     assert_eq!(
         (task.names.clone(), task.rate_hz),
         (whole.names.clone(), whole.rate_hz)
