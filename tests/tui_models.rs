@@ -6,6 +6,8 @@ mod tui_support;
 
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
+use ratatui::buffer::Buffer;
+use ratatui::style::Modifier;
 use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::annotate::{SURGEME_TRACK, Track};
@@ -400,10 +402,14 @@ fn auto_retrain_is_debounced_and_failed_or_cancelled_jobs_are_messages() {
     assert!(f.app.doc().is_some());
 }
 
-fn screen(app: &App) -> String {
+fn draw(app: &App) -> Buffer {
     let mut term = Terminal::new(TestBackend::new(app.size.0, app.size.1)).expect("terminal");
     term.draw(|fr| view::draw(fr, app)).expect("draw");
-    let buf = term.backend().buffer().clone();
+    term.backend().buffer().clone()
+}
+
+fn screen(app: &App) -> String {
+    let buf = draw(app);
     let mut out = String::new();
     for y in 0..buf.area.height {
         let mut line = String::new();
@@ -424,14 +430,40 @@ fn snapshots_of_disagreement_highlighting_and_the_review_panel() {
         run_job(&mut f, req);
         f.app.message = None;
         let tracks = screen(&f.app);
-        assert!(tracks.contains('×'), "disagreements are marked:\n{tracks}");
+        // Disagreements are marked on the automatic track's row: the disagreement style on every column
+        // they touch, `×` where the band shows no label text there (a snapshot shows no style, and at
+        // 80 columns label text can cover every disagreement).
+        let buf = draw(&f.app);
+        let row = tracks
+            .lines()
+            .position(|l| l.starts_with("surgemes (a"))
+            .expect("the automatic track's row") as u16;
+        let style = Theme::colored().disagreement();
+        let cells: Vec<(bool, &str)> = (0..w)
+            .map(|x| {
+                let c = &buf[(x, row)];
+                let marked = Some(c.bg) == style.bg
+                    && Some(c.fg) == style.fg
+                    && c.modifier.contains(Modifier::BOLD);
+                (marked, c.symbol())
+            })
+            .collect();
+        assert!(
+            cells.iter().any(|c| c.0),
+            "disagreements are marked:\n{tracks}"
+        );
+        assert!(
+            cells
+                .iter()
+                .all(|&(marked, sym)| if marked { sym != " " } else { sym != "×" }),
+            "× on the marked cells without label text, and only there:\n{tracks}"
+        );
         insta::assert_snapshot!(format!("tracks_disagreement_{w}x{h}"), tracks);
         press(&mut f.app, "v");
         assert!(f.app.ml.review_open);
         let review = screen(&f.app);
         assert!(review.contains("POOLED"), "{review}");
         insta::assert_snapshot!(format!("review_panel_{w}x{h}"), review);
-        // The disagreement style is on an automatic-track cell.
         press(&mut f.app, "v");
     }
 }
