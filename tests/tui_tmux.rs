@@ -132,6 +132,10 @@ impl Drop for Tmux {
 const TIMEOUT: Duration = Duration::from_secs(30);
 /// Shown once a session is loaded (the time axis).
 const LOADED: &str = "time s┼";
+/// The mode tag once Escape has left template mode. Wait for it before the next key: crossterm 0.28 reads
+/// an Escape that arrives together with the next key's escape sequence (`\x1b\x1b[H` for Home) as Escape
+/// followed by the plain keys `[` (segment begin) and `H`.
+const ESCAPED: &str = " NORMAL ";
 
 /// Write a one-minute suturing trial (PSM1/PSM2 positions at 30 Hz) as MCAP.
 fn write_trial(dir: &Path, id: &str) -> PathBuf {
@@ -202,7 +206,9 @@ fn mark_segments_in_template_mode_quit_and_find_them_saved() {
         assert!(screen.contains("marked"), "mark {k}:\n{screen}");
     }
     // Leave template mode, add a segment by begin/end marks with a label key, undo and redo it.
-    t.keys("main", &["Escape", "End", "S-Left", "S-Left"]);
+    t.keys("main", &["Escape"]);
+    t.wait_for("main", ESCAPED, TIMEOUT);
+    t.keys("main", &["End", "S-Left", "S-Left"]);
     t.type_text("main", "[");
     t.keys("main", &["S-Right"]);
     t.type_text("main", "8]");
@@ -279,7 +285,9 @@ fn kill_9_mid_editing_then_the_journal_restores_every_edit() {
     t.wait_for("first", "G3 6/16", TIMEOUT);
     t.type_text("first", "u");
     t.wait_for("first", "undone", TIMEOUT);
-    t.keys("first", &["Escape", "Home", "Right", "Right"]);
+    t.keys("first", &["Escape"]);
+    t.wait_for("first", ESCAPED, TIMEOUT);
+    t.keys("first", &["Home", "Right", "Right"]);
     t.type_text("first", "s");
     t.wait_for("first", "split surgemes", TIMEOUT);
     let screen = t.capture("first");
