@@ -49,7 +49,8 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
         let x = r["pooled"][k].as_f64().unwrap_or(-1.0);
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }
-    // Measured 0.866 / 0.911 on this seed (docs/benchmarks.md).
+    // Measured 0.905 / 1.000 on this seed with simulator version 2 (docs/benchmarks.md: 0.866 /
+    // 0.911 with version 1, at an earlier commit).
     assert!(r["pooled"]["accuracy"].as_f64().expect("acc") > 0.75);
     assert!(r["pooled"]["edit"].as_f64().expect("edit") > 0.8);
     assert_eq!(r["folds"].as_array().expect("folds").len(), 1);

@@ -186,8 +186,8 @@ fn hybrid_segmenter_segments_simulated_suturing() {
         model.emission_weight, model.weight_scores
     );
     // Trained on 5 simulated trials, the MLP has little data: 79.1 % accuracy, edit 84.7, F1@10
-    // 89.9 on seed 1 (the quick model's targets are 80 / 80 / 85; the hybrid is meant for
-    // datasets of real size, docs/segmentation.md).
+    // 90.2 on seed 1 with simulator version 2 (89.9 with version 1; the quick model's targets are
+    // 80 / 80 / 85; the hybrid is meant for datasets of real size, docs/segmentation.md).
     assert!(acc >= 0.75, "accuracy {acc}");
     assert!(edit >= 0.80, "edit {edit}");
     assert!(f1 >= 0.85, "F1@10 {f1}");

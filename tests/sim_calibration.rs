@@ -109,8 +109,8 @@ fn print_comparison() {
             r.sequence, s.sequence
         );
     }
-    // SIM_STATS_OUT=FILE writes the simulated statistics in the fixture's shape, for
-    // scripts/calibrate/table.py (the table of docs/simulator-calibration.md).
+    // SIM_STATS_OUT=FILE writes the simulated statistics in the fixture's shape, next to which
+    // tests/fixtures/calibration/jigsaws_stats.json gives the table of docs/simulator-calibration.md.
     if let Ok(path) = std::env::var("SIM_STATS_OUT") {
         let v = serde_json::json!({ "seeds": SEEDS, "tasks": all });
         std::fs::write(&path, serde_json::to_string_pretty(&v).expect("serialises"))
