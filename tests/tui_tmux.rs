@@ -132,9 +132,10 @@ impl Drop for Tmux {
 const TIMEOUT: Duration = Duration::from_secs(30);
 /// Shown once a session is loaded (the time axis).
 const LOADED: &str = "time s┼";
-/// The mode tag once Escape has left template mode. Wait for it before the next key: crossterm 0.28 reads
-/// an Escape that arrives together with the next key's escape sequence (`\x1b\x1b[H` for Home) as Escape
-/// followed by the plain keys `[` (segment begin) and `H`.
+/// The mode tag once Escape has left template mode. Wait for it before the next key: crossterm (0.28 and
+/// 0.29 alike) reads an Escape that arrives in one read with the next key's escape sequence as Escape followed
+/// by plain keys. Under tmux's default terminal Home is `\x1b[1~` and End `\x1b[4~`, so Escape+End becomes
+/// Escape, `[` (segment begin), `4` (label G4), `~`; in xterm (`\x1b[H`) it is Escape, `[`, `H`.
 const ESCAPED: &str = " NORMAL ";
 
 /// Write a one-minute suturing trial (PSM1/PSM2 positions at 30 Hz) as MCAP.
