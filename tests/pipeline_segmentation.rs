@@ -225,3 +225,135 @@ fn context_rows_stack_clamped_neighbours() {
     assert_eq!(c.row(1), &[1.0, 10.0, 2.0, 20.0, 3.0, 30.0]);
     assert_eq!(c.row(2), &[2.0, 20.0, 3.0, 30.0, 3.0, 30.0]);
 }
+
+/// The hybrid's product of experts: with a very large Gaussian ratio r and the emission weight
+/// divided by it, w/r · (scaled + r · Gaussian) ≈ w · Gaussian, so the hybrid decodes what the
+/// quick model decodes with weight w — the Gaussian part is the grammar HMM's own emissions, added
+/// state by state.
+#[test]
+fn a_large_gaussian_ratio_makes_the_hybrid_decode_like_the_quick_model() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let w = 0.1;
+    let r = 1e6;
+    let quick = SegmentationParams {
+        emission_weights: vec![w],
+        ..SegmentationParams::default()
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("quick fit");
+    let mut hp = SegmentationParams::hybrid();
+    hp.emission_weights = vec![w / r];
+    hp.gaussian_ratios = vec![r];
+    if let Some(fc) = hp.frame_classifier.as_mut() {
+        fc.mlp.max_epochs = 2;
+    }
+    let hybrid = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("hybrid fit");
+    assert_eq!(hybrid.gaussian_ratio, r);
+    let (mut same, mut n) = (0usize, 0usize);
+    for t in &test {
+        let a = quick.segment(&t.features).expect("quick");
+        let b = hybrid.segment(&t.features).expect("hybrid");
+        same += a.iter().zip(&b).filter(|(x, y)| x == y).count();
+        n += a.len();
+    }
+    let agree = same as f64 / n as f64;
+    assert!(
+        agree > 0.99,
+        "the two decodes agree on {agree:.4} of the frames"
+    );
+    // With ratio 0 (the classifier alone) the decodes differ: the test above is not vacuous.
+    hp.gaussian_ratios = vec![0.0];
+    hp.emission_weights = vec![0.3];
+    let alone = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("hybrid fit");
+    assert_eq!(alone.gaussian_ratio, 0.0);
+    let differ = test.iter().any(|t| {
+        alone.segment(&t.features).expect("hybrid") != quick.segment(&t.features).expect("quick")
+    });
+    assert!(
+        differ,
+        "the classifier alone decodes exactly as the Gaussian HMM"
+    );
+}
+
+/// Inner cross-validation chooses the Gaussian ratio together with the emission weight, from the
+/// candidates given.
+#[test]
+fn the_inner_cv_chooses_the_gaussian_ratio_from_the_candidates() {
+    let (train, _, labels) = trials(2, Task::KnotTying);
+    let mut hp = SegmentationParams::hybrid();
+    hp.emission_weights = vec![0.1, 0.3];
+    hp.gaussian_ratios = vec![0.0, 0.5, 2.0];
+    if let Some(fc) = hp.frame_classifier.as_mut() {
+        fc.mlp.max_epochs = 3;
+    }
+    let m = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    assert!(hp.gaussian_ratios.contains(&m.gaussian_ratio));
+    assert!(hp.emission_weights.contains(&m.emission_weight));
+    // The scores of the chosen ratio's weights, the chosen weight's score the best of them.
+    assert_eq!(m.weight_scores.len(), 2);
+    let best = m
+        .weight_scores
+        .iter()
+        .map(|&(_, s)| s)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let chosen = m
+        .weight_scores
+        .iter()
+        .find(|&&(w, _)| w == m.emission_weight)
+        .expect("the chosen weight was scored")
+        .1;
+    assert_eq!(chosen, best);
+    // A quick model ignores the ratios (its emissions are the Gaussians).
+    let q = SegmentationParams {
+        gaussian_ratios: vec![0.0, 2.0],
+        emission_weights: vec![0.1],
+        ..SegmentationParams::default()
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("quick fit");
+    assert_eq!(q.gaussian_ratio, 0.0);
+}
+
+/// Per-trial standardisation of the classifier's input: a trial recorded with another workspace
+/// offset and scale (every feature x ↦ a·x + b) gets the same frame posteriors.
+#[test]
+fn per_trial_standardisation_ignores_a_trials_offset_and_scale() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let mut hp = SegmentationParams::hybrid();
+    hp.emission_weights = vec![0.3];
+    // The classifier alone: the Gaussian sub-states see the globally standardised frames.
+    hp.gaussian_ratios = vec![0.0];
+    if let Some(fc) = hp.frame_classifier.as_mut() {
+        fc.mlp.max_epochs = 2;
+        fc.per_trial = true;
+    }
+    let m = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    let t = &test[0];
+    let mut moved = t.features.clone();
+    for v in moved.as_mut_slice() {
+        *v = 1.7 * *v + 0.05;
+    }
+    assert_eq!(
+        m.segment(&t.features).expect("segment"),
+        m.segment(&moved).expect("segment moved")
+    );
+    // Without it the same change moves the segmentation (the test above is not vacuous).
+    if let Some(fc) = hp.frame_classifier.as_mut() {
+        fc.per_trial = false;
+    }
+    let m = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    assert_ne!(
+        m.segment(&t.features).expect("segment"),
+        m.segment(&moved).expect("segment moved")
+    );
+}

@@ -72,6 +72,13 @@ pub struct SegmentationParams {
     /// replace the Gaussian emissions (`None`: Gaussian emissions, as models saved before it).
     #[serde(default)]
     pub frame_classifier: Option<FrameClassifierParams>,
+    /// Hybrid only: ratios r tried by the inner cross-validation (jointly with the emission
+    /// weight w) for adding the grammar HMM's own Gaussian sub-state log-likelihoods to the
+    /// classifier's scaled likelihoods, w · (ln p(l | x) − ln p(l) + r · ln N(x; μₛ, Σₛ)) — a
+    /// product of the two experts (Hinton 2002), each raised to its power. 0 is the classifier
+    /// alone; empty means [0].
+    #[serde(default)]
+    pub gaussian_ratios: Vec<f64>,
 }
 
 /// The frame classifier of the hybrid segmenter: an MLP over the standardised features of the
@@ -87,6 +94,12 @@ pub struct FrameClassifierParams {
     /// sits in the trial tells which throw it is (the recording is whole when it is segmented).
     #[serde(default)]
     pub position: bool,
+    /// Standardise each trial's frames by its own per-feature mean and standard deviation before
+    /// the window is stacked (the recording is whole when it is segmented, so this uses no label and
+    /// nothing of another trial): removes each surgeon's workspace offset and pace, the variation
+    /// that leave-one-user-out has to generalise across (docs/segmentation.md has the measurement).
+    #[serde(default)]
+    pub per_trial: bool,
     pub mlp: MlpParams,
 }
 
@@ -95,12 +108,14 @@ impl Default for FrameClassifierParams {
         FrameClassifierParams {
             // ±8 s around the frame at 10 Hz, denser near it, each a ±0.3 s mean; and the
             // position in the recording. On real JIGSAWS suturing (LOUO, pooled) these widened
-            // the ±2 s window of single frames from 80.0 to 81.1 % accuracy (docs/segmentation.md).
+            // the ±2 s window of single frames from 80.0 to 81.1 % accuracy; per-trial
+            // standardisation then gave 82.0 (knot tying 77.3 → 78.5; docs/segmentation.md).
             offsets: vec![
                 -80, -60, -40, -30, -20, -12, -6, -3, 0, 3, 6, 12, 20, 30, 40, 60, 80,
             ],
             smooth: 3,
             position: true,
+            per_trial: true,
             mlp: MlpParams {
                 hidden: 128,
                 max_epochs: 20,
@@ -111,11 +126,16 @@ impl Default for FrameClassifierParams {
 }
 
 impl SegmentationParams {
-    /// The hybrid MLP / grammar-HMM segmenter (the accurate model: seconds per fold).
+    /// The hybrid MLP / grammar-HMM segmenter (the accurate model: seconds per fold): the
+    /// classifier's scaled likelihoods times the Gaussian sub-states' likelihoods to the power r,
+    /// the weight w and the ratio r chosen together by inner leave-one-user-out. On real JIGSAWS
+    /// (LOUO, pooled) adding the Gaussian part lifted suturing from 82.0 to 85.1 % accuracy and
+    /// knot tying from 78.5 to 82.5 % (docs/segmentation.md).
     pub fn hybrid() -> Self {
         SegmentationParams {
             frame_classifier: Some(FrameClassifierParams::default()),
-            emission_weights: vec![0.05, 0.1, 0.2, 0.3, 0.5],
+            emission_weights: vec![0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5],
+            gaussian_ratios: vec![0.0, 0.25, 0.5, 1.0, 2.0, 4.0],
             ..SegmentationParams::default()
         }
     }
@@ -129,6 +149,8 @@ pub struct FrameModel {
     pub smooth: usize,
     #[serde(default)]
     pub position: bool,
+    #[serde(default)]
+    pub per_trial: bool,
     pub mlp: MlpClassifier,
     /// ln p(label) over the training frames (the divisor of the scaled likelihood).
     pub log_prior: Vec<f64>,
@@ -172,7 +194,20 @@ pub fn moving_average(x: &Matrix, h: usize) -> Matrix {
 
 /// The frame classifier's input for a standardised, downsampled trial: smoothed, stacked at the
 /// offsets, with the relative position appended when asked for.
-fn classifier_input(x: &Matrix, offsets: &[i32], smooth: usize, position: bool) -> Matrix {
+fn classifier_input(
+    x: &Matrix,
+    offsets: &[i32],
+    smooth: usize,
+    position: bool,
+    per_trial: bool,
+) -> Matrix {
+    let own;
+    let x = if per_trial {
+        own = Standardiser::fit(std::iter::once(x)).transform(x);
+        &own
+    } else {
+        x
+    };
     let c = context_rows(&moving_average(x, smooth), offsets);
     if !position {
         return c;
@@ -200,6 +235,7 @@ impl Default for SegmentationParams {
             covariance_prior_frames: 1.0,
             transition_pseudocount: 0.1,
             frame_classifier: None,
+            gaussian_ratios: Vec::new(),
         }
     }
 }
@@ -235,6 +271,10 @@ pub struct Segmenter {
     /// candidate, when it was chosen by cross-validation.
     pub emission_weight: f64,
     pub weight_scores: Vec<(f64, f64)>,
+    /// The ratio r of the Gaussian log-likelihoods in the hybrid's emissions (0: none; models
+    /// saved before it existed).
+    #[serde(default)]
+    pub gaussian_ratio: f64,
 }
 
 fn block_factor(rate_hz: f64, target: f64) -> usize {
@@ -372,7 +412,8 @@ impl SegmentationParams {
         let factor = block_factor(annotated[0].rate_hz, self.target_rate_hz);
         let mut weight = self.emission_weights.first().copied().unwrap_or(1.0);
         let mut weight_scores = Vec::new();
-        if self.emission_weights.len() > 1 {
+        let mut gaussian_ratio = self.gaussian_ratios.first().copied().unwrap_or(0.0);
+        if self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 {
             // Inner folds by surgeon (or by trial).
             let keys: Vec<String> = annotated
                 .iter()
@@ -389,7 +430,15 @@ impl SegmentationParams {
             let mut groups = keys.clone();
             groups.sort();
             groups.dedup();
-            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); self.emission_weights.len()];
+            let ratios: Vec<f64> =
+                if self.frame_classifier.is_some() && !self.gaussian_ratios.is_empty() {
+                    self.gaussian_ratios.clone()
+                } else {
+                    vec![0.0]
+                };
+            let nw = self.emission_weights.len();
+            // preds[ri · nw + wi]: the inner-CV labels of ratio ri and weight wi.
+            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); ratios.len() * nw];
             let mut truths: Vec<&[Option<usize>]> = Vec::new();
             let n_folds = groups.len();
             for (fi, g) in groups.iter().enumerate() {
@@ -417,25 +466,37 @@ impl SegmentationParams {
                 for t in &te {
                     truths.push(t.truth.as_deref().expect("annotated"));
                 }
-                let ems: Vec<(Vec<f64>, usize)> = te
+                let parts: Vec<EmissionParts> = te
                     .iter()
-                    .map(|t| model.emissions(&t.features))
+                    .map(|t| model.emission_parts(&t.features))
                     .collect::<Result<_, _>>()?;
-                for (wi, &w) in self.emission_weights.iter().enumerate() {
-                    for (t, (em, n_ds)) in te.iter().zip(&ems) {
-                        let _ = n_ds;
-                        let seg = model.hmm.decode_emissions(em, w)?.labels;
-                        preds[wi].push(upsample_labels(&seg, factor, t.features.rows()));
+                for (ri, &r) in ratios.iter().enumerate() {
+                    for (t, part) in te.iter().zip(&parts) {
+                        let em = part.combine(r);
+                        for (wi, &w) in self.emission_weights.iter().enumerate() {
+                            let seg = model.hmm.decode_emissions(&em, w)?.labels;
+                            preds[ri * nw + wi].push(upsample_labels(
+                                &seg,
+                                factor,
+                                t.features.rows(),
+                            ));
+                        }
                     }
                 }
             }
             let mut best = f64::NEG_INFINITY;
-            for (wi, &w) in self.emission_weights.iter().enumerate() {
-                let s = quick_score(&truths, &preds[wi])?;
-                weight_scores.push((w, s));
-                if s > best {
-                    best = s;
-                    weight = w;
+            for (ri, &r) in ratios.iter().enumerate() {
+                let mut scores = Vec::with_capacity(nw);
+                for (wi, &w) in self.emission_weights.iter().enumerate() {
+                    scores.push((w, quick_score(&truths, &preds[ri * nw + wi])?));
+                }
+                for &(w, s) in &scores {
+                    if s > best {
+                        best = s;
+                        weight = w;
+                        gaussian_ratio = r;
+                        weight_scores = scores.clone();
+                    }
                 }
             }
         }
@@ -448,6 +509,9 @@ impl SegmentationParams {
             on_progress,
         )?;
         model.weight_scores = weight_scores;
+        if model.frame_model.is_some() {
+            model.gaussian_ratio = gaussian_ratio;
+        }
         Ok(model)
     }
 
@@ -501,6 +565,7 @@ impl SegmentationParams {
             frame_model,
             emission_weight: weight,
             weight_scores: Vec::new(),
+            gaussian_ratio: 0.0,
         })
     }
 }
@@ -521,7 +586,7 @@ fn fit_frame_model(
     for t in train {
         let xd = downsample_rows(&standardiser.transform(&t.features), factor);
         let ld = downsample_labels(t.truth.as_deref().expect("annotated"), factor);
-        let cx = classifier_input(&xd, &fc.offsets, fc.smooth, fc.position);
+        let cx = classifier_input(&xd, &fc.offsets, fc.smooth, fc.position, fc.per_trial);
         width = cx.cols();
         for (i, l) in ld.iter().enumerate() {
             if let Some(l) = l {
@@ -556,14 +621,55 @@ fn fit_frame_model(
         offsets: fc.offsets.clone(),
         smooth: fc.smooth,
         position: fc.position,
+        per_trial: fc.per_trial,
         mlp,
         log_prior,
     })
 }
 
+/// A trial's emission log-likelihoods per downsampled frame and state (frames × states, row-major)
+/// from the Gaussian sub-states and from the hybrid's classifier.
+struct EmissionParts {
+    scaled: Option<Vec<f64>>,
+    gaussian: Option<Vec<f64>>,
+    frames: usize,
+}
+
+impl EmissionParts {
+    /// The emissions decoded with ratio `r` of Gaussian log-likelihood: the Gaussian alone for the
+    /// quick model, scaled + r · Gaussian for the hybrid (−∞ stays −∞: a state either part never
+    /// saw is never decoded).
+    fn combine(&self, r: f64) -> Vec<f64> {
+        match (&self.scaled, &self.gaussian) {
+            (Some(s), Some(g)) if r != 0.0 => s
+                .iter()
+                .zip(g)
+                .map(|(&a, &b)| {
+                    if a == f64::NEG_INFINITY || b == f64::NEG_INFINITY {
+                        f64::NEG_INFINITY
+                    } else {
+                        a + r * b
+                    }
+                })
+                .collect(),
+            (Some(s), _) => s.clone(),
+            (None, Some(g)) => g.clone(),
+            (None, None) => Vec::new(),
+        }
+    }
+}
+
 impl Segmenter {
     /// Standardised, downsampled emission log-likelihoods of a trial and their frame count.
     fn emissions(&self, features: &Matrix) -> Result<(Vec<f64>, usize), SegmentationError> {
+        let parts = self.emission_parts(features)?;
+        let n = parts.frames;
+        Ok((parts.combine(self.gaussian_ratio), n))
+    }
+
+    /// The two emission sources of a trial, standardised and downsampled: the Gaussian sub-state
+    /// log-likelihoods and (hybrid) the classifier's scaled likelihoods.
+    fn emission_parts(&self, features: &Matrix) -> Result<EmissionParts, SegmentationError> {
         if features.cols() != self.standardiser.dims() {
             return Err(SegmentationError::Dimension(
                 String::new(),
@@ -572,11 +678,24 @@ impl Segmenter {
             ));
         }
         let x = downsample_rows(&self.standardiser.transform(features), self.factor);
-        let em = match &self.frame_model {
-            None => self.hmm.emission_log_likelihoods(&x)?,
-            Some(fm) => self.scaled_likelihoods(fm, &x)?,
+        let scaled = match &self.frame_model {
+            None => None,
+            Some(fm) => Some(self.scaled_likelihoods(fm, &x)?),
         };
-        Ok((em, x.rows()))
+        // The Gaussian part is needed by the quick model and by a hybrid that mixes it in.
+        let gaussian = if scaled.is_none()
+            || self.gaussian_ratio != 0.0
+            || self.params.gaussian_ratios.iter().any(|&r| r != 0.0)
+        {
+            Some(self.hmm.emission_log_likelihoods(&x)?)
+        } else {
+            None
+        };
+        Ok(EmissionParts {
+            scaled,
+            gaussian,
+            frames: x.rows(),
+        })
     }
 
     /// Hybrid emissions (Bourlard & Morgan 1994, ch. 7): ln p(xₜ | label) = ln p(label | xₜ) −
@@ -587,9 +706,13 @@ impl Segmenter {
         fm: &FrameModel,
         x: &Matrix,
     ) -> Result<Vec<f64>, SegmentationError> {
-        let lp =
-            fm.mlp
-                .predict_log_proba(&classifier_input(x, &fm.offsets, fm.smooth, fm.position))?;
+        let lp = fm.mlp.predict_log_proba(&classifier_input(
+            x,
+            &fm.offsets,
+            fm.smooth,
+            fm.position,
+            fm.per_trial,
+        ))?;
         let nl = fm.log_prior.len();
         let kk = self.hmm.substates();
         let ns = self.hmm.n_states();

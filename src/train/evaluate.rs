@@ -98,6 +98,9 @@ pub struct FoldResult {
     pub scores: Scores,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub emission_weight: Option<f64>,
+    /// The hybrid segmenter's Gaussian ratio chosen by the fold's inner CV.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gaussian_ratio: Option<f64>,
 }
 
 /// One test session's scores.
@@ -199,6 +202,7 @@ impl<'a> FoldScores<'a> {
         n_train: usize,
         trials: Vec<ReviewTrial>,
         emission_weight: Option<f64>,
+        gaussian_ratio: Option<f64>,
     ) -> Result<(), RetrainError> {
         if trials.is_empty() {
             return Ok(());
@@ -212,6 +216,7 @@ impl<'a> FoldScores<'a> {
             held_out,
             scores: Scores::from_agreement(&r.pooled),
             emission_weight,
+            gaussian_ratio,
         });
         self.rows
             .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
@@ -337,7 +342,7 @@ pub fn evaluate_force(
                 .iter()
                 .flat_map(|(_, per_method)| per_method[mi].iter().cloned())
                 .collect();
-            scores.add(f, f.train.len(), trials, None)?;
+            scores.add(f, f.train.len(), trials, None, None)?;
         }
         results.extend(scores.finish(task, name, protocol)?);
     }
@@ -399,7 +404,14 @@ pub fn evaluate_segmentation(
     for fo in out {
         let (model, n_train) = fo.model;
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
-        scores.add(&fs[fo.fold], n_train, trials, Some(model.emission_weight))?;
+        let ratio = model.frame_model.is_some().then_some(model.gaussian_ratio);
+        scores.add(
+            &fs[fo.fold],
+            n_train,
+            trials,
+            Some(model.emission_weight),
+            ratio,
+        )?;
     }
     Ok(scores.finish(task, method, protocol)?.into_iter().collect())
 }
@@ -536,7 +548,7 @@ pub fn evaluate_transfer(
     for fo in out {
         let (_, _, n_train) = fo.model;
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
-        scores.add(&fs[fo.fold], n_train, trials, None)?;
+        scores.add(&fs[fo.fold], n_train, trials, None, None)?;
     }
     Ok(scores
         .finish(task, "dtw-gmr-transfer", protocol)?
