@@ -88,6 +88,13 @@ impl Tmux {
         }
     }
 
+    /// Press named keys with one tmux command, so that they reach the program in one read, as over a slow link.
+    fn keys_at_once(&self, session: &str, keys: &[&str]) {
+        let mut args = vec!["send-keys", "-t", session];
+        args.extend_from_slice(keys);
+        assert!(self.cmd(&args).status.success(), "send {keys:?}");
+    }
+
     fn capture(&self, session: &str) -> String {
         String::from_utf8_lossy(&self.cmd(&["capture-pane", "-p", "-t", session]).stdout)
             .into_owned()
@@ -132,10 +139,11 @@ impl Drop for Tmux {
 const TIMEOUT: Duration = Duration::from_secs(30);
 /// Shown once a session is loaded (the time axis).
 const LOADED: &str = "time s┼";
-/// The mode tag once Escape has left template mode. Wait for it before the next key: crossterm (0.28 and
-/// 0.29 alike) reads an Escape that arrives in one read with the next key's escape sequence as Escape followed
-/// by plain keys. Under tmux's default terminal Home is `\x1b[1~` and End `\x1b[4~`, so Escape+End becomes
-/// Escape, `[` (segment begin), `4` (label G4), `~`; in xterm (`\x1b[H`) it is Escape, `[`, `H`.
+/// The mode tag once Escape has left template mode. crossterm (0.28 and 0.29 alike) reads an Escape that
+/// arrives in one read with the next key's escape sequence as Escape followed by plain keys (under tmux's
+/// default terminal Escape+End becomes Escape, `[`, `4`, `~`); `tui::escape` reassembles them, and
+/// `escape_and_a_key_sequence_in_one_read_are_two_keys` checks it. The tests still wait for the tag so that a
+/// key is never sent before the mode it is meant for.
 const ESCAPED: &str = " NORMAL ";
 
 /// Write a one-minute suturing trial (PSM1/PSM2 positions at 30 Hz) as MCAP.
@@ -328,4 +336,40 @@ fn kill_9_mid_editing_then_the_journal_restores_every_edit() {
         (after[0].0, after[1].1),
         (before_crash[0].0, before_crash[0].1)
     );
+}
+
+#[test]
+fn escape_and_a_key_sequence_in_one_read_are_two_keys() {
+    if !tmux_available() {
+        eprintln!(
+            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = write_trial(dir.path(), "Suturing_Esc");
+    let t = Tmux::new("esc");
+    t.start("main", dir.path());
+    t.type_text(
+        "main",
+        &open_command(&file, "esc", &dir.path().join("pid"), ""),
+    );
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", LOADED, TIMEOUT);
+    // Escape then End (`\x1b[4~` under tmux) in one write, three times: crossterm alone reads each as Escape,
+    // `[` (begin mark), `4`, `~`; the input thread must give Escape and End.
+    for _ in 0..3 {
+        t.keys_at_once("main", &["Escape", "End"]);
+        t.keys_at_once("main", &["Escape", "Home"]);
+    }
+    t.type_text("main", "]");
+    let screen = t.wait_for("main", "no begin mark", TIMEOUT);
+    assert!(!screen.contains("begin mark at"), "{screen}");
+    t.type_text("main", "q");
+    let screen = t.wait_for_any(
+        "main",
+        &["EXITED:0", "EXITED:1", "EXITED:2", "EXITED:101"],
+        TIMEOUT,
+    );
+    assert!(screen.contains("EXITED:0"), "{screen}");
 }

@@ -5,6 +5,7 @@
 //! - [`view`]: widgets that borrow the model and draw it (plots from min/max decimation, tracks, status, help,
 //!   pickers, the session list); colours come from [`theme`] only.
 //! - [`runtime`]: terminal setup and restore, the event loop, the input, tick, loader and saver threads.
+//! - [`escape`]: Escape followed by a key's escape sequence in one read, reassembled for the input thread.
 //!
 //! Extension points for the pipeline (automatic results, GMR, review):
 //! - `Doc::read_only_tracks`: automatic result tracks (`Track { read_only: true }`), drawn under the manual ones.
@@ -16,6 +17,7 @@
 
 pub mod actions;
 pub mod app;
+pub mod escape;
 pub mod load;
 pub mod mark;
 pub mod ml;

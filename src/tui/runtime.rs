@@ -69,17 +69,70 @@ fn install_panic_hook(tx: Sender<Msg>) {
     }));
 }
 
+/// A terminal event as the App sees it (`None`: ignored, e.g. focus changes and pastes).
+fn app_event(ev: std::io::Result<crossterm::event::Event>) -> Option<Event> {
+    match ev {
+        Ok(crossterm::event::Event::Key(k)) => Some(Event::Key(k)),
+        Ok(crossterm::event::Event::Mouse(m)) => Some(Event::Mouse(m)),
+        Ok(crossterm::event::Event::Resize(w, h)) => Some(Event::Resize(w, h)),
+        Ok(_) => None,
+        Err(e) => Some(Event::BackgroundError(format!(
+            "terminal input failed: {e}"
+        ))),
+    }
+}
+
+/// After an Escape, the events already queued with it: a key's escape sequence that crossterm split into plain
+/// keys comes back as that key (see [`escape`]); anything else is passed on unchanged, in order.
+fn after_escape(mut send: impl FnMut(Event) -> bool) -> bool {
+    use crate::tui::escape::{MAX_SEQUENCE, Sequence, reassemble};
+    use crossterm::event::{poll, read};
+    let mut keys = Vec::new();
+    let mut other = None;
+    let outcome = loop {
+        match reassemble(&keys) {
+            Sequence::Partial
+                if keys.len() < MAX_SEQUENCE && poll(Duration::ZERO).unwrap_or(false) =>
+            {
+                match read() {
+                    Ok(crossterm::event::Event::Key(k)) => keys.push(k),
+                    ev => {
+                        other = app_event(ev);
+                        break Sequence::No;
+                    }
+                }
+            }
+            Sequence::Partial => break Sequence::No,
+            done => break done,
+        }
+    };
+    let rest = match outcome {
+        Sequence::Key { key, len } => {
+            if !send(Event::Key(key)) {
+                return false;
+            }
+            len
+        }
+        _ => 0,
+    };
+    for k in keys.into_iter().skip(rest) {
+        if !send(Event::Key(k)) {
+            return false;
+        }
+    }
+    other.is_none_or(&mut send)
+}
+
 fn spawn_input(tx: Sender<Msg>) {
     let spawned = thread::Builder::new().name("input".into()).spawn(move || {
+        let send = |ev: Event| tx.send(Msg::App(ev)).is_ok();
         loop {
-            let ev = match crossterm::event::read() {
-                Ok(crossterm::event::Event::Key(k)) => Event::Key(k),
-                Ok(crossterm::event::Event::Mouse(m)) => Event::Mouse(m),
-                Ok(crossterm::event::Event::Resize(w, h)) => Event::Resize(w, h),
-                Ok(_) => continue,
-                Err(e) => Event::BackgroundError(format!("terminal input failed: {e}")),
+            let Some(ev) = app_event(crossterm::event::read()) else {
+                continue;
             };
-            if tx.send(Msg::App(ev)).is_err() {
+            let escape = matches!(&ev, Event::Key(k) if k.code == crossterm::event::KeyCode::Esc
+                && k.modifiers.is_empty());
+            if !send(ev) || (escape && !after_escape(send)) {
                 return;
             }
         }
