@@ -244,6 +244,8 @@ fn a_large_gaussian_ratio_makes_the_hybrid_decode_like_the_quick_model() {
     let mut hp = SegmentationParams::hybrid();
     hp.emission_weights = vec![w / r];
     hp.gaussian_ratios = vec![r];
+    // The quick model's own (global) standardisation.
+    hp.trial_normalisations = Vec::new();
     if let Some(fc) = hp.frame_classifier.as_mut() {
         fc.mlp.max_epochs = 2;
     }
@@ -329,6 +331,7 @@ fn per_trial_standardisation_ignores_a_trials_offset_and_scale() {
     hp.emission_weights = vec![0.3];
     // The classifier alone: the Gaussian sub-states see the globally standardised frames.
     hp.gaussian_ratios = vec![0.0];
+    hp.trial_normalisations = Vec::new();
     if let Some(fc) = hp.frame_classifier.as_mut() {
         fc.mlp.max_epochs = 2;
         fc.per_trial = true;
@@ -355,5 +358,103 @@ fn per_trial_standardisation_ignores_a_trials_offset_and_scale() {
     assert_ne!(
         m.segment(&t.features).expect("segment"),
         m.segment(&moved).expect("segment moved")
+    );
+}
+
+/// Trial normalisation of the features: centring makes the quick model's segmentation ignore a
+/// trial's offset (x ↦ x + b), standardising also its scale (x ↦ a·x + b); without it both move it.
+#[test]
+fn trial_normalisation_makes_the_segmentation_ignore_a_trials_offset_and_scale() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let fit = |per_trial| {
+        SegmentationParams {
+            emission_weights: vec![0.1],
+            per_trial,
+            ..SegmentationParams::default()
+        }
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit")
+    };
+    let t = &test[0];
+    let map = |a: f64, b: f64| {
+        let mut m = t.features.clone();
+        for (i, v) in m.as_mut_slice().iter_mut().enumerate() {
+            // A different offset per column: a workspace moved by (b, 2b, 3b, …).
+            *v = a * *v + b * (1 + i % t.features.cols()) as f64;
+        }
+        m
+    };
+    let shifted = map(1.0, 0.05);
+    let scaled = map(1.7, 0.05);
+    let centre = fit(TrialNormalisation::Centre);
+    assert_eq!(
+        centre.segment(&t.features).expect("segment"),
+        centre.segment(&shifted).expect("segment shifted")
+    );
+    let standardise = fit(TrialNormalisation::Standardise);
+    let own = standardise.segment(&t.features).expect("segment");
+    assert_eq!(own, standardise.segment(&shifted).expect("shifted"));
+    assert_eq!(own, standardise.segment(&scaled).expect("scaled"));
+    // Not vacuous: the global standardisation alone sees both changes, and centring the scale.
+    let none = fit(TrialNormalisation::None);
+    let own = none.segment(&t.features).expect("segment");
+    assert_ne!(own, none.segment(&shifted).expect("shifted"));
+    assert_ne!(own, none.segment(&scaled).expect("scaled"));
+    assert_ne!(
+        centre.segment(&t.features).expect("segment"),
+        centre.segment(&scaled).expect("scaled")
+    );
+}
+
+/// The hybrid's inner CV chooses the Gaussian sub-states' trial normalisation among its
+/// candidates (one classifier per inner fold serves all of them), and the final model is the one
+/// fitted with that choice.
+#[test]
+fn the_inner_cv_chooses_the_trial_normalisation_and_the_final_model_uses_it() {
+    let (train, test, labels) = trials(2, Task::KnotTying);
+    let mut hp = SegmentationParams::hybrid();
+    hp.emission_weights = vec![0.1];
+    hp.gaussian_ratios = vec![1.0];
+    hp.trial_normalisations = vec![TrialNormalisation::None, TrialNormalisation::Standardise];
+    if let Some(fc) = hp.frame_classifier.as_mut() {
+        fc.mlp.max_epochs = 3;
+    }
+    let m = hp
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    assert!(hp.trial_normalisations.contains(&m.params.per_trial));
+    assert_eq!(m.weight_scores.len(), 1);
+    let fixed = SegmentationParams {
+        per_trial: m.params.per_trial,
+        trial_normalisations: Vec::new(),
+        emission_weights: vec![m.emission_weight],
+        gaussian_ratios: vec![m.gaussian_ratio],
+        ..hp.clone()
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("fixed fit");
+    for t in &test {
+        assert_eq!(
+            m.segment(&t.features).expect("segment"),
+            fixed.segment(&t.features).expect("segment fixed")
+        );
+    }
+    // The two candidates decode differently here, so the choice matters.
+    let other = if m.params.per_trial == TrialNormalisation::None {
+        TrialNormalisation::Standardise
+    } else {
+        TrialNormalisation::None
+    };
+    let alt = SegmentationParams {
+        per_trial: other,
+        ..fixed.params.clone()
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("other fit");
+    assert!(
+        test.iter()
+            .any(|t| alt.segment(&t.features).expect("alt")
+                != m.segment(&t.features).expect("segment")),
+        "the candidates decode the test trials alike"
     );
 }

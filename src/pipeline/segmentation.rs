@@ -31,6 +31,7 @@ use crate::pipeline::features::{
 };
 use crate::pipeline::labels::{LabelSet, frame_labels, runs};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::ops::ControlFlow;
 
 /// One trial as the segmenter sees it.
@@ -79,6 +80,30 @@ pub struct SegmentationParams {
     /// alone; empty means [0].
     #[serde(default)]
     pub gaussian_ratios: Vec<f64>,
+    /// Normalise each trial's features by its own statistics before anything else (Gaussian
+    /// sub-states and classifier alike): the whole recording is there when it is segmented, so
+    /// this uses no label; it removes the per-surgeon offsets of the workspace (centre) and the
+    /// per-surgeon speeds and ranges (standardise) that leave-one-user-out has to generalise across.
+    /// `None`: the training fold's global standardisation only (models saved before it existed).
+    #[serde(default)]
+    pub per_trial: TrialNormalisation,
+    /// Hybrid only: trial normalisations of the Gaussian sub-states tried by the inner
+    /// cross-validation, jointly with w and r (the classifier's input is standardised per trial
+    /// after any of them, so one classifier serves all). Empty: `per_trial` alone.
+    #[serde(default)]
+    pub trial_normalisations: Vec<TrialNormalisation>,
+}
+
+/// How a trial's features are normalised by the trial's own statistics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrialNormalisation {
+    #[default]
+    None,
+    /// Subtract the trial's per-feature mean.
+    Centre,
+    /// Subtract the trial's per-feature mean and divide by its standard deviation.
+    Standardise,
 }
 
 /// The frame classifier of the hybrid segmenter: an MLP over the standardised features of the
@@ -136,6 +161,11 @@ impl SegmentationParams {
             frame_classifier: Some(FrameClassifierParams::default()),
             emission_weights: vec![0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5],
             gaussian_ratios: vec![0.0, 0.25, 0.5, 1.0, 2.0, 4.0],
+            trial_normalisations: vec![
+                TrialNormalisation::None,
+                TrialNormalisation::Centre,
+                TrialNormalisation::Standardise,
+            ],
             ..SegmentationParams::default()
         }
     }
@@ -167,6 +197,30 @@ pub fn context_rows(x: &Matrix, offsets: &[i32]) -> Matrix {
         }
     }
     Matrix::new(n, d * offsets.len(), data).expect("n rows of d·|offsets| values")
+}
+
+/// A trial's features normalised by its own statistics as `how` says.
+fn trial_features(x: &Matrix, how: TrialNormalisation) -> Cow<'_, Matrix> {
+    match how {
+        TrialNormalisation::None => Cow::Borrowed(x),
+        TrialNormalisation::Standardise => {
+            Cow::Owned(Standardiser::fit(std::iter::once(x)).transform(x))
+        }
+        TrialNormalisation::Centre => {
+            let (n, d) = (x.rows(), x.cols());
+            let mut mean = vec![0.0; d];
+            for t in 0..n {
+                for (m, v) in mean.iter_mut().zip(x.row(t)) {
+                    *m += v / n as f64;
+                }
+            }
+            let mut data = Vec::with_capacity(n * d);
+            for t in 0..n {
+                data.extend(x.row(t).iter().zip(&mean).map(|(v, m)| v - m));
+            }
+            Cow::Owned(Matrix::new(n, d, data).expect("n × d values"))
+        }
+    }
 }
 
 /// Moving average of every column over ±`h` rows (the window shrinks at the ends).
@@ -236,6 +290,8 @@ impl Default for SegmentationParams {
             transition_pseudocount: 0.1,
             frame_classifier: None,
             gaussian_ratios: Vec::new(),
+            per_trial: TrialNormalisation::None,
+            trial_normalisations: Vec::new(),
         }
     }
 }
@@ -413,7 +469,16 @@ impl SegmentationParams {
         let mut weight = self.emission_weights.first().copied().unwrap_or(1.0);
         let mut weight_scores = Vec::new();
         let mut gaussian_ratio = self.gaussian_ratios.first().copied().unwrap_or(0.0);
-        if self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 {
+        let mut per_trial = self.per_trial;
+        // The normalisations the inner CV compares; the classifier is fitted once per inner fold
+        // and shared (its input is standardised per trial after any of them).
+        let norms: Vec<TrialNormalisation> = match &self.frame_classifier {
+            Some(fc) if fc.per_trial && !self.trial_normalisations.is_empty() => {
+                self.trial_normalisations.clone()
+            }
+            _ => vec![self.per_trial],
+        };
+        if self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 || norms.len() > 1 {
             // Inner folds by surgeon (or by trial).
             let keys: Vec<String> = annotated
                 .iter()
@@ -437,8 +502,10 @@ impl SegmentationParams {
                     vec![0.0]
                 };
             let nw = self.emission_weights.len();
-            // preds[ri · nw + wi]: the inner-CV labels of ratio ri and weight wi.
-            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); ratios.len() * nw];
+            let nr = ratios.len();
+            // preds[(ni · nr + ri) · nw + wi]: the inner-CV labels of normalisation ni, ratio ri
+            // and weight wi.
+            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nw];
             let mut truths: Vec<&[Option<usize>]> = Vec::new();
             let n_folds = groups.len();
             for (fi, g) in groups.iter().enumerate() {
@@ -460,51 +527,73 @@ impl SegmentationParams {
                     .filter(|&i| keys[i] == *g)
                     .map(|i| annotated[i])
                     .collect();
-                let model = self.fit_fixed(&tr, labels, factor, 1.0, fit_emission, &mut |_| {
-                    ControlFlow::Continue(())
-                })?;
                 for t in &te {
                     truths.push(t.truth.as_deref().expect("annotated"));
                 }
-                let parts: Vec<EmissionParts> = te
-                    .iter()
-                    .map(|t| model.emission_parts(&t.features))
-                    .collect::<Result<_, _>>()?;
+                let mut shared: Option<FrameModel> = None;
+                for (ni, &norm) in norms.iter().enumerate() {
+                    let p = SegmentationParams {
+                        per_trial: norm,
+                        ..self.clone()
+                    };
+                    let model = p.fit_fixed(
+                        &tr,
+                        labels,
+                        factor,
+                        1.0,
+                        shared.take(),
+                        fit_emission,
+                        &mut |_| ControlFlow::Continue(()),
+                    )?;
+                    let parts: Vec<EmissionParts> = te
+                        .iter()
+                        .map(|t| model.emission_parts(&t.features))
+                        .collect::<Result<_, _>>()?;
+                    for (ri, &r) in ratios.iter().enumerate() {
+                        for (t, part) in te.iter().zip(&parts) {
+                            let em = part.combine(r);
+                            for (wi, &w) in self.emission_weights.iter().enumerate() {
+                                let seg = model.hmm.decode_emissions(&em, w)?.labels;
+                                preds[(ni * nr + ri) * nw + wi].push(upsample_labels(
+                                    &seg,
+                                    factor,
+                                    t.features.rows(),
+                                ));
+                            }
+                        }
+                    }
+                    shared = model.frame_model;
+                }
+            }
+            let mut best = f64::NEG_INFINITY;
+            for (ni, &norm) in norms.iter().enumerate() {
                 for (ri, &r) in ratios.iter().enumerate() {
-                    for (t, part) in te.iter().zip(&parts) {
-                        let em = part.combine(r);
-                        for (wi, &w) in self.emission_weights.iter().enumerate() {
-                            let seg = model.hmm.decode_emissions(&em, w)?.labels;
-                            preds[ri * nw + wi].push(upsample_labels(
-                                &seg,
-                                factor,
-                                t.features.rows(),
-                            ));
+                    let mut scores = Vec::with_capacity(nw);
+                    for (wi, &w) in self.emission_weights.iter().enumerate() {
+                        scores.push((w, quick_score(&truths, &preds[(ni * nr + ri) * nw + wi])?));
+                    }
+                    for &(w, s) in &scores {
+                        if s > best {
+                            best = s;
+                            weight = w;
+                            gaussian_ratio = r;
+                            per_trial = norm;
+                            weight_scores = scores.clone();
                         }
                     }
                 }
             }
-            let mut best = f64::NEG_INFINITY;
-            for (ri, &r) in ratios.iter().enumerate() {
-                let mut scores = Vec::with_capacity(nw);
-                for (wi, &w) in self.emission_weights.iter().enumerate() {
-                    scores.push((w, quick_score(&truths, &preds[ri * nw + wi])?));
-                }
-                for &(w, s) in &scores {
-                    if s > best {
-                        best = s;
-                        weight = w;
-                        gaussian_ratio = r;
-                        weight_scores = scores.clone();
-                    }
-                }
-            }
         }
-        let mut model = self.fit_fixed(
+        let chosen = SegmentationParams {
+            per_trial,
+            ..self.clone()
+        };
+        let mut model = chosen.fit_fixed(
             &annotated,
             labels,
             factor,
             weight,
+            None,
             fit_emission,
             on_progress,
         )?;
@@ -521,15 +610,21 @@ impl SegmentationParams {
         labels: &LabelSet,
         factor: usize,
         weight: f64,
+        frame_model: Option<FrameModel>,
         fit_emission: EmissionFit<'_>,
         on_progress: OnProgress<'_>,
     ) -> Result<Segmenter, SegmentationError> {
-        let standardiser = Standardiser::fit(train.iter().map(|t| &t.features));
+        let raw: Vec<Cow<'_, Matrix>> = train
+            .iter()
+            .map(|t| trial_features(&t.features, self.per_trial))
+            .collect();
+        let standardiser = Standardiser::fit(raw.iter().map(|x| x.as_ref()));
+        let xs: Vec<Matrix> = raw.iter().map(|x| standardiser.transform(x)).collect();
+        drop(raw);
         let mut pieces = Vec::new();
-        for t in train {
-            let x = standardiser.transform(&t.features);
+        for (t, x) in train.iter().zip(&xs) {
             pieces.extend(labelled_pieces(
-                &x,
+                x,
                 t.truth.as_deref().expect("annotated"),
                 factor,
             ));
@@ -537,12 +632,15 @@ impl SegmentationParams {
         if pieces.is_empty() {
             return Err(SegmentationError::NoTraining);
         }
-        let frame_model = match &self.frame_classifier {
-            None => None,
-            Some(fc) => Some(fit_frame_model(
+        let frame_model = match (&self.frame_classifier, frame_model) {
+            (None, _) => None,
+            // A classifier fitted on these trials under another trial normalisation: its input
+            // is standardised per trial, which undoes any of them.
+            (Some(fc), Some(fm)) if fc.per_trial => Some(fm),
+            (Some(fc), _) => Some(fit_frame_model(
                 fc,
                 train,
-                &standardiser,
+                &xs,
                 factor,
                 labels.len(),
                 on_progress,
@@ -575,7 +673,7 @@ impl SegmentationParams {
 fn fit_frame_model(
     fc: &FrameClassifierParams,
     train: &[&SegTrial],
-    standardiser: &Standardiser,
+    standardised: &[Matrix],
     factor: usize,
     n_labels: usize,
     on_progress: OnProgress<'_>,
@@ -583,8 +681,8 @@ fn fit_frame_model(
     let mut data = Vec::new();
     let mut y = Vec::new();
     let mut width = 0;
-    for t in train {
-        let xd = downsample_rows(&standardiser.transform(&t.features), factor);
+    for (t, x) in train.iter().zip(standardised) {
+        let xd = downsample_rows(x, factor);
         let ld = downsample_labels(t.truth.as_deref().expect("annotated"), factor);
         let cx = classifier_input(&xd, &fc.offsets, fc.smooth, fc.position, fc.per_trial);
         width = cx.cols();
@@ -677,7 +775,12 @@ impl Segmenter {
                 self.standardiser.dims(),
             ));
         }
-        let x = downsample_rows(&self.standardiser.transform(features), self.factor);
+        let x = downsample_rows(
+            &self
+                .standardiser
+                .transform(&trial_features(features, self.params.per_trial)),
+            self.factor,
+        );
         let scaled = match &self.frame_model {
             None => None,
             Some(fm) => Some(self.scaled_likelihoods(fm, &x)?),

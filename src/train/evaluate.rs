@@ -101,6 +101,10 @@ pub struct FoldResult {
     /// The hybrid segmenter's Gaussian ratio chosen by the fold's inner CV.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gaussian_ratio: Option<f64>,
+    /// The hybrid segmenter's trial normalisation of the Gaussian sub-states chosen by the fold's
+    /// inner CV.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
 }
 
 /// One test session's scores.
@@ -203,6 +207,7 @@ impl<'a> FoldScores<'a> {
         trials: Vec<ReviewTrial>,
         emission_weight: Option<f64>,
         gaussian_ratio: Option<f64>,
+        trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
     ) -> Result<(), RetrainError> {
         if trials.is_empty() {
             return Ok(());
@@ -217,6 +222,7 @@ impl<'a> FoldScores<'a> {
             scores: Scores::from_agreement(&r.pooled),
             emission_weight,
             gaussian_ratio,
+            trial_normalisation,
         });
         self.rows
             .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
@@ -342,7 +348,7 @@ pub fn evaluate_force(
                 .iter()
                 .flat_map(|(_, per_method)| per_method[mi].iter().cloned())
                 .collect();
-            scores.add(f, f.train.len(), trials, None, None)?;
+            scores.add(f, f.train.len(), trials, None, None, None)?;
         }
         results.extend(scores.finish(task, name, protocol)?);
     }
@@ -405,12 +411,17 @@ pub fn evaluate_segmentation(
         let (model, n_train) = fo.model;
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
         let ratio = model.frame_model.is_some().then_some(model.gaussian_ratio);
+        let norm = model
+            .frame_model
+            .is_some()
+            .then_some(model.params.per_trial);
         scores.add(
             &fs[fo.fold],
             n_train,
             trials,
             Some(model.emission_weight),
             ratio,
+            norm,
         )?;
     }
     Ok(scores.finish(task, method, protocol)?.into_iter().collect())
@@ -548,7 +559,7 @@ pub fn evaluate_transfer(
     for fo in out {
         let (_, _, n_train) = fo.model;
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
-        scores.add(&fs[fo.fold], n_train, trials, None, None)?;
+        scores.add(&fs[fo.fold], n_train, trials, None, None, None)?;
     }
     Ok(scores
         .finish(task, "dtw-gmr-transfer", protocol)?
