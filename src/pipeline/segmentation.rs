@@ -161,11 +161,11 @@ impl SegmentationParams {
             frame_classifier: Some(FrameClassifierParams::default()),
             emission_weights: vec![0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5],
             gaussian_ratios: vec![0.0, 0.25, 0.5, 1.0, 2.0, 4.0],
-            trial_normalisations: vec![
-                TrialNormalisation::None,
-                TrialNormalisation::Centre,
-                TrialNormalisation::Standardise,
-            ],
+            // Choosing the Gaussian sub-states' trial normalisation by inner CV as well (none,
+            // centre, standardise) lowered both development tasks on real JIGSAWS (suturing
+            // 85.1 → 84.6 % accuracy, edit 89.7 → 88.8; knot tying edit 86.6 → 84.7;
+            // docs/segmentation.md): three more candidates fit the inner folds' noise.
+            trial_normalisations: Vec::new(),
             ..SegmentationParams::default()
         }
     }
