@@ -169,6 +169,8 @@ fn export_data_raw_values_are_the_loaded_f64s() {
         .args([
             "--channels",
             "/PSM1/measured_cp/pose.*,/PSM2/jaw/*",
+            "--layout",
+            "long",
             "--format",
             "csv",
         ])
@@ -221,8 +223,8 @@ fn export_data_resampled_is_wide_on_one_time_base() {
         r[0],
         vec![
             "timestamp_ns",
-            "/PSM1/measured_cv/twist.linear.x",
-            "/PSM2/measured_cv/twist.linear.x"
+            "/PSM1/measured_cv/twist.linear.x [m/s]",
+            "/PSM2/measured_cv/twist.linear.x [m/s]"
         ]
     );
     // The recording is at 30 Hz from its first stamp, so resampling at 30 Hz hits every sample exactly.
@@ -284,6 +286,143 @@ fn export_data_resampled_is_wide_on_one_time_base() {
         .stderr
         .clone();
     assert!(String::from_utf8(e).unwrap().contains("no channel matches"));
+}
+
+#[test]
+fn export_data_wide_is_a_column_per_channel_with_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, s) = session_in(dir.path());
+    let cp = s.stream("/PSM1/measured_cp").unwrap();
+    let jaw = s.stream("/PSM1/jaw/measured_js").unwrap();
+    // The simulator stamps every stream of a trial alike: one time base, one table.
+    assert_eq!(cp.timestamps, jaw.timestamps);
+    let out = bin()
+        .args(["export", "data"])
+        .arg(&path)
+        .args(["--channels", "/PSM1/measured_cp/pose.*,/PSM1/jaw/*"])
+        .assert()
+        .success()
+        .get_output()
+        .stdout
+        .clone();
+    let r = rows(&String::from_utf8(out).unwrap());
+    assert_eq!(
+        r[0],
+        vec![
+            "timestamp_ns",
+            "/PSM1/measured_cp/pose.position.x [m]",
+            "/PSM1/measured_cp/pose.position.y [m]",
+            "/PSM1/measured_cp/pose.position.z [m]",
+            "/PSM1/measured_cp/pose.orientation.x",
+            "/PSM1/measured_cp/pose.orientation.y",
+            "/PSM1/measured_cp/pose.orientation.z",
+            "/PSM1/measured_cp/pose.orientation.w",
+            "/PSM1/jaw/measured_js/position[0] [rad]",
+            "/PSM1/jaw/measured_js/velocity[0] [rad/s]",
+            "/PSM1/jaw/measured_js/effort[0] [N*m]",
+        ]
+    );
+    assert_eq!(r.len() - 1, cp.len());
+    for (i, row) in r[1..].iter().enumerate() {
+        assert_eq!(row.len(), 11);
+        assert_eq!(row[0].parse::<i64>().unwrap(), cp.timestamps[i]);
+        for (k, c) in cp.channels.iter().enumerate() {
+            assert_eq!(
+                row[1 + k].parse::<f64>().unwrap().to_bits(),
+                c.values[i].to_bits()
+            );
+        }
+        assert_eq!(
+            row[8].parse::<f64>().unwrap().to_bits(),
+            jaw.channels[0].values[i].to_bits()
+        );
+    }
+    // `--layout long` with `--rate` is refused with the way to get it.
+    let e = bin()
+        .args(["export", "data"])
+        .arg(&path)
+        .args(["--layout", "long", "--rate", "30"])
+        .assert()
+        .code(1)
+        .get_output()
+        .stderr
+        .clone();
+    assert!(
+        String::from_utf8(e)
+            .unwrap()
+            .contains("--layout wide --rate")
+    );
+}
+
+#[test]
+fn export_data_wide_writes_a_file_per_time_base() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, mut s) = session_in(dir.path());
+    // PSM1's jaw at 15 Hz: every other message of the 30 Hz stream.
+    let jaw = s
+        .streams
+        .iter_mut()
+        .find(|st| st.topic == "/PSM1/jaw/measured_js")
+        .unwrap();
+    jaw.timestamps = jaw.timestamps.iter().step_by(2).copied().collect();
+    for c in &mut jaw.channels {
+        c.values = c.values.iter().step_by(2).copied().collect();
+    }
+    let half = s.stream("/PSM1/jaw/measured_js").unwrap().clone();
+    let path = dir.path().join("two_rates.mcap");
+    write_session(&s, &path, WriteOptions::default()).unwrap();
+    let globs = "/PSM1/measured_cv/twist.linear.*,/PSM1/jaw/*";
+    // To standard output: refused, naming the time bases and the ways out.
+    let e = bin()
+        .args(["export", "data"])
+        .arg(&path)
+        .args(["--channels", globs])
+        .assert()
+        .code(1)
+        .get_output()
+        .stderr
+        .clone();
+    let e = String::from_utf8(e).unwrap();
+    assert!(
+        e.contains("2 different time bases") && e.contains("/PSM1/jaw/measured_js"),
+        "{e}"
+    );
+    assert!(e.contains("--out") && e.contains("--rate"), "{e}");
+    // With --out F.csv: F.<topic>.csv per time base.
+    let out = dir.path().join("psm1.csv");
+    bin()
+        .args(["export", "data"])
+        .arg(&path)
+        .args(["--channels", globs, "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let cv = rows(&std::fs::read_to_string(dir.path().join("psm1.PSM1_measured_cv.csv")).unwrap());
+    let jw =
+        rows(&std::fs::read_to_string(dir.path().join("psm1.PSM1_jaw_measured_js.csv")).unwrap());
+    assert!(!out.exists());
+    assert_eq!(cv[0].len(), 4);
+    assert_eq!(cv[0][1], "/PSM1/measured_cv/twist.linear.x [m/s]");
+    assert_eq!(cv.len() - 1, s.stream("/PSM1/measured_cv").unwrap().len());
+    assert_eq!(jw.len() - 1, half.len());
+    assert_eq!(jw[1][0].parse::<i64>().unwrap(), half.timestamps[0]);
+    assert_eq!(jw[2][0].parse::<i64>().unwrap(), half.timestamps[1]);
+    assert_eq!(
+        jw[2][1].parse::<f64>().unwrap().to_bits(),
+        half.channels[0].values[1].to_bits()
+    );
+    // Into a directory: DIR/<topic>.csv.
+    let d = dir.path().join("tables");
+    std::fs::create_dir(&d).unwrap();
+    bin()
+        .args(["export", "data"])
+        .arg(&path)
+        .args(["--channels", globs, "--out"])
+        .arg(&d)
+        .assert()
+        .success();
+    assert!(d.join("PSM1_measured_cv.csv").is_file());
+    assert!(d.join("PSM1_jaw_measured_js.csv").is_file());
 }
 
 #[test]

@@ -30,13 +30,17 @@ pub enum ExportCommand {
         #[arg(long)]
         track: Option<String>,
     },
-    /// Export channel values with their timestamps (ns), raw per stream or resampled with --rate.
+    /// Export channel values with their timestamps (ns) as CSV: wide (a column per channel, a file per time
+    /// base, or one table resampled with --rate) or long (a row per value).
     Data {
         session: PathBuf,
         /// Glob over full channel names, e.g. '/PSM1/measured_cp/*'.
         #[arg(long)]
         channels: Option<String>,
-        /// Resample onto one time base at this rate (linear interpolation).
+        /// wide: one row per message time and a column per channel; long: topic,timestamp_ns,channel,value.
+        #[arg(long, value_enum, default_value_t = super::export_data::Layout::Wide)]
+        layout: super::export_data::Layout,
+        /// Resample onto one time base at this rate (linear interpolation; wide layout).
         #[arg(long)]
         rate: Option<f64>,
         #[arg(long, value_enum, default_value_t = DataFormat::Csv)]
@@ -64,9 +68,10 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
         ExportCommand::Data {
             session,
             channels,
+            layout,
             rate,
             format: DataFormat::Csv,
             out,
-        } => super::export_data::run(&session, channels.as_deref(), rate, out.as_deref()),
+        } => super::export_data::run(&session, channels.as_deref(), layout, rate, out.as_deref()),
     }
 }

@@ -1,22 +1,27 @@
-//! `surgemark export data SESSION [--channels GLOB] [--rate HZ] --format csv`.
+//! `surgemark export data SESSION [--channels GLOB] [--layout wide|long] [--rate HZ] [--out F]`.
 //!
-//! Two CSV layouts, both with timestamps in integer ns on the session's clock and values in full f64 precision
-//! (Rust's shortest round-trip formatting: parsing the text gives back the identical f64; NaN is written `NaN`):
+//! Timestamps are integer ns on the session's clock and values full f64 precision (Rust's shortest round-trip
+//! formatting: parsing the text gives back the identical f64; NaN is written `NaN`). Layouts:
 //!
-//! - raw (no `--rate`), long format, one row per value in each stream's own time base:
-//!   `topic,timestamp_ns,channel,value`, streams in session order, rows in time order, channels in stream order;
-//! - resampled (`--rate HZ`), wide format on one time base (`session::resample`, linear interpolation, the span
-//!   where all chosen channels have data): `timestamp_ns,<full channel name>,...`.
+//! - wide (the default), one row per message time, one column per channel, headers `full name [unit]` where the
+//!   unit is known (`session::units`):
+//!   - without `--rate`, a table per time base: streams with identical timestamps share one; several tables go
+//!     to several files (`--out F.csv` → `F.<topic>.csv`, or into `--out DIR/`);
+//!   - with `--rate HZ`, one table on one time base (`session::resample`, linear interpolation, the span where
+//!     all chosen channels have data);
+//! - long (`--layout long`), one row per value in each stream's own time base:
+//!   `topic,timestamp_ns,channel,value`, streams in session order, rows in time order, channels in stream order.
 //!
 //! `--channels` is a glob over full channel names (`topic/name`), e.g. `'/PSM1/measured_cp/*'` or
 //! `'/PSM*/measured_cv/twist.linear.*'`; several globs may be given separated by commas.
 
 use crate::session::resample::{Resampler, resample};
+use crate::session::units::header;
 use crate::session::{ChannelRef, Session, load_session};
 use anyhow::{Context, bail};
 use globset::{GlobBuilder, GlobSetBuilder};
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Channels of `session` whose full names match `globs` (comma-separated); all channels without a glob.
 pub fn select_channels(session: &Session, globs: Option<&str>) -> anyhow::Result<Vec<ChannelRef>> {
@@ -98,12 +103,13 @@ pub fn write_resampled(
     rate_hz: f64,
 ) -> anyhow::Result<()> {
     let r = resample(session, channels, &Resampler::new(rate_hz))?;
-    let mut header = String::from("timestamp_ns");
-    for n in &r.names {
-        header.push(',');
-        header.push_str(&csv_field(n));
+    let mut head = String::from("timestamp_ns");
+    for c in channels {
+        let st = &session.streams[c.stream];
+        head.push(',');
+        head.push_str(&csv_field(&header(st, &st.channels[c.channel].name)));
     }
-    writeln!(w, "{header}")?;
+    writeln!(w, "{head}")?;
     let mut line = String::new();
     for (i, t) in r.timestamps.iter().enumerate() {
         line.clear();
@@ -117,6 +123,106 @@ pub fn write_resampled(
     Ok(())
 }
 
+/// The wide tables of `channels` without resampling: streams with identical timestamps share a table, in
+/// session order; each table lists its channels as (stream, channel).
+pub fn wide_tables(session: &Session, channels: &[ChannelRef]) -> Vec<Vec<ChannelRef>> {
+    let mut tables: Vec<Vec<ChannelRef>> = Vec::new();
+    for c in channels {
+        let ts = &session.streams[c.stream].timestamps;
+        match tables
+            .iter_mut()
+            .find(|t| session.streams[t[0].stream].timestamps == *ts)
+        {
+            Some(t) => t.push(*c),
+            None => tables.push(vec![*c]),
+        }
+    }
+    tables
+}
+
+/// Write one wide table: `timestamp_ns` and a column per channel, a row per message time of its streams.
+pub fn write_wide(
+    w: &mut dyn Write,
+    session: &Session,
+    table: &[ChannelRef],
+) -> std::io::Result<()> {
+    let mut head = String::from("timestamp_ns");
+    for c in table {
+        let st = &session.streams[c.stream];
+        head.push(',');
+        head.push_str(&csv_field(&header(st, &st.channels[c.channel].name)));
+    }
+    writeln!(w, "{head}")?;
+    let Some(first) = table.first() else {
+        return Ok(());
+    };
+    let cols: Vec<&[f64]> = table
+        .iter()
+        .map(|c| {
+            session.streams[c.stream].channels[c.channel]
+                .values
+                .as_slice()
+        })
+        .collect();
+    let mut line = String::new();
+    for (i, t) in session.streams[first.stream].timestamps.iter().enumerate() {
+        line.clear();
+        use std::fmt::Write as _;
+        let _ = write!(line, "{t}");
+        for c in &cols {
+            let _ = write!(line, ",{}", c[i]);
+        }
+        writeln!(w, "{line}")?;
+    }
+    Ok(())
+}
+
+/// A file-name tag for a table: its first topic without slashes (`/PSM1/measured_cp` → `PSM1_measured_cp`).
+fn topic_tag(topic: &str) -> String {
+    let tag: String = topic
+        .trim_matches('/')
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if tag.is_empty() { "stream".into() } else { tag }
+}
+
+/// Where each of several wide tables goes: `DIR/<tag>.csv` for a directory, else `<stem>.<tag>.csv` beside `out`.
+fn table_paths(out: &Path, tags: &[String]) -> Vec<PathBuf> {
+    let dir = out.is_dir() || out.as_os_str().to_string_lossy().ends_with('/');
+    let mut used = std::collections::BTreeMap::<String, usize>::new();
+    tags.iter()
+        .map(|t| {
+            let n = used.entry(t.clone()).or_insert(0);
+            *n += 1;
+            let tag = if *n > 1 {
+                format!("{t}_{n}")
+            } else {
+                t.clone()
+            };
+            if dir {
+                out.join(format!("{tag}.csv"))
+            } else {
+                let stem = out
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "data".into());
+                let ext = out
+                    .extension()
+                    .map(|e| e.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "csv".into());
+                out.with_file_name(format!("{stem}.{tag}.{ext}"))
+            }
+        })
+        .collect()
+}
+
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
@@ -125,9 +231,19 @@ fn csv_field(s: &str) -> String {
     }
 }
 
+/// The CSV layout of `export data`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    /// One row per message time, one column per channel (the default).
+    Wide,
+    /// One row per value: `topic,timestamp_ns,channel,value`.
+    Long,
+}
+
 pub fn run(
     session: &Path,
     channels: Option<&str>,
+    layout: Layout,
     rate: Option<f64>,
     out: Option<&Path>,
 ) -> anyhow::Result<()> {
@@ -136,8 +252,54 @@ pub fn run(
     {
         bail!("--rate {r}: give a positive rate in Hz, e.g. --rate 30");
     }
+    if layout == Layout::Long && rate.is_some() {
+        bail!(
+            "--layout long writes each stream's own samples; to resample onto one time base use --layout wide --rate HZ"
+        );
+    }
     let s = load_session(session)?;
     let refs = select_channels(&s, channels)?;
+    if layout == Layout::Wide && rate.is_none() {
+        let tables = wide_tables(&s, &refs);
+        if tables.len() > 1 {
+            let Some(out) = out else {
+                let topics: Vec<&str> = tables
+                    .iter()
+                    .map(|t| s.streams[t[0].stream].topic.as_str())
+                    .collect();
+                bail!(
+                    "the chosen channels have {} different time bases (first streams: {}): give --out F.csv to \
+                     write one file per time base, --rate HZ to resample onto one, --layout long for one long \
+                     table, or --channels to choose streams of one time base",
+                    tables.len(),
+                    topics.join(", ")
+                );
+            };
+            let tags: Vec<String> = tables
+                .iter()
+                .map(|t| topic_tag(&s.streams[t[0].stream].topic))
+                .collect();
+            for (table, path) in tables.iter().zip(table_paths(out, &tags)) {
+                write_to(Some(&path), |w| {
+                    write_wide(w, &s, table).map_err(anyhow::Error::from)
+                })?;
+                eprintln!("wrote {}", path.display());
+            }
+            return Ok(());
+        }
+    }
+    write_to(out, |w| match (layout, rate) {
+        (Layout::Long, _) => write_raw(w, &s, &refs).map_err(anyhow::Error::from),
+        (Layout::Wide, Some(r)) => write_resampled(w, &s, &refs, r),
+        (Layout::Wide, None) => write_wide(w, &s, &refs).map_err(anyhow::Error::from),
+    })
+}
+
+/// Run `write` on a buffered sink: the file `out` or standard output.
+fn write_to(
+    out: Option<&Path>,
+    write: impl FnOnce(&mut dyn Write) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     let mut sink: Box<dyn Write> = match out {
         Some(p) => Box::new(
             std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
@@ -145,11 +307,7 @@ pub fn run(
         None => Box::new(std::io::stdout().lock()),
     };
     let mut w = BufWriter::with_capacity(1 << 20, &mut sink);
-    let result = match rate {
-        None => write_raw(&mut w, &s, &refs).map_err(anyhow::Error::from),
-        Some(r) => write_resampled(&mut w, &s, &refs, r),
-    }
-    .and_then(|_| w.flush().map_err(anyhow::Error::from));
+    let result = write(&mut w).and_then(|_| w.flush().map_err(anyhow::Error::from));
     match result {
         // A closed pipe (`| head`) is not an error of ours.
         Err(e)

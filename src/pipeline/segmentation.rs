@@ -604,6 +604,7 @@ impl SegmentationParams {
         Ok(model)
     }
 
+    #[allow(clippy::too_many_arguments)] // the trials, the fixed choices, a classifier to reuse, the callbacks
     fn fit_fixed(
         &self,
         train: &[&SegTrial],
