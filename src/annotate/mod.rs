@@ -7,8 +7,10 @@
 //! - [`store`]: annotation files (`docs/annotation-format.md`), atomic saves, backups, and the [`Workspace`]
 //!   (annotation + history + journal) the TUI edits through.
 //! - [`journal`]: the append-only edit journal that restores edits after a crash.
-//! - [`jigsaws`]: JIGSAWS transcriptions (frame-exact import and export); [`segments_csv`]: CSV of segments.
+//! - [`jigsaws`]: JIGSAWS transcriptions (frame-exact import and export); [`segments_csv`]: CSV of segments;
+//!   [`eaf`]: ELAN `.eaf` files (export and import of tiers).
 
+pub mod eaf;
 pub mod edit;
 pub mod history;
 pub mod jigsaws;

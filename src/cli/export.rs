@@ -6,6 +6,8 @@ pub enum AnnotationFormat {
     Jigsaws,
     Csv,
     Json,
+    /// ELAN annotation document (EAF 3.0), all tracks as tiers.
+    Eaf,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -15,7 +17,8 @@ pub enum DataFormat {
 
 #[derive(Debug, Subcommand)]
 pub enum ExportCommand {
-    /// Export an annotation file (JIGSAWS transcription of the surgeme track, CSV of all segments, or JSON).
+    /// Export an annotation file (JIGSAWS transcription of the surgeme track, CSV of all segments, JSON, or an
+    /// ELAN .eaf document with one tier per track).
     Annotations {
         annotation: PathBuf,
         #[arg(long, value_enum)]
@@ -29,6 +32,14 @@ pub enum ExportCommand {
         /// Track to write as a JIGSAWS transcription (default: the manual surgeme track).
         #[arg(long)]
         track: Option<String>,
+        /// eaf: the session the annotation belongs to (its first timestamp is ELAN time 0). Default: the `.mcap`
+        /// next to the annotation file with the session id of its name.
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// eaf: the video to name in the header (default: `<session>.mp4`, `.mov`, `.avi`, ... or
+        /// `<session>_capture1.avi` next to the session, when there is one).
+        #[arg(long)]
+        media: Option<PathBuf>,
     },
     /// Export channel values with their timestamps (ns), raw per stream or resampled with --rate.
     Data {
@@ -54,12 +65,18 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             out,
             rate,
             track,
+            session,
+            media,
         } => super::export_annotations::run(
             &annotation,
             format,
             out.as_deref(),
-            rate,
-            track.as_deref(),
+            &super::export_annotations::Options {
+                rate,
+                track: track.as_deref(),
+                session: session.as_deref(),
+                media: media.as_deref(),
+            },
         ),
         ExportCommand::Data {
             session,

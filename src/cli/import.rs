@@ -41,6 +41,27 @@ skipped and listed with the reason."
         #[arg(long, value_enum, default_value_t = SlaveSides::Auto)]
         sides: SlaveSides,
     },
+    /// Import the tiers of an ELAN .eaf file as the tracks of a session's annotation.
+    #[command(
+        after_help = "Writes <session>.<annotator>.annotation.json next to the session. ELAN time 0 is the \
+session's first timestamp. Tiers named `surgemes` / `force_states` (or with surgemark's linguistic types) become \
+the surgeme and force-state tracks, tiers ending in `(auto)` automatic tracks, all others free tracks. Overlaps \
+within a tier, times outside the session and malformed files are refused with the file, line and tier; labels \
+outside a track's vocabulary are warnings. An existing annotation is replaced only with --force, and then kept \
+in .backups/ next to it."
+    )]
+    Eaf {
+        file: PathBuf,
+        /// The session (.mcap) the annotation belongs to.
+        #[arg(long)]
+        session: PathBuf,
+        /// Annotator name of the annotation written (default: $USER). Letters, digits, `-` and `_`.
+        #[arg(long)]
+        annotator: Option<String>,
+        /// Replace an existing annotation (its old version is kept in .backups/).
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 pub fn run(c: ImportCommand) -> anyhow::Result<()> {
@@ -57,6 +78,20 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
             };
             let report = import_jigsaws(&task_dir, &out, sides)?;
             print!("{report}");
+            Ok(())
+        }
+        ImportCommand::Eaf {
+            file,
+            session,
+            annotator,
+            force,
+        } => {
+            let annotator = super::open::annotator_name(annotator);
+            let o = super::import_eaf::import_eaf(&file, &session, &annotator, force)?;
+            for w in &o.warnings {
+                eprintln!("warning: {w}");
+            }
+            print!("{}", super::import_eaf::report(&file, &o));
             Ok(())
         }
     }

@@ -16,6 +16,7 @@ pub mod export;
 pub mod export_annotations;
 pub mod export_data;
 pub mod import;
+pub mod import_eaf;
 pub mod info;
 pub mod keys;
 pub mod learn;

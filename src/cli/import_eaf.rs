@@ -1,0 +1,187 @@
+//! `surgemark import eaf FILE.eaf --session SESSION [--annotator NAME] [--force]`: the tiers of an ELAN file as
+//! the tracks of the session's annotation (`<session>.<annotator>.annotation.json`), written through the
+//! annotation store (lock, atomic write, backup of the replaced version).
+
+use crate::annotate::eaf::{self, ImportOptions};
+use crate::annotate::store::{self, OpenOptions, Workspace};
+use crate::annotate::vocab::Vocabularies;
+use crate::annotate::{Edit, Track};
+use crate::session::{Session, load_session};
+use anyhow::{Context, bail};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// What an import did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Outcome {
+    /// The annotation file written.
+    pub path: PathBuf,
+    pub tracks: Vec<Track>,
+    /// Where the replaced annotation was kept (`--force` over an existing one).
+    pub backup: Option<PathBuf>,
+    /// Warnings (unknown labels, ...), already formatted.
+    pub warnings: Vec<String>,
+}
+
+/// First timestamp and end of a session: the end is the latest over streams of the last timestamp plus that
+/// stream's median sample interval (the duration of its last sample).
+pub fn session_span(session: &Session) -> Option<(i64, i64)> {
+    let (start, _) = session.time_range()?;
+    let end = session
+        .streams
+        .iter()
+        .filter_map(|s| {
+            let last = *s.timestamps.last()?;
+            let mut d: Vec<i64> = s.timestamps.windows(2).map(|w| w[1] - w[0]).collect();
+            d.sort_unstable();
+            Some(last.saturating_add(d.get(d.len() / 2).copied().unwrap_or(0).max(0)))
+        })
+        .max()?;
+    Some((start, end))
+}
+
+/// Import `file` into the annotation of `annotator` on the session at `session_path`.
+pub fn import_eaf(
+    file: &Path,
+    session_path: &Path,
+    annotator: &str,
+    force: bool,
+) -> anyhow::Result<Outcome> {
+    store::check_annotator(annotator)?;
+    let vocabularies = Vocabularies::load_default().context("loading the vocabularies")?;
+    let session = load_session(session_path)?;
+    let Some((origin_ns, end_ns)) = session_span(&session) else {
+        bail!(
+            "{}: the session has no timestamps, so ELAN times cannot be placed on it",
+            session_path.display()
+        );
+    };
+    let imported = eaf::read(
+        file,
+        &ImportOptions {
+            origin_ns,
+            end_ns,
+            session_hash: Some(&session.meta.content_hash),
+            vocabularies: Some(&vocabularies),
+        },
+    )?;
+    let mut warnings: Vec<String> = imported.warnings.iter().map(|w| w.to_string()).collect();
+
+    let (mut ws, recovery) = Workspace::open(
+        session_path,
+        annotator,
+        &OpenOptions {
+            session_hash: session.meta.content_hash.clone(),
+            vocabularies: Some(&vocabularies),
+            new_tracks: Vec::new(),
+            ..OpenOptions::default()
+        },
+    )?;
+    let path = ws.path().to_path_buf();
+    warnings.extend(recovery.warnings.iter().map(|w| w.to_string()));
+    let existing = recovery.existed || recovery.recovered > 0;
+    if existing && !force {
+        bail!(
+            "{} already exists ({} track(s){}); the import would replace it: pass --force to replace it (the \
+             old version is kept in {}/), or import with another --annotator",
+            path.display(),
+            ws.annotation().tracks.len(),
+            if recovery.recovered > 0 {
+                format!(
+                    ", {} unsaved edit(s) restored from its journal",
+                    recovery.recovered
+                )
+            } else {
+                String::new()
+            },
+            path.parent()
+                .map_or_else(
+                    || PathBuf::from(store::BACKUP_DIR),
+                    |p| p.join(store::BACKUP_DIR)
+                )
+                .display()
+        );
+    }
+    // Edits restored from a journal are saved first, so that the backup made below holds them too.
+    if ws.is_dirty() {
+        ws.save()?;
+    }
+    let old_generation = ws.generation();
+    let mut edits: Vec<Edit> = ws
+        .annotation()
+        .tracks
+        .iter()
+        .map(|t| Edit::RemoveTrack {
+            track: t.name.clone(),
+        })
+        .collect();
+    edits.extend(
+        imported
+            .tracks
+            .iter()
+            .map(|t| Edit::AddTrack { track: t.clone() }),
+    );
+    for (applied, e) in edits.into_iter().enumerate() {
+        let what = e.describe();
+        if let Err(err) = ws.apply(e) {
+            // Put the annotation back as it was (journalled, so a crash now cannot leave half an import).
+            for _ in 0..applied {
+                let _ = ws.undo();
+            }
+            return Err(
+                anyhow::Error::new(err).context(format!("{}: cannot {what}", path.display()))
+            );
+        }
+    }
+    ws.save()?;
+    let backup = if existing && path.exists() {
+        store::backups(&path)
+            .into_iter()
+            .find(|(g, _)| *g == old_generation)
+            .map(|(_, p)| p)
+    } else {
+        None
+    };
+    Ok(Outcome {
+        path,
+        tracks: imported.tracks,
+        backup,
+        warnings,
+    })
+}
+
+/// The text `surgemark import eaf` prints.
+pub fn report(file: &Path, o: &Outcome) -> String {
+    let mut r = String::new();
+    let n: usize = o.tracks.iter().map(|t| t.segments.len()).sum();
+    let _ = writeln!(
+        r,
+        "imported {} tier(s), {n} segment(s) from {} into {}",
+        o.tracks.len(),
+        file.display(),
+        o.path.display()
+    );
+    for t in &o.tracks {
+        let _ = writeln!(
+            r,
+            "  {:?}: {} segment(s), {:?} track{}{}",
+            t.name,
+            t.segments.len(),
+            t.kind,
+            if t.vocabulary.is_empty() {
+                String::new()
+            } else {
+                format!(", vocabulary {}", t.vocabulary)
+            },
+            if t.read_only {
+                ", automatic (read-only)"
+            } else {
+                ""
+            }
+        );
+    }
+    if let Some(b) = &o.backup {
+        let _ = writeln!(r, "the replaced annotation is kept as {}", b.display());
+    }
+    r
+}
