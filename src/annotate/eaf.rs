@@ -695,6 +695,16 @@ pub fn read(path: &Path, opts: &ImportOptions<'_>) -> Result<Imported, EafError>
     parse(&text, path, opts)
 }
 
+/// Line and column just after the last character of `text`.
+fn end_pos(text: &str) -> Pos {
+    let line = text.matches('\n').count() + 1;
+    let column = text.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    Pos {
+        line: line as u32,
+        column: column as u32,
+    }
+}
+
 /// The child elements of `n` named `name`.
 fn children<'a, 'i>(n: roxmltree::Node<'a, 'i>, name: &str) -> Vec<roxmltree::Node<'a, 'i>> {
     n.children()
@@ -720,14 +730,27 @@ pub fn parse(text: &str, path: &Path, opts: &ImportOptions<'_>) -> Result<Import
         },
     )
     .map_err(|e| {
-        let p = e.pos();
+        let (pos, message) = match e {
+            // These carry no position: the place is the end of the file.
+            roxmltree::Error::UnclosedRootNode | roxmltree::Error::UnexpectedEndOfStream => (
+                end_pos(text),
+                format!("{e} (the file ends here: is it truncated?)"),
+            ),
+            _ => {
+                let p = e.pos();
+                (
+                    Pos {
+                        line: p.row,
+                        column: p.col,
+                    },
+                    e.to_string(),
+                )
+            }
+        };
         EafError::Xml {
             path: path.to_path_buf(),
-            pos: Pos {
-                line: p.row,
-                column: p.col,
-            },
-            message: e.to_string(),
+            pos,
+            message,
         }
     })?;
     let pos_of = |n: roxmltree::Node<'_, '_>| {

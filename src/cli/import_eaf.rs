@@ -73,7 +73,9 @@ pub fn import_eaf(
         &OpenOptions {
             session_hash: session.meta.content_hash.clone(),
             vocabularies: Some(&vocabularies),
-            new_tracks: Vec::new(),
+            // As the TUI starts a new annotation, so that edits an editor journalled before its first save
+            // replay onto the tracks they were made on.
+            new_tracks: crate::tui::app::default_tracks(&session),
             ..OpenOptions::default()
         },
     )?;
