@@ -788,3 +788,27 @@ fn cli_export_eaf_needs_a_session() {
     );
     assert!(out.contains("TIER_ID=\"surgemes (auto)\"") && !out.contains("MEDIA_DESCRIPTOR"));
 }
+
+#[test]
+fn import_into_an_annotation_open_in_an_editor_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (session, _) = session_in(dir.path(), "trial");
+    let (_ws, _) = Workspace::open(&session, "jdoe", &OpenOptions::default()).unwrap();
+    let err = run_err(
+        bin()
+            .args(["import", "eaf"])
+            .arg(fx("valid.eaf"))
+            .arg("--session")
+            .arg(&session)
+            .args(["--annotator", "jdoe", "--force"]),
+    );
+    let ap = store::annotation_path(&session, "jdoe");
+    assert!(
+        err.contains(&format!(
+            "{} is open in another surgemark process",
+            ap.display()
+        )),
+        "{err}"
+    );
+    assert!(!ap.exists());
+}
