@@ -549,6 +549,13 @@ fn cli_import_of_pympi_fixtures() {
         )),
         "{out}"
     );
+    assert!(
+        out.contains(
+            "  \"surgemes\": 5 segment(s), surgeme track, vocabulary jigsaws\n  \"force_states\": 4 segment(s), \
+             force-state track, vocabulary force_states\n  \"notes\": 1 segment(s), free track\n"
+        ),
+        "{out}"
+    );
     let l = store::load(&ap, &LoadCheck::default()).unwrap();
     let lib = eaf::read(&fx("valid.eaf"), &import_opts(&Vocabularies::builtin())).unwrap();
     assert_eq!(l.annotation.tracks, lib.tracks);
@@ -811,4 +818,40 @@ fn import_into_an_annotation_open_in_an_editor_is_refused() {
         "{err}"
     );
     assert!(!ap.exists());
+}
+
+#[test]
+fn no_input_panics_truncated_or_corrupted_files_are_errors_or_imports() {
+    let v = Vocabularies::builtin();
+    let o = import_opts(&v);
+    let text = std::fs::read_to_string(fx("valid.eaf")).unwrap();
+    let p = Path::new("v.eaf");
+    // Every cut before the end of the closing root tag is an error; cutting trailing whitespace is not.
+    let complete = text.trim_end().len();
+    for i in (0..text.len()).filter(|i| text.is_char_boundary(*i)) {
+        assert_eq!(
+            eaf::parse(&text[..i], p, &o).is_err(),
+            i < complete,
+            "cut at {i}"
+        );
+    }
+    let mut ok = 0;
+    for (i, _) in text.char_indices().step_by(3) {
+        for c in ["<", "\"", ">", "&", "9", "-"] {
+            let mut t = text.clone();
+            t.replace_range(i..i + t[i..].chars().next().unwrap().len_utf8(), c);
+            if eaf::parse(&t, p, &o).is_ok() {
+                ok += 1;
+            }
+        }
+    }
+    // Some edits only change a label or a time within the session.
+    assert!(ok > 0);
+    // A DTD (never in ELAN files) is refused with its place rather than expanded.
+    let dtd = "<?xml version=\"1.0\"?>\n<!DOCTYPE a [<!ENTITY x \"y\">]>\n<ANNOTATION_DOCUMENT/>";
+    let e = eaf::parse(dtd, p, &o).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "v.eaf:2:1: not well-formed XML: XML with DTD detected (ELAN files have no DTD; surgemark does not read one)"
+    );
 }

@@ -131,7 +131,7 @@ pub enum EafError {
     #[error(
         "track {track:?}: segment {index} {label:?} starts at {start_ns} ns, {} before the session's first \
          timestamp; ELAN times cannot be negative",
-        fmt_ms((origin_ns - start_ns) / NS_PER_MS)
+        fmt_ms(origin_ns.saturating_sub(*start_ns) / NS_PER_MS)
     )]
     BeforeOrigin {
         track: String,
@@ -695,14 +695,24 @@ pub fn read(path: &Path, opts: &ImportOptions<'_>) -> Result<Imported, EafError>
     parse(&text, path, opts)
 }
 
-/// Line and column just after the last character of `text`.
-fn end_pos(text: &str) -> Pos {
-    let line = text.matches('\n').count() + 1;
-    let column = text.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+/// Line and column of byte `offset` of `text`.
+fn pos_at(text: &str, offset: usize) -> Pos {
+    let mut offset = offset.min(text.len());
+    while !text.is_char_boundary(offset) {
+        offset -= 1;
+    }
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
     Pos {
         line: line as u32,
         column: column as u32,
     }
+}
+
+/// Line and column just after the last character of `text`.
+fn end_pos(text: &str) -> Pos {
+    pos_at(text, text.len())
 }
 
 /// The child elements of `n` named `name`.
@@ -722,19 +732,18 @@ struct Raw<'a> {
 
 /// Import `.eaf` text; `path` names it in errors and warnings.
 pub fn parse(text: &str, path: &Path, opts: &ImportOptions<'_>) -> Result<Imported, EafError> {
-    let doc = roxmltree::Document::parse_with_options(
-        text,
-        roxmltree::ParsingOptions {
-            allow_dtd: true,
-            ..roxmltree::ParsingOptions::default()
-        },
-    )
-    .map_err(|e| {
+    // ELAN files have no DTD; refusing one also refuses entity-expansion bombs.
+    let doc = roxmltree::Document::parse_with_options(text, roxmltree::ParsingOptions::default())
+        .map_err(|e| {
         let (pos, message) = match e {
             // These carry no position: the place is the end of the file.
             roxmltree::Error::UnclosedRootNode | roxmltree::Error::UnexpectedEndOfStream => (
                 end_pos(text),
                 format!("{e} (the file ends here: is it truncated?)"),
+            ),
+            roxmltree::Error::DtdDetected => (
+                pos_at(text, text.find("<!DOCTYPE").unwrap_or(0)),
+                format!("{e} (ELAN files have no DTD; surgemark does not read one)"),
             ),
             _ => {
                 let p = e.pos();
@@ -1054,8 +1063,10 @@ pub fn parse(text: &str, path: &Path, opts: &ImportOptions<'_>) -> Result<Import
             .into_iter()
             .map(|p| {
                 Segment::new(
-                    opts.origin_ns + p.start_ms * NS_PER_MS,
-                    opts.origin_ns + p.end_ms * NS_PER_MS,
+                    opts.origin_ns
+                        .saturating_add(p.start_ms.saturating_mul(NS_PER_MS)),
+                    opts.origin_ns
+                        .saturating_add(p.end_ms.saturating_mul(NS_PER_MS)),
                     p.label,
                 )
             })

@@ -5,7 +5,7 @@
 use crate::annotate::eaf::{self, ImportOptions};
 use crate::annotate::store::{self, OpenOptions, Workspace};
 use crate::annotate::vocab::Vocabularies;
-use crate::annotate::{Edit, Track};
+use crate::annotate::{Edit, Track, TrackKind};
 use crate::session::{Session, load_session};
 use anyhow::{Context, bail};
 use std::fmt::Write as _;
@@ -164,12 +164,16 @@ pub fn report(file: &Path, o: &Outcome) -> String {
         o.path.display()
     );
     for t in &o.tracks {
+        let kind = match t.kind {
+            TrackKind::Surgeme => "surgeme",
+            TrackKind::ForceState => "force-state",
+            TrackKind::Free => "free",
+        };
         let _ = writeln!(
             r,
-            "  {:?}: {} segment(s), {:?} track{}{}",
+            "  {:?}: {} segment(s), {kind} track{}{}",
             t.name,
             t.segments.len(),
-            t.kind,
             if t.vocabulary.is_empty() {
                 String::new()
             } else {
