@@ -2,7 +2,9 @@
 //!
 //! `.mcap` files are read with [`crate::session::mcap::read_mcap`] from a memory map; the session gets its id
 //! (the file stem), source path, content hash (hex SHA-256 of the file's bytes, which annotation files refer to),
-//! the semantic channel groups ([`crate::session::groups`]) and every non-fatal problem as a warning.
+//! the semantic channel groups ([`crate::session::groups`]) and every non-fatal problem as a warning. A file whose
+//! channels are all skipped (unsupported encodings, such as rosbag2's `wrong_rmw_test` bag) is an error naming the
+//! file and each channel's problem, not an empty session.
 
 use super::groups::find_groups;
 use super::mcap::{ReadError, Source, read_mcap};
@@ -24,6 +26,14 @@ pub enum LoadError {
         path: PathBuf,
         #[source]
         source: ReadError,
+    },
+    /// The file has channels but none of them can be decoded (every one was skipped): there is no session.
+    #[error("{path}: none of its {channels} channels can be read: {problems}")]
+    Unreadable {
+        path: PathBuf,
+        channels: usize,
+        /// The loader's warnings, one per skipped channel, joined by `; `.
+        problems: String,
     },
     #[error(
         "{path}: unknown session format `{extension}`: surgemark loads `.mcap` recordings (import JIGSAWS \
@@ -82,6 +92,13 @@ pub fn load_session_with_progress(
         path: path.to_path_buf(),
         source,
     })?;
+    if out.streams.is_empty() && out.channels > 0 {
+        return Err(LoadError::Unreadable {
+            path: path.to_path_buf(),
+            channels: out.channels,
+            problems: out.warnings.join("; "),
+        });
+    }
     let id = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

@@ -81,6 +81,8 @@ pub struct ReadOutput {
     pub content_hash: String,
     /// The file's metadata records, by name (a later record of the same name wins).
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Channel records in the file, including those that were skipped (`streams` has the rest).
+    pub channels: usize,
 }
 
 /// A byte source: the file bytes, and the memory map when there is one (to release pages after use).
@@ -1285,6 +1287,7 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
             ));
         }
     }
+    out.channels = reg.channel_topics.len();
     let Registry {
         streams,
         warnings,

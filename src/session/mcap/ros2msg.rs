@@ -21,6 +21,12 @@
 //! (`int8 FOO=1`, kept but not part of the data) and default values (`float64 x 1.0`, accepted and ignored: they
 //! do not change the serialized form). `builtin_interfaces/Time` and `Duration` are known even when the text
 //! omits their sections. Errors name the line (1-based, counted in the whole schema text).
+//!
+//! rosbag2 records service events (`/srv_name/_service_event`, type `pkg/srv/Name_Event`) with the service's
+//! text as the schema — request fields, a `---` line, response fields — either as the root section (Iron) or in
+//! an `SRV: pkg/srv/Name` section (2024 on). Such a schema is read as the message rosidl generates for the events:
+//! `service_msgs/ServiceEventInfo info`, `Name_Request[<=1] request`, `Name_Response[<=1] response`. A type
+//! section that repeats an earlier one word for word (older rosbag2 versions write one per use) is accepted.
 
 use std::collections::HashMap;
 use std::fmt;
@@ -319,6 +325,102 @@ fn builtin_def(name: &str) -> Option<MsgDef> {
     }
 }
 
+fn is_separator(line: &str) -> bool {
+    line.len() >= 3 && line.chars().all(|c| c == '=')
+}
+
+/// The same definition, wherever in the text it was written.
+fn same_body(a: &MsgDef, b: &MsgDef) -> bool {
+    let fields = |d: &MsgDef| -> Vec<(String, BaseType, ArrayKind, Option<String>)> {
+        d.fields
+            .iter()
+            .map(|f| (f.name.clone(), f.base.clone(), f.array, f.default.clone()))
+            .collect()
+    };
+    let constants = |d: &MsgDef| -> Vec<(String, BaseType, String)> {
+        d.constants
+            .iter()
+            .map(|c| (c.name.clone(), c.base.clone(), c.value.clone()))
+            .collect()
+    };
+    a.name == b.name && fields(a) == fields(b) && constants(a) == constants(b)
+}
+
+const SERVICE_EVENT_INFO: &str = "service_msgs/msg/ServiceEventInfo";
+
+/// `pkg/srv/Name` for a service event type `pkg/srv/Name_Event`.
+fn service_of_event(root: &str) -> Option<String> {
+    match root.split('/').collect::<Vec<_>>().as_slice() {
+        [pkg, "srv", name] => name
+            .strip_suffix("_Event")
+            .filter(|n| !n.is_empty())
+            .map(|n| format!("{pkg}/srv/{n}")),
+        _ => None,
+    }
+}
+
+/// The message rosidl generates for the events of a service (ROS 2 Iron and later, `service_msgs`):
+/// `service_msgs/ServiceEventInfo info`, `Name_Request[<=1] request`, `Name_Response[<=1] response`.
+fn service_event_def(root: &str, request: String, response: String) -> MsgDef {
+    let field = |name: &str, base: BaseType, array: ArrayKind| Field {
+        name: name.to_string(),
+        base,
+        array,
+        default: None,
+        line: 0,
+    };
+    MsgDef {
+        name: root.to_string(),
+        fields: vec![
+            field(
+                "info",
+                BaseType::Complex(SERVICE_EVENT_INFO.to_string()),
+                ArrayKind::Single,
+            ),
+            field("request", BaseType::Complex(request), ArrayKind::Bounded(1)),
+            field(
+                "response",
+                BaseType::Complex(response),
+                ArrayKind::Bounded(1),
+            ),
+        ],
+        constants: Vec::new(),
+    }
+}
+
+/// `service_msgs/msg/ServiceEventInfo` (its constants, the event types 0–3, are not data).
+fn service_event_info_def() -> MsgDef {
+    let field = |name: &str, base: BaseType, array: ArrayKind| Field {
+        name: name.to_string(),
+        base,
+        array,
+        default: None,
+        line: 0,
+    };
+    MsgDef {
+        name: SERVICE_EVENT_INFO.to_string(),
+        fields: vec![
+            field("event_type", BaseType::Prim(Prim::UInt8), ArrayKind::Single),
+            field(
+                "stamp",
+                BaseType::Complex("builtin_interfaces/msg/Time".to_string()),
+                ArrayKind::Single,
+            ),
+            field(
+                "client_gid",
+                BaseType::Prim(Prim::Char),
+                ArrayKind::Fixed(16),
+            ),
+            field(
+                "sequence_number",
+                BaseType::Prim(Prim::Int64),
+                ArrayKind::Single,
+            ),
+        ],
+        constants: Vec::new(),
+    }
+}
+
 /// Parse a `ros2msg` schema text whose root type is `root_name` (e.g. `geometry_msgs/msg/PoseStamped`).
 pub fn parse_schema(root_name: &str, text: &str) -> Result<MsgSchema, SchemaError> {
     let root = normalize_type_name(root_name.trim(), "");
@@ -329,21 +431,38 @@ pub fn parse_schema(root_name: &str, text: &str) -> Result<MsgSchema, SchemaErro
         ));
     }
     let mut defs: HashMap<String, MsgDef> = HashMap::new();
+    // A service event (`pkg/srv/Name_Event`) whose schema is the service's text: rosbag2 writes the `.srv` file
+    // (request, `---`, response) as the root section, or (since 2024) in an `SRV: pkg/srv/Name` section.
+    let event_of = service_of_event(&root);
+    let srv_root = event_of.is_some()
+        && text
+            .lines()
+            .map(|l| strip_comment(l).trim())
+            .take_while(|l| !is_separator(l))
+            .any(|l| l == "---");
     let mut current = MsgDef {
-        name: root.clone(),
+        name: match (&event_of, srv_root) {
+            (Some(srv), true) => format!("{srv}_Request"),
+            _ => root.clone(),
+        },
         fields: Vec::new(),
         constants: Vec::new(),
     };
+    // Inside a service's text before its `---`: the service, whose response the `---` starts.
+    let mut in_request: Option<String> = if srv_root { event_of.clone() } else { None };
     let mut expect_msg_line = false;
     let finish = |def: MsgDef, line: usize, defs: &mut HashMap<String, MsgDef>| {
-        if defs.contains_key(&def.name) {
-            // rosbag2 never repeats a section; two different bodies for one name are a broken schema.
-            if defs.get(&def.name) != Some(&def) {
+        if let Some(old) = defs.get(&def.name) {
+            // Older rosbag2 versions repeat the section of a type used by several others (the talker bag's
+            // ParameterEvent has three identical `rcl_interfaces/Parameter` sections); only two different
+            // bodies for one name make a broken schema.
+            if !same_body(old, &def) {
                 return Err(err(
                     line,
                     format!("type `{}` is defined twice, differently", def.name),
                 ));
             }
+            return Ok(());
         }
         defs.insert(def.name.clone(), def);
         Ok(())
@@ -354,7 +473,28 @@ pub fn parse_schema(root_name: &str, text: &str) -> Result<MsgSchema, SchemaErro
         if line.is_empty() {
             continue;
         }
-        if line.chars().all(|c| c == '=') && line.len() >= 3 {
+        if line == "---" {
+            let Some(srv) = in_request.take() else {
+                return Err(err(
+                    line_no,
+                    "`---` separates a service's request from its response (or an action's parts); it \
+                     cannot appear in a message definition",
+                ));
+            };
+            let response = MsgDef {
+                name: format!("{srv}_Response"),
+                fields: Vec::new(),
+                constants: Vec::new(),
+            };
+            finish(
+                std::mem::replace(&mut current, response),
+                line_no,
+                &mut defs,
+            )?;
+            continue;
+        }
+        if is_separator(line) {
+            in_request = None;
             let done = std::mem::replace(
                 &mut current,
                 MsgDef {
@@ -379,6 +519,23 @@ pub fn parse_schema(root_name: &str, text: &str) -> Result<MsgSchema, SchemaErro
                     ));
                 }
                 current.name = normalize_type_name(name, "");
+                expect_msg_line = false;
+                continue;
+            }
+            if let Some(name) = line.strip_prefix("SRV:") {
+                let name = name.trim();
+                let srv = match name.split('/').collect::<Vec<_>>().as_slice() {
+                    [p, t] if is_type_name(name) => format!("{p}/srv/{t}"),
+                    [_, "srv", _] if is_type_name(name) => name.to_string(),
+                    _ => {
+                        return Err(err(
+                            line_no,
+                            format!("`{name}` after `SRV:` is not a service name (`pkg/srv/Name`)"),
+                        ));
+                    }
+                };
+                current.name = format!("{srv}_Request");
+                in_request = Some(srv);
                 expect_msg_line = false;
                 continue;
             }
@@ -447,6 +604,17 @@ pub fn parse_schema(root_name: &str, text: &str) -> Result<MsgSchema, SchemaErro
     }
     if !current.name.is_empty() {
         finish(current, text.lines().count(), &mut defs)?;
+    }
+    if let Some(srv) = &event_of {
+        let (request, response) = (format!("{srv}_Request"), format!("{srv}_Response"));
+        if defs.contains_key(&request)
+            && defs.contains_key(&response)
+            && defs.get(&root).is_none_or(|d| d.fields.is_empty())
+        {
+            defs.insert(root.clone(), service_event_def(&root, request, response));
+            defs.entry(SERVICE_EVENT_INFO.to_string())
+                .or_insert_with(service_event_info_def);
+        }
     }
     if !defs.contains_key(&root) {
         // Only reachable when the root section was empty and is followed directly by a separator.
@@ -608,6 +776,103 @@ MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 
         assert_eq!(e.line, 3);
         let e = parse_schema("pkg/msg/T", "float64 9x\n").unwrap_err();
         assert_eq!(e.line, 1);
+    }
+
+    #[test]
+    fn a_repeated_identical_section_is_accepted_and_a_different_one_is_an_error() {
+        // Older rosbag2 versions repeat a type's section once per type that uses it (talker.mcap).
+        let text = "pkg/P a\npkg/Q b\n===\nMSG: pkg/Q\npkg/P p\n===\nMSG: pkg/P\n# doc\nfloat64 x\n\
+                    ===\nMSG: pkg/P\nfloat64 x\n";
+        let s = parse_schema("pkg/msg/T", text).unwrap();
+        assert_eq!(s.def("pkg/msg/P").unwrap().fields.len(), 1);
+        let e = parse_schema(
+            "pkg/msg/T",
+            "pkg/P a\n===\nMSG: pkg/P\nfloat64 x\n===\nMSG: pkg/P\nfloat32 x\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 7: type `pkg/msg/P` is defined twice, differently"
+        );
+    }
+
+    fn field_summary(d: &MsgDef) -> Vec<(String, BaseType, ArrayKind)> {
+        d.fields
+            .iter()
+            .map(|f| (f.name.clone(), f.base.clone(), f.array))
+            .collect()
+    }
+
+    #[test]
+    fn a_service_event_from_the_srv_text_is_the_event_message() {
+        // What rosbag2 (Iron) writes for `/add_two_ints/_service_event`: the .srv file as it is.
+        let s = parse_schema(
+            "example_interfaces/srv/AddTwoInts_Event",
+            "int64 a\nint64 b\n---\nint64 sum\n",
+        )
+        .unwrap();
+        let root = s.root_def();
+        assert_eq!(
+            field_summary(root),
+            vec![
+                (
+                    "info".into(),
+                    BaseType::Complex("service_msgs/msg/ServiceEventInfo".into()),
+                    ArrayKind::Single
+                ),
+                (
+                    "request".into(),
+                    BaseType::Complex("example_interfaces/srv/AddTwoInts_Request".into()),
+                    ArrayKind::Bounded(1)
+                ),
+                (
+                    "response".into(),
+                    BaseType::Complex("example_interfaces/srv/AddTwoInts_Response".into()),
+                    ArrayKind::Bounded(1)
+                ),
+            ]
+        );
+        let req = s.def("example_interfaces/srv/AddTwoInts_Request").unwrap();
+        assert_eq!(
+            req.fields
+                .iter()
+                .map(|f| f.name.as_str())
+                .collect::<Vec<_>>(),
+            ["a", "b"]
+        );
+        let resp = s.def("example_interfaces/srv/AddTwoInts_Response").unwrap();
+        assert_eq!(resp.fields[0].name, "sum");
+        assert_eq!(resp.fields[0].line, 4);
+        let info = s.def("service_msgs/msg/ServiceEventInfo").unwrap();
+        assert_eq!(info.fields[2].array, ArrayKind::Fixed(16));
+        assert!(s.def("builtin_interfaces/msg/Time").is_some());
+    }
+
+    #[test]
+    fn a_service_event_in_an_srv_section_with_dependencies() {
+        // rosbag2 since 2024: `SRV: pkg/srv/Name`, then the sections of the types the service uses.
+        let text = "================================================================================\n\
+                    SRV: pkg/srv/Move\nPoint target\n---\nbool ok\n\
+                    ================================================================================\n\
+                    MSG: pkg/Point\nfloat64 x\n";
+        let s = parse_schema("pkg/srv/Move_Event", text).unwrap();
+        assert_eq!(s.root_def().fields.len(), 3);
+        let req = s.def("pkg/srv/Move_Request").unwrap();
+        assert_eq!(
+            req.fields[0].base,
+            BaseType::Complex("pkg/msg/Point".into())
+        );
+        assert!(s.def("pkg/msg/Point").is_some());
+    }
+
+    #[test]
+    fn a_dash_line_in_a_message_is_an_error_naming_it() {
+        let e = parse_schema("pkg/msg/T", "float64 x\n---\nfloat64 y\n").unwrap_err();
+        assert_eq!(e.line, 2);
+        assert!(e.message.contains("request from its response"), "{e}");
+        // A second `---` in a service (an action's three parts) is one too.
+        let e = parse_schema("pkg/srv/A_Event", "int8 a\n---\nint8 b\n---\nint8 c\n").unwrap_err();
+        assert_eq!(e.line, 4);
     }
 
     #[test]
