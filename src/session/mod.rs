@@ -9,6 +9,7 @@ pub mod mcap;
 pub mod model;
 pub mod resample;
 pub mod simulate;
+pub mod timeline;
 
 pub use load::{LoadError, load_session, load_session_with_progress};
 pub use model::*;

@@ -27,6 +27,8 @@
 //! with unset times) are dropped; a stream whose times go backward (clock jumps,
 //! chunks out of order) is stably sorted by time; gaps longer than 100× the median period (and > 1 s) are kept
 //! (there is no data there) and reported. Every such case is a warning naming the topic and the size of the jump.
+//! Last, a stream more than an hour away from every other stream is dropped as a whole
+//! ([`crate::session::timeline`]).
 
 use super::cdr::{ColMap, Columns, DecodeError, Program};
 use super::json::{JsonState, check_schema};
@@ -1300,6 +1302,10 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
         let s = acc.finish(&mut out.warnings);
         out.streams.push(s);
     }
+    // A stream hours away from the rest changes the session's whole time line: its warnings come first (the
+    // TUI shows the first few warnings when a session opens).
+    let outliers = crate::session::timeline::drop_outlier_streams(&mut out.streams);
+    out.warnings.splice(0..0, outliers);
     progress(1.0);
     Ok(out)
 }
