@@ -434,3 +434,61 @@ fn repeated_type_sections_are_accepted() {
     assert_eq!(pe.schema, "rcl_interfaces/msg/ParameterEvent");
     assert_eq!(pe.len(), 0);
 }
+
+#[test]
+fn cut_or_corrupted_bags_do_not_panic() {
+    use surgemark::session::mcap::{Source, read_mcap};
+    let mut cases = 0;
+    for rel in bags() {
+        let bytes = std::fs::read(root().join(&rel)).unwrap();
+        let n = bytes.len();
+        let full = read_mcap(
+            Source {
+                bytes: &bytes,
+                map: None,
+            },
+            &mut |_| {},
+        )
+        .unwrap();
+        let count = |out: &surgemark::session::mcap::ReadOutput| -> usize {
+            out.streams.iter().map(|s| s.len()).sum()
+        };
+        // Cut inside the header, the data, the summary and the footer.
+        for cut in [9, 40, n / 4, n / 2, 3 * n / 4, n - 40, n - 1] {
+            let out = read_mcap(
+                Source {
+                    bytes: &bytes[..cut],
+                    map: None,
+                },
+                &mut |_| {},
+            );
+            if let Ok(out) = out {
+                assert!(
+                    out.warnings.iter().any(|w| w.contains("truncated")),
+                    "{} cut at {cut}: {:?}",
+                    rel.display(),
+                    out.warnings
+                );
+                if cut == n - 1 {
+                    // Only the footer's magic is lost: the scan from the start still reads every message.
+                    assert_eq!(count(&out), count(&full), "{}", rel.display());
+                }
+            }
+            cases += 1;
+        }
+        // Flip a byte every n/16 bytes, one position at a time: whatever it hits, reading returns.
+        for k in 1..16 {
+            let mut b = bytes.clone();
+            b[k * n / 16] ^= 0xa5;
+            let _ = read_mcap(
+                Source {
+                    bytes: &b,
+                    map: None,
+                },
+                &mut |_| {},
+            );
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 20 * (7 + 15));
+}

@@ -7,7 +7,7 @@ use assert_cmd::Command;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use surgemark::session::{Session, load_session, load_session_with_progress};
+use surgemark::session::{Arm, Group, Session, load_session, load_session_with_progress};
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mcap")
@@ -106,8 +106,12 @@ fn a_cdr_stream_five_hours_away_is_dropped() {
         ),
         "{w}"
     );
-    // The topic stays visible, without its data.
-    assert!(s.stream("/ECM/measured_cp").unwrap().is_empty());
+    // The topic stays visible, without its data: no ECM group, and a resampled export of every channel works.
+    let ecm = s.stream("/ECM/measured_cp").unwrap();
+    assert!(ecm.is_empty() && ecm.channels.is_empty());
+    assert_eq!(ecm.schema, "geometry_msgs/msg/PoseStamped");
+    assert!(s.group(Arm::ECM, Group::Position).is_none());
+    assert!(s.group(Arm::PSM1, Group::Position).is_some());
     assert_eq!(s.stream("/PSM1/measured_cp").unwrap().len(), 100);
 }
 
@@ -183,6 +187,31 @@ fn surgemark_info_shows_the_recording_duration_and_the_warning() {
             .unwrap()
             .starts_with("topic /ECM/measured_cp: its 40 messages")
     );
+}
+
+#[test]
+fn a_resampled_export_of_the_session_ignores_the_dropped_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("all.csv");
+    let out = Command::cargo_bin("surgemark")
+        .unwrap()
+        .args(["export", "data", "--rate", "100", "--out"])
+        .arg(&csv)
+        .arg(fixtures().join(CDR_5H))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let header = text.lines().next().unwrap();
+    assert!(
+        header.contains("/PSM1/measured_cp/pose.position.x"),
+        "{header}"
+    );
+    assert!(!header.contains("/ECM/"), "{header}");
 }
 
 #[test]

@@ -11,7 +11,8 @@
 //! recording. With several groups, the recording is the group with the most messages (ties: more streams, then
 //! the earlier group); every stream of another group is an outlier. An outlier's messages are dropped — there is
 //! no way to know where on the recording's time line they belong, and moving them by a guessed offset would
-//! invent times — and the stream is kept with no messages, so its topic and type still show. Each outlier is a
+//! invent times — and the stream is kept with no messages and no channels, so its topic and type still show
+//! but no group, plot or export picks it up. Each outlier is a
 //! warning naming the topic, how many messages it had, where they were and how far that is from the recording.
 //!
 //! A stream that starts late, ends early, or has a few messages anywhere within the recording (or within an hour
@@ -109,9 +110,8 @@ pub fn drop_outlier_streams(streams: &mut [Stream]) -> Vec<String> {
                 if n == 1 { "it was" } else { "they were" },
             ));
             s.timestamps.clear();
-            for c in &mut s.channels {
-                c.values.clear();
-            }
+            // Without its channels the stream is in no channel group, plot or export: the topic and type stay.
+            s.channels.clear();
         }
     }
     warnings
@@ -170,7 +170,7 @@ mod tests {
         assert!(w[0].starts_with("topic /robot_description: its 1 message is at time 0"));
         assert!(w[0].contains("477222 h (54.4 years) before"), "{}", w[0]);
         assert!(w[0].contains("2 streams"), "{}", w[0]);
-        assert!(s[0].is_empty() && s[0].channels[0].values.is_empty());
+        assert!(s[0].is_empty() && s[0].channels.is_empty());
         assert_eq!(s[1].len(), 100);
         assert_eq!(s[2].len(), 100);
     }
@@ -187,8 +187,9 @@ mod tests {
         // The recording ends at T0 + 1.99 s; the late stream starts 5 h after T0.
         assert!(w[0].starts_with("topic /late: its 50 messages are from "));
         assert!(w[0].contains("5.00 h after"), "{}", w[0]);
-        assert!(s[1].is_empty());
+        assert!(s[1].is_empty() && s[1].channels.is_empty());
         assert_eq!(s[0].len() + s[2].len(), 400);
+        assert_eq!(s[0].channels[0].values.len(), 200);
     }
 
     #[test]
