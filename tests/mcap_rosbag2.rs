@@ -336,20 +336,20 @@ fn bags_without_metadata_yaml_match_their_summary() {
 }
 
 #[test]
-fn no_bag_gets_a_time_warning() {
-    // Real recordings, some starting at time 0 (rewriter_b) and some at 1000 ns (wbag): none is an outlier.
+fn no_loadable_bag_gets_a_warning() {
+    // Real recordings, some starting at time 0 (rewriter_b) and some at 1000 ns (wbag): no time rule fires, and
+    // every channel (service events, repeated type sections, empty messages) is decoded.
     for rel in bags() {
         if rel == Path::new(BROKEN) {
             continue;
         }
         let s = load_session(&root().join(&rel)).unwrap();
-        for w in &s.meta.warnings {
-            assert!(
-                !w.contains("dropped") && !w.contains("sorted") && !w.contains("gaps"),
-                "{}: {w}",
-                rel.display()
-            );
-        }
+        assert!(
+            s.meta.warnings.is_empty(),
+            "{}: {:?}",
+            rel.display(),
+            s.meta.warnings
+        );
     }
 }
 
