@@ -19,6 +19,13 @@
 //! κ = 1 frame (the default) against 2 and 5 over seeds 1–340 gave the highest accuracy, the
 //! binding target, with edit and F1@10 within a point of the others; every κ in 1…10 lifted the
 //! worst seeds well above κ = 0.
+//!
+//! Real-world fallbacks (tests/pipeline_numerics.rs): non-finite samples (NaN where a message lacked
+//! a field, ±∞) are interpolated linearly between their column's nearest finite samples, in
+//! training and in decoding alike ([`finite_features`]); a column without any finite sample is
+//! [`SegmentationError::NoFiniteSample`] naming the trial. With a single annotated trial there is no
+//! inner fold: the middle candidates of the weight and ratio grids are used. Constant channels are
+//! standardised to 0 (`Standardiser`), and a gesture seen in a few frames gets the covariance prior.
 
 use crate::annotate::Track;
 use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
@@ -199,6 +206,47 @@ pub fn context_rows(x: &Matrix, offsets: &[i32]) -> Matrix {
     Matrix::new(n, d * offsets.len(), data).expect("n rows of d·|offsets| values")
 }
 
+/// A trial's features with every non-finite sample (NaN where a message lacked the field, ±∞ from
+/// a broken writer) replaced by linear interpolation in row order between the nearest finite
+/// samples of its column, or the nearest one at the ends. Borrowed when all are finite; a column
+/// without any finite sample is an error naming the trial and column.
+pub fn finite_features<'a>(
+    x: &'a Matrix,
+    trial: &str,
+) -> Result<Cow<'a, Matrix>, SegmentationError> {
+    if x.as_slice().iter().all(|v| v.is_finite()) {
+        return Ok(Cow::Borrowed(x));
+    }
+    let (n, d) = (x.rows(), x.cols());
+    let mut data = x.as_slice().to_vec();
+    for j in 0..d {
+        let finite: Vec<usize> = (0..n).filter(|&i| data[i * d + j].is_finite()).collect();
+        let (Some(&first), Some(&last)) = (finite.first(), finite.last()) else {
+            return Err(SegmentationError::NoFiniteSample {
+                trial: trial.to_string(),
+                column: j,
+            });
+        };
+        for i in 0..first {
+            data[i * d + j] = data[first * d + j];
+        }
+        for i in last + 1..n {
+            data[i * d + j] = data[last * d + j];
+        }
+        for w in finite.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let (va, vb) = (data[a * d + j], data[b * d + j]);
+            for i in a + 1..b {
+                let f = (i - a) as f64 / (b - a) as f64;
+                data[i * d + j] = va + (vb - va) * f;
+            }
+        }
+    }
+    Ok(Cow::Owned(
+        Matrix::new(n, d, data).expect("the same n × d values"),
+    ))
+}
+
 /// A trial's features normalised by its own statistics as `how` says.
 fn trial_features(x: &Matrix, how: TrialNormalisation) -> Cow<'_, Matrix> {
     match how {
@@ -310,6 +358,10 @@ pub enum SegmentationError {
     Metrics(#[from] crate::core::metrics::MetricsError),
     #[error("cancelled")]
     Cancelled,
+    #[error(
+        "trial {trial:?}: feature column {column} has no finite sample (every value NaN or infinite)"
+    )]
+    NoFiniteSample { trial: String, column: usize },
 }
 
 /// A fitted segmenter.
@@ -455,6 +507,24 @@ impl SegmentationParams {
         if annotated.is_empty() || labels.is_empty() {
             return Err(SegmentationError::NoTraining);
         }
+        // Missing or broken samples (NaN, ±∞) are interpolated (`finite_features`).
+        let cleaned: Vec<Option<SegTrial>> = annotated
+            .iter()
+            .map(|t| {
+                Ok(match finite_features(&t.features, &t.id)? {
+                    Cow::Borrowed(_) => None,
+                    Cow::Owned(features) => Some(SegTrial {
+                        features,
+                        ..(*t).clone()
+                    }),
+                })
+            })
+            .collect::<Result<_, SegmentationError>>()?;
+        let annotated: Vec<&SegTrial> = annotated
+            .iter()
+            .zip(&cleaned)
+            .map(|(t, c)| c.as_ref().unwrap_or(t))
+            .collect();
         let d = annotated[0].features.cols();
         for t in &annotated {
             if t.features.cols() != d {
@@ -478,7 +548,17 @@ impl SegmentationParams {
             }
             _ => vec![self.per_trial],
         };
-        if self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 || norms.len() > 1 {
+        let choices =
+            self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 || norms.len() > 1;
+        if choices && annotated.len() < 2 {
+            // One annotated trial (the first one annotated in the TUI, say): no fold to
+            // cross-validate on, so the middle candidates of the grids are used.
+            let mid = |v: &[f64], d: f64| v.get(v.len() / 2).copied().unwrap_or(d);
+            weight = mid(&self.emission_weights, 1.0);
+            if self.frame_classifier.is_some() {
+                gaussian_ratio = mid(&self.gaussian_ratios, 0.0);
+            }
+        } else if choices {
             // Inner folds by surgeon (or by trial).
             let keys: Vec<String> = annotated
                 .iter()
@@ -776,6 +856,8 @@ impl Segmenter {
                 self.standardiser.dims(),
             ));
         }
+        let features = finite_features(features, "")?;
+        let features = features.as_ref();
         let x = downsample_rows(
             &self
                 .standardiser
