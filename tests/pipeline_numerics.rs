@@ -246,3 +246,60 @@ fn constant_channels_a_gesture_seen_once_and_a_single_trial_fit() {
         assert_eq!(m.segment(&short).expect("two frames").len(), 2);
     }
 }
+
+mod props {
+    use proptest::prelude::*;
+    use surgemark::core::linalg::Matrix;
+    use surgemark::pipeline::segmentation::{SegmentationError, finite_features};
+
+    /// A sample: finite, NaN, +∞ or −∞.
+    fn sample() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            6 => -1e6f64..1e6,
+            2 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+        ]
+    }
+
+    proptest! {
+        /// Whatever the pattern of broken samples: finite samples are kept, every other one lies
+        /// between its column's nearest finite neighbours, and a column with none is an error.
+        #[test]
+        fn finite_features_keeps_finite_samples_and_fills_between_neighbours(
+            (n, d, values) in (1usize..40, 1usize..5).prop_flat_map(|(n, d)| {
+                (Just(n), Just(d), proptest::collection::vec(sample(), n * d))
+            })
+        ) {
+            let x = Matrix::new(n, d, values.clone()).unwrap();
+            let empty = (0..d).find(|&j| (0..n).all(|i| !x.get(i, j).is_finite()));
+            match finite_features(&x, "p") {
+                Err(SegmentationError::NoFiniteSample { column, .. }) => {
+                    prop_assert_eq!(Some(column), empty);
+                }
+                Err(e) => prop_assert!(false, "unexpected error {e}"),
+                Ok(y) => {
+                    prop_assert!(empty.is_none());
+                    for j in 0..d {
+                        for i in 0..n {
+                            let v = y.get(i, j);
+                            prop_assert!(v.is_finite());
+                            if x.get(i, j).is_finite() {
+                                prop_assert_eq!(v.to_bits(), x.get(i, j).to_bits());
+                                continue;
+                            }
+                            let before = (0..i).rev().map(|k| x.get(k, j)).find(|v| v.is_finite());
+                            let after = (i + 1..n).map(|k| x.get(k, j)).find(|v| v.is_finite());
+                            let (lo, hi) = match (before, after) {
+                                (Some(a), Some(b)) => (a.min(b), a.max(b)),
+                                (Some(a), None) | (None, Some(a)) => (a, a),
+                                (None, None) => unreachable!("the column has a finite sample"),
+                            };
+                            prop_assert!(v >= lo - 1e-9 * lo.abs().max(1.0) && v <= hi + 1e-9 * hi.abs().max(1.0));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
