@@ -8,13 +8,15 @@
 //!   (annotation + history + journal) the TUI edits through.
 //! - [`journal`]: the append-only edit journal that restores edits after a crash.
 //! - [`jigsaws`]: JIGSAWS transcriptions (frame-exact import and export); [`segments_csv`]: CSV of segments;
-//!   [`eaf`]: ELAN `.eaf` files (export and import of tiers).
+//!   [`eaf`]: ELAN `.eaf` files (export and import of tiers); [`labelstudio`]: Label Studio time-series tasks
+//!   (export) and Label Studio's JSON export (import).
 
 pub mod eaf;
 pub mod edit;
 pub mod history;
 pub mod jigsaws;
 pub mod journal;
+pub mod labelstudio;
 pub mod model;
 pub mod segments_csv;
 pub mod store;

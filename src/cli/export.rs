@@ -59,6 +59,34 @@ pub enum ExportCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Export a dataset (a folder of sessions, or one session) as Label Studio time-series tasks.
+    #[command(
+        after_help = "Writes OUT/tasks.json (a task per session: data.csv, data.session_id, the annotation's \
+manual tracks as `annotations`, its automatic tracks as `predictions`, regions of type timeserieslabels), \
+OUT/config.xml (the labelling config: a TimeSeries `ts` over $csv with a Channel per column, TimeSeriesLabels \
+`surgemes` with G1..G15, `force_states`, and one per other track) and OUT/<session id>.csv (column `time` in \
+seconds from the session's first timestamp, a column per channel). Region times are seconds from the session's \
+first timestamp too. Import Label Studio's JSON export back with `surgemark import labelstudio`."
+    )]
+    Labelstudio {
+        /// A dataset folder (searched recursively for .mcap sessions) or one session file.
+        dataset: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Glob over full channel names (comma-separated globs), e.g. '/PSM1/measured_cv/*'. Default: all.
+        #[arg(long)]
+        channels: Option<String>,
+        /// Whose annotation goes into the tasks (default: the only annotation of each session).
+        #[arg(long)]
+        annotator: Option<String>,
+        /// Resample each session onto one time base at this rate (needed when the channels have several).
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Prefix of the CSV URLs in the tasks, e.g. 'http://localhost:8081/' or
+        /// '/data/local-files/?d=labelstudio/' (default: the bare file name).
+        #[arg(long, default_value = "")]
+        csv_url: String,
+    },
 }
 
 pub fn run(c: ExportCommand) -> anyhow::Result<()> {
@@ -90,5 +118,22 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             format: DataFormat::Csv,
             out,
         } => super::export_data::run(&session, channels.as_deref(), layout, rate, out.as_deref()),
+        ExportCommand::Labelstudio {
+            dataset,
+            out,
+            channels,
+            annotator,
+            rate,
+            csv_url,
+        } => super::labelstudio::run_export(
+            &dataset,
+            &out,
+            &super::labelstudio::ExportOptions {
+                channels: channels.as_deref(),
+                annotator: annotator.as_deref(),
+                rate,
+                csv_url: &csv_url,
+            },
+        ),
     }
 }

@@ -103,20 +103,53 @@ pub fn write_resampled(
     rate_hz: f64,
 ) -> anyhow::Result<()> {
     let r = resample(session, channels, &Resampler::new(rate_hz))?;
-    let mut head = String::from("timestamp_ns");
-    for c in channels {
-        let st = &session.streams[c.stream];
+    let cols: Vec<&[f64]> = r.columns.iter().map(Vec::as_slice).collect();
+    write_columns(
+        w,
+        "timestamp_ns",
+        &unit_headers(session, channels),
+        &r.timestamps,
+        &cols,
+        &|t| t.to_string(),
+    )?;
+    Ok(())
+}
+
+/// Column headers of `channels`: full names with ` [unit]` where the unit is known.
+pub fn unit_headers(session: &Session, channels: &[ChannelRef]) -> Vec<String> {
+    channels
+        .iter()
+        .map(|c| {
+            let st = &session.streams[c.stream];
+            header(st, &st.channels[c.channel].name)
+        })
+        .collect()
+}
+
+/// Write a wide table: a time column (`time_header`, each time written by `time`) and a column per entry of
+/// `cols` under `headers` (quoted where CSV needs it), a row per entry of `times`; values in Rust's shortest
+/// round-trip formatting. The writer under `export data --layout wide` and the Label Studio task CSVs.
+pub fn write_columns(
+    w: &mut dyn Write,
+    time_header: &str,
+    headers: &[String],
+    times: &[i64],
+    cols: &[&[f64]],
+    time: &dyn Fn(i64) -> String,
+) -> std::io::Result<()> {
+    let mut head = csv_field(time_header);
+    for h in headers {
         head.push(',');
-        head.push_str(&csv_field(&header(st, &st.channels[c.channel].name)));
+        head.push_str(&csv_field(h));
     }
     writeln!(w, "{head}")?;
     let mut line = String::new();
-    for (i, t) in r.timestamps.iter().enumerate() {
+    for (i, &t) in times.iter().enumerate() {
         line.clear();
         use std::fmt::Write as _;
-        let _ = write!(line, "{t}");
-        for c in &r.columns {
-            let _ = write!(line, ",{}", c[i]);
+        line.push_str(&time(t));
+        for c in cols {
+            let _ = write!(line, ",{}", c.get(i).copied().unwrap_or(f64::NAN));
         }
         writeln!(w, "{line}")?;
     }
@@ -140,41 +173,35 @@ pub fn wide_tables(session: &Session, channels: &[ChannelRef]) -> Vec<Vec<Channe
     tables
 }
 
-/// Write one wide table: `timestamp_ns` and a column per channel, a row per message time of its streams.
-pub fn write_wide(
-    w: &mut dyn Write,
-    session: &Session,
-    table: &[ChannelRef],
-) -> std::io::Result<()> {
-    let mut head = String::from("timestamp_ns");
-    for c in table {
-        let st = &session.streams[c.stream];
-        head.push(',');
-        head.push_str(&csv_field(&header(st, &st.channels[c.channel].name)));
-    }
-    writeln!(w, "{head}")?;
-    let Some(first) = table.first() else {
-        return Ok(());
-    };
-    let cols: Vec<&[f64]> = table
+/// The values of each channel of `table`, as [`write_columns`] takes them.
+pub fn table_columns<'a>(session: &'a Session, table: &[ChannelRef]) -> Vec<&'a [f64]> {
+    table
         .iter()
         .map(|c| {
             session.streams[c.stream].channels[c.channel]
                 .values
                 .as_slice()
         })
-        .collect();
-    let mut line = String::new();
-    for (i, t) in session.streams[first.stream].timestamps.iter().enumerate() {
-        line.clear();
-        use std::fmt::Write as _;
-        let _ = write!(line, "{t}");
-        for c in &cols {
-            let _ = write!(line, ",{}", c[i]);
-        }
-        writeln!(w, "{line}")?;
-    }
-    Ok(())
+        .collect()
+}
+
+/// Write one wide table: `timestamp_ns` and a column per channel, a row per message time of its streams.
+pub fn write_wide(
+    w: &mut dyn Write,
+    session: &Session,
+    table: &[ChannelRef],
+) -> std::io::Result<()> {
+    let times: &[i64] = table
+        .first()
+        .map_or(&[], |c| session.streams[c.stream].timestamps.as_slice());
+    write_columns(
+        w,
+        "timestamp_ns",
+        &unit_headers(session, table),
+        times,
+        &table_columns(session, table),
+        &|t| t.to_string(),
+    )
 }
 
 /// A file-name tag for a table: its first topic without slashes (`/PSM1/measured_cp` → `PSM1_measured_cp`).
@@ -223,7 +250,7 @@ fn table_paths(out: &Path, tags: &[String]) -> Vec<PathBuf> {
         .collect()
 }
 
-fn csv_field(s: &str) -> String {
+pub fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {

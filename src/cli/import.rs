@@ -62,6 +62,28 @@ in .backups/ next to it."
         #[arg(long)]
         force: bool,
     },
+    /// Import Label Studio's JSON export of tasks made by `export labelstudio` into the sessions' annotations.
+    #[command(
+        after_help = "Each task's data.session_id names its session under --dataset; its last annotation that \
+was not cancelled becomes <session>.<annotator>.annotation.json next to the session (controls `surgemes` / \
+`force_states` -> the surgeme and force-state tracks, other controls -> free tracks; predictions made by \
+surgemark -> automatic tracks). Region times are seconds from the session's first timestamp. Overlapping \
+regions of one control, times outside the session and malformed JSON are refused with file and place (nothing \
+is written then); labels outside a vocabulary are warnings. Existing annotations are replaced only with --force, \
+and then kept in .backups/ next to them."
+    )]
+    Labelstudio {
+        file: PathBuf,
+        /// The dataset folder (or session file) the tasks were exported from.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Annotator name of the annotations written (default: $USER). Letters, digits, `-` and `_`.
+        #[arg(long)]
+        annotator: Option<String>,
+        /// Replace existing annotations (their old versions are kept in .backups/).
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 pub fn run(c: ImportCommand) -> anyhow::Result<()> {
@@ -92,6 +114,24 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
                 eprintln!("warning: {w}");
             }
             print!("{}", super::import_eaf::report(&file, &o));
+            Ok(())
+        }
+        ImportCommand::Labelstudio {
+            file,
+            dataset,
+            annotator,
+            force,
+        } => {
+            let annotator = super::open::annotator_name(annotator);
+            let (outcomes, general) =
+                super::labelstudio::import_labelstudio(&file, &dataset, &annotator, force)?;
+            for w in general
+                .iter()
+                .chain(outcomes.iter().flat_map(|o| &o.warnings))
+            {
+                eprintln!("warning: {w}");
+            }
+            print!("{}", super::labelstudio::import_report(&file, &outcomes));
             Ok(())
         }
     }

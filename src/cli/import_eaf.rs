@@ -65,17 +65,48 @@ pub fn import_eaf(
             vocabularies: Some(&vocabularies),
         },
     )?;
-    let mut warnings: Vec<String> = imported.warnings.iter().map(|w| w.to_string()).collect();
+    let warnings: Vec<String> = imported.warnings.iter().map(|w| w.to_string()).collect();
+    replace_tracks(
+        session_path,
+        &session,
+        annotator,
+        imported.tracks,
+        force,
+        &vocabularies,
+        warnings,
+    )
+}
 
+/// Whether the annotation of `annotator` on the session at `session_path` exists (its file or a journal of
+/// unsaved edits), i.e. whether an import would need `--force`.
+pub fn annotation_exists(session_path: &Path, annotator: &str) -> bool {
+    let p = store::annotation_path(session_path, annotator);
+    p.exists() || store::journal_path(&p).exists()
+}
+
+/// Replace all tracks of the annotation of `annotator` on `session` (at `session_path`) by `tracks`, through the
+/// annotation store: the lock, journalled edits, an atomic save and, with `force` over an existing annotation, a
+/// backup of the replaced version. Without `force` an existing annotation is an error and nothing is written.
+/// `warnings` (already formatted) are passed through to the outcome.
+pub fn replace_tracks(
+    session_path: &Path,
+    session: &Session,
+    annotator: &str,
+    tracks: Vec<Track>,
+    force: bool,
+    vocabularies: &Vocabularies,
+    mut warnings: Vec<String>,
+) -> anyhow::Result<Outcome> {
+    store::check_annotator(annotator)?;
     let (mut ws, recovery) = Workspace::open(
         session_path,
         annotator,
         &OpenOptions {
             session_hash: session.meta.content_hash.clone(),
-            vocabularies: Some(&vocabularies),
+            vocabularies: Some(vocabularies),
             // As the TUI starts a new annotation, so that edits an editor journalled before its first save
             // replay onto the tracks they were made on.
-            new_tracks: crate::tui::app::default_tracks(&session),
+            new_tracks: crate::tui::app::default_tracks(session),
             ..OpenOptions::default()
         },
     )?;
@@ -117,12 +148,7 @@ pub fn import_eaf(
             track: t.name.clone(),
         })
         .collect();
-    edits.extend(
-        imported
-            .tracks
-            .iter()
-            .map(|t| Edit::AddTrack { track: t.clone() }),
-    );
+    edits.extend(tracks.iter().map(|t| Edit::AddTrack { track: t.clone() }));
     for (applied, e) in edits.into_iter().enumerate() {
         let what = e.describe();
         if let Err(err) = ws.apply(e) {
@@ -146,7 +172,7 @@ pub fn import_eaf(
     };
     Ok(Outcome {
         path,
-        tracks: imported.tracks,
+        tracks,
         backup,
         warnings,
     })

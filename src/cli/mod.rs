@@ -19,6 +19,7 @@ pub mod import;
 pub mod import_eaf;
 pub mod info;
 pub mod keys;
+pub mod labelstudio;
 pub mod learn;
 pub mod open;
 pub mod simulate;

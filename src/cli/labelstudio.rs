@@ -1,0 +1,434 @@
+//! `surgemark export labelstudio DATASET --out DIR [--channels GLOB] [--annotator NAME] [--rate HZ]
+//! [--csv-url PREFIX]` and `surgemark import labelstudio EXPORT.json --dataset DIR [--annotator NAME] [--force]`.
+//!
+//! Export writes `DIR/tasks.json` (a task per session: its CSV, session id, the annotation's manual tracks as an
+//! annotation, its automatic tracks as predictions), `DIR/config.xml` (the labelling config) and `DIR/<id>.csv`
+//! per session (`time` in seconds from the session's first timestamp, a column per channel). Import reads Label
+//! Studio's JSON export of such tasks back into `<session>.<annotator>.annotation.json` next to each session,
+//! through the annotation store as `import eaf` does. The mapping is in `annotate::labelstudio`.
+
+use super::export_data::{select_channels, table_columns, wide_tables, write_columns};
+use super::import_eaf::{Outcome, annotation_exists, replace_tracks, session_span};
+use super::info::session_files;
+use crate::annotate::labelstudio::{self as ls, Clock, ConfigChannel, TaskOptions};
+use crate::annotate::store::{self, LoadCheck};
+use crate::annotate::vocab::Vocabularies;
+use crate::annotate::{Track, TrackKind};
+use crate::session::resample::{Resampler, resample};
+use crate::session::units::channel_unit;
+use crate::session::{Session, load_session};
+use anyhow::{Context, bail};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// File names written into the output folder.
+pub const TASKS_FILE: &str = "tasks.json";
+pub const CONFIG_FILE: &str = "config.xml";
+
+/// Options of the export.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ExportOptions<'a> {
+    pub channels: Option<&'a str>,
+    /// The annotator whose annotation goes into the tasks (default: the only one a session has).
+    pub annotator: Option<&'a str>,
+    /// Resample each session onto one time base at this rate (for channels on several time bases).
+    pub rate: Option<f64>,
+    /// Prefix of the CSV URLs in the tasks (`data.csv = PREFIX<id>.csv`).
+    pub csv_url: &'a str,
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Exported {
+    pub tasks: PathBuf,
+    pub config: PathBuf,
+    pub csvs: Vec<PathBuf>,
+    /// Sessions with an annotation in their task, as (session id, annotation file).
+    pub annotated: Vec<(String, PathBuf)>,
+}
+
+/// The CSV of one session: header `time,<channel>...`, a row per sample time; and its channels for the config.
+fn session_csv(
+    session: &Session,
+    session_path: &Path,
+    origin_ns: i64,
+    opts: &ExportOptions<'_>,
+) -> anyhow::Result<(Vec<u8>, Vec<ConfigChannel>)> {
+    let refs = select_channels(session, opts.channels)
+        .with_context(|| format!("{}", session_path.display()))?;
+    let names: Vec<String> = refs
+        .iter()
+        .map(|c| {
+            let st = &session.streams[c.stream];
+            st.full_name(&st.channels[c.channel])
+        })
+        .collect();
+    let channels: Vec<ConfigChannel> = refs
+        .iter()
+        .zip(&names)
+        .map(|(c, n)| {
+            let st = &session.streams[c.stream];
+            ConfigChannel {
+                column: n.clone(),
+                units: channel_unit(st, &st.channels[c.channel].name).map(str::to_string),
+            }
+        })
+        .collect();
+    let time = |t: i64| ls::csv_seconds(t, origin_ns);
+    let mut buf = Vec::new();
+    match opts.rate {
+        Some(r) => {
+            let rs = resample(session, &refs, &Resampler::new(r)).with_context(|| {
+                format!("{}: cannot resample at {r} Hz", session_path.display())
+            })?;
+            let cols: Vec<&[f64]> = rs.columns.iter().map(Vec::as_slice).collect();
+            write_columns(
+                &mut buf,
+                ls::TIME_COLUMN,
+                &names,
+                &rs.timestamps,
+                &cols,
+                &time,
+            )?;
+        }
+        None => {
+            let tables = wide_tables(session, &refs);
+            if tables.len() > 1 {
+                let topics: Vec<&str> = tables
+                    .iter()
+                    .map(|t| session.streams[t[0].stream].topic.as_str())
+                    .collect();
+                bail!(
+                    "{}: the chosen channels have {} different time bases (first streams: {}); a Label Studio \
+                     task has one time column: choose the streams of one time base with --channels, or resample \
+                     onto one with --rate HZ",
+                    session_path.display(),
+                    tables.len(),
+                    topics.join(", ")
+                );
+            }
+            let times = &session.streams[refs[0].stream].timestamps;
+            write_columns(
+                &mut buf,
+                ls::TIME_COLUMN,
+                &names,
+                times,
+                &table_columns(session, &refs),
+                &time,
+            )?;
+        }
+    }
+    Ok((buf, channels))
+}
+
+/// The annotation file of a session to export: `--annotator`'s, else the only one.
+fn annotation_for(session_path: &Path, annotator: Option<&str>) -> anyhow::Result<Option<PathBuf>> {
+    if let Some(a) = annotator {
+        let p = store::annotation_path(session_path, a);
+        return Ok(p.is_file().then_some(p));
+    }
+    let found = store::find_annotations(session_path);
+    match found.len() {
+        0 => Ok(None),
+        1 => Ok(found.into_iter().next()),
+        _ => bail!(
+            "{}: {} annotations ({}); choose one with --annotator NAME",
+            session_path.display(),
+            found.len(),
+            found
+                .iter()
+                .filter_map(|p| store::annotator_of(p))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// Export the sessions under `dataset` (a folder, searched recursively, or one session file) into `out`.
+pub fn export_labelstudio(
+    dataset: &Path,
+    out: &Path,
+    opts: &ExportOptions<'_>,
+) -> anyhow::Result<Exported> {
+    if let Some(r) = opts.rate
+        && !(r.is_finite() && r > 0.0)
+    {
+        bail!("--rate {r}: give a positive rate in Hz, e.g. --rate 30");
+    }
+    if let Some(a) = opts.annotator {
+        store::check_annotator(a)?;
+    }
+    let vocabularies = Vocabularies::load_default().unwrap_or_else(|_| Vocabularies::builtin());
+    let files = session_files(&[dataset.to_path_buf()])?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut tasks = Vec::new();
+    let mut all_tracks: Vec<Track> = Vec::new();
+    let mut channels: Vec<ConfigChannel> = Vec::new();
+    let mut csvs = Vec::new();
+    let mut annotated = Vec::new();
+    let mut ids: BTreeMap<String, PathBuf> = BTreeMap::new();
+    for path in &files {
+        let id = store::session_id(path);
+        if let Some(first) = ids.insert(id.clone(), path.clone()) {
+            bail!(
+                "{} and {} have the same session id {id:?}; Label Studio tasks name sessions by id: export them \
+                 separately",
+                first.display(),
+                path.display()
+            );
+        }
+        let session = load_session(path)?;
+        let Some((origin_ns, _)) = session.time_range() else {
+            bail!(
+                "{}: the session has no timestamps, so there is no time 0 for Label Studio",
+                path.display()
+            );
+        };
+        let (csv, chans) = session_csv(&session, path, origin_ns, opts)?;
+        for c in chans {
+            if !channels.iter().any(|x| x.column == c.column) {
+                channels.push(c);
+            }
+        }
+        let csv_path = out.join(format!("{id}.csv"));
+        store::write_atomic(&csv_path, &csv)
+            .with_context(|| format!("cannot write {}", csv_path.display()))?;
+        csvs.push(csv_path);
+        let (tracks, annotator) = match annotation_for(path, opts.annotator)? {
+            Some(ap) => {
+                let loaded = store::load(
+                    &ap,
+                    &LoadCheck {
+                        session_hash: None,
+                        vocabularies: Some(&vocabularies),
+                    },
+                )?;
+                for w in &loaded.warnings {
+                    eprintln!("warning: {w}");
+                }
+                annotated.push((id.clone(), ap));
+                (loaded.annotation.tracks, loaded.annotation.annotator)
+            }
+            None => (Vec::new(), String::new()),
+        };
+        for t in &tracks {
+            if let Some(s) = t.segments.iter().find(|s| s.start_ns < origin_ns) {
+                bail!(
+                    "{}: track {:?}: segment {:?} starts at {} ns, before the session's first timestamp {} ns; \
+                     Label Studio times are seconds from it and cannot be negative",
+                    path.display(),
+                    t.name,
+                    s.label,
+                    s.start_ns,
+                    origin_ns
+                );
+            }
+        }
+        let csv_url = format!("{}{id}.csv", opts.csv_url);
+        tasks.push(ls::to_task(
+            &tracks,
+            &TaskOptions {
+                origin_ns,
+                session_id: &id,
+                session_hash: &session.meta.content_hash,
+                annotator: &annotator,
+                csv: &csv_url,
+            },
+        ));
+        all_tracks.extend(tracks);
+    }
+    let config = ls::config_xml(&channels, &ls::controls_for(&all_tracks, &vocabularies));
+    let config_path = out.join(CONFIG_FILE);
+    store::write_atomic(&config_path, config.as_bytes())
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let mut text = serde_json::to_string_pretty(&tasks).context("cannot serialise the tasks")?;
+    text.push('\n');
+    let tasks_path = out.join(TASKS_FILE);
+    store::write_atomic(&tasks_path, text.as_bytes())
+        .with_context(|| format!("cannot write {}", tasks_path.display()))?;
+    Ok(Exported {
+        tasks: tasks_path,
+        config: config_path,
+        csvs,
+        annotated,
+    })
+}
+
+/// Import a Label Studio JSON export into the annotations (of `annotator`) of the sessions under `dataset`.
+/// Everything is checked before anything is written: a malformed file, a task whose session is not in the
+/// dataset, a refused region or (without `force`) an existing annotation leaves every file as it was.
+pub fn import_labelstudio(
+    file: &Path,
+    dataset: &Path,
+    annotator: &str,
+    force: bool,
+) -> anyhow::Result<(Vec<Outcome>, Vec<String>)> {
+    store::check_annotator(annotator)?;
+    let vocabularies = Vocabularies::load_default().context("loading the vocabularies")?;
+    let tasks = ls::read(file)?;
+    let files = session_files(&[dataset.to_path_buf()])?;
+    let mut by_id: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    for f in files {
+        by_id.entry(store::session_id(&f)).or_default().push(f);
+    }
+    let mut general = Vec::new();
+    let mut plans: Vec<(PathBuf, Session, Vec<Track>, Vec<String>)> = Vec::new();
+    let mut seen: BTreeMap<String, String> = BTreeMap::new();
+    for task in &tasks {
+        let place = task.place();
+        if task.annotation.is_none() && task.predictions.is_empty() {
+            general.push(format!(
+                "{}: {place} has no annotation; session {} left as it is",
+                file.display(),
+                task.session_id
+            ));
+            general.extend(task.warnings.iter().cloned());
+            continue;
+        }
+        if let Some(first) = seen.insert(task.session_id.clone(), place.clone()) {
+            bail!(
+                "{}: {place} and {first} are both of session {}; keep one task per session",
+                file.display(),
+                task.session_id
+            );
+        }
+        let session_path = match by_id.get(&task.session_id).map(Vec::as_slice) {
+            Some([p]) => p.clone(),
+            Some(many) => bail!(
+                "{}: {place}: several sessions under {} have id {} ({}); import with --dataset naming the folder \
+                 of one",
+                file.display(),
+                dataset.display(),
+                task.session_id,
+                many.iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => bail!(
+                "{}: {place}: no session {}.mcap under {}",
+                file.display(),
+                task.session_id,
+                dataset.display()
+            ),
+        };
+        let session = load_session(&session_path)?;
+        let Some((origin_ns, end_ns)) = session_span(&session) else {
+            bail!(
+                "{}: the session has no timestamps, so Label Studio times cannot be placed on it",
+                session_path.display()
+            );
+        };
+        let mut warnings = task.warnings.clone();
+        if let Some(h) = &task.session_hash
+            && !h.is_empty()
+            && *h != session.meta.content_hash
+        {
+            warnings.push(format!(
+                "{}: {place} was exported from session content hash {} but {} has hash {}: check that the times \
+                 line up",
+                file.display(),
+                h.get(..12).unwrap_or(h),
+                session_path.display(),
+                session
+                    .meta
+                    .content_hash
+                    .get(..12)
+                    .unwrap_or(&session.meta.content_hash)
+            ));
+        }
+        let tracks = ls::tracks_of(
+            task,
+            file,
+            Clock { origin_ns, end_ns },
+            Some(&vocabularies),
+            &mut warnings,
+        )?;
+        plans.push((session_path, session, tracks, warnings));
+    }
+    if !force {
+        let existing: Vec<String> = plans
+            .iter()
+            .filter(|(p, ..)| annotation_exists(p, annotator))
+            .map(|(p, ..)| store::annotation_path(p, annotator).display().to_string())
+            .collect();
+        if !existing.is_empty() {
+            bail!(
+                "{} annotation(s) of {annotator:?} already exist ({}); the import would replace them: pass --force \
+                 to replace them (the old versions are kept in .backups/ next to each), or import with another \
+                 --annotator. Nothing was written.",
+                existing.len(),
+                existing.join(", ")
+            );
+        }
+    }
+    let mut outcomes = Vec::with_capacity(plans.len());
+    for (path, session, tracks, warnings) in plans {
+        outcomes.push(replace_tracks(
+            &path,
+            &session,
+            annotator,
+            tracks,
+            force,
+            &vocabularies,
+            warnings,
+        )?);
+    }
+    Ok((outcomes, general))
+}
+
+/// The text `surgemark import labelstudio` prints.
+pub fn import_report(file: &Path, outcomes: &[Outcome]) -> String {
+    let mut r = String::new();
+    let n: usize = outcomes
+        .iter()
+        .flat_map(|o| &o.tracks)
+        .map(|t| t.segments.len())
+        .sum();
+    let _ = writeln!(
+        r,
+        "imported {} task(s), {n} segment(s) from {}",
+        outcomes.len(),
+        file.display()
+    );
+    for o in outcomes {
+        let _ = writeln!(r, "{}:", o.path.display());
+        for t in &o.tracks {
+            let kind = match t.kind {
+                TrackKind::Surgeme => "surgeme",
+                TrackKind::ForceState => "force-state",
+                TrackKind::Free => "free",
+            };
+            let _ = writeln!(
+                r,
+                "  {:?}: {} segment(s), {kind} track{}",
+                t.name,
+                t.segments.len(),
+                if t.read_only {
+                    ", automatic (read-only)"
+                } else {
+                    ""
+                }
+            );
+        }
+        if let Some(b) = &o.backup {
+            let _ = writeln!(r, "  the replaced annotation is kept as {}", b.display());
+        }
+    }
+    r
+}
+
+/// `export labelstudio`: export and print what was written.
+pub fn run_export(dataset: &Path, out: &Path, opts: &ExportOptions<'_>) -> anyhow::Result<()> {
+    let e = export_labelstudio(dataset, out, opts)?;
+    println!(
+        "wrote {} task(s) ({} with an annotation) to {}, the labelling config to {} and {} CSV file(s)",
+        e.csvs.len(),
+        e.annotated.len(),
+        e.tasks.display(),
+        e.config.display(),
+        e.csvs.len()
+    );
+    Ok(())
+}
