@@ -792,6 +792,10 @@ fn regions_may_end_up_to_a_millisecond_after_the_session_end() {
                "value": {{"start": 19.5, "end": {end}, "instant": false, "timeserieslabels": ["idle"]}}}}"#
         ))
     };
+    // Seconds as Label Studio stores them come back at the nearest ns (8.2 · 10⁹ is 8199999999.999999 in f64).
+    let tasks = ls::parse(&r("20.0").replace("19.5", "8.2"), p).unwrap();
+    let t = ls::tracks_of(&tasks[0], p, clock(), None, &mut Vec::new()).unwrap();
+    assert_eq!(t[1].segments, vec![seg(8_200, 20_000, "idle")]);
     // 0.9 ms beyond the end (last timestamp + one sample interval): kept as it is.
     let tasks = ls::parse(&r("20.0109"), p).unwrap();
     let t = ls::tracks_of(&tasks[0], p, clock(), None, &mut Vec::new()).unwrap();
@@ -811,5 +815,85 @@ fn regions_may_end_up_to_a_millisecond_after_the_session_end() {
             "[19.5 s, 20.011 s) lies outside the session, which runs from 0 s to 20.009876543 s"
         ),
         "{e}"
+    );
+}
+
+#[test]
+fn cli_export_of_several_time_bases_needs_channels_or_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut fast = Stream::new("/PSM1/measured_cv", "");
+    fast.timestamps = (0..101).map(|i| T0 + i * 10 * MS).collect();
+    fast.channels = vec![Channel {
+        name: "twist.linear.x".into(),
+        values: (0..101).map(|i| i as f64).collect(),
+    }];
+    let mut slow = Stream::new("/PSM1/jaw/measured_js", "");
+    slow.timestamps = (0..11).map(|i| T0 + i * 100 * MS).collect();
+    slow.channels = vec![Channel {
+        name: "position[0]".into(),
+        values: (0..11).map(|i| 10.0 * i as f64).collect(),
+    }];
+    let mut s = Session::default();
+    s.streams.push(fast);
+    s.streams.push(slow);
+    let path = dir.path().join("two.mcap");
+    write_session(&s, &path, WriteOptions::default()).unwrap();
+    let out = dir.path().join("ls");
+    let e = run_err(
+        bin()
+            .args(["export", "labelstudio"])
+            .arg(&path)
+            .arg("--out")
+            .arg(&out),
+    );
+    assert!(
+        e.contains("two.mcap: the chosen channels have 2 different time bases (first streams: /PSM1/measured_cv, \
+                    /PSM1/jaw/measured_js)"),
+        "{e}"
+    );
+    assert!(!out.join("tasks.json").exists());
+    // One time base chosen by glob: the 10 Hz stream alone.
+    run_ok(
+        bin()
+            .args(["export", "labelstudio"])
+            .arg(&path)
+            .arg("--out")
+            .arg(&out)
+            .args(["--channels", "/PSM1/jaw/*"]),
+    );
+    let csv = std::fs::read_to_string(out.join("two.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 12);
+    assert_eq!(
+        lines[..3],
+        [
+            "time,/PSM1/jaw/measured_js/position[0]",
+            "0.000000000,0",
+            "0.100000000,10"
+        ]
+    );
+    // Resampled at 20 Hz onto one time base (linear interpolation).
+    run_ok(
+        bin()
+            .args(["export", "labelstudio"])
+            .arg(&path)
+            .arg("--out")
+            .arg(&out)
+            .args(["--rate", "20"]),
+    );
+    let csv = std::fs::read_to_string(out.join("two.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(
+        lines[..3],
+        [
+            "time,/PSM1/measured_cv/twist.linear.x,/PSM1/jaw/measured_js/position[0]",
+            "0.000000000,0,0",
+            "0.050000000,5,5"
+        ]
+    );
+    let config = std::fs::read_to_string(out.join("config.xml")).unwrap();
+    assert!(
+        config.contains(r#"<Channel column="/PSM1/jaw/measured_js/position[0]""#),
+        "{config}"
     );
 }
