@@ -897,3 +897,32 @@ fn cli_export_of_several_time_bases_needs_channels_or_rate() {
         "{config}"
     );
 }
+
+#[test]
+fn import_into_an_annotation_open_in_an_editor_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (session, _) = session_in(dir.path(), "trial");
+    let (_ws, _) = surgemark::annotate::store::Workspace::open(
+        &session,
+        "jdoe",
+        &surgemark::annotate::store::OpenOptions::default(),
+    )
+    .unwrap();
+    let err = run_err(
+        bin()
+            .args(["import", "labelstudio"])
+            .arg(fx("valid.json"))
+            .arg("--dataset")
+            .arg(dir.path())
+            .args(["--annotator", "jdoe", "--force"]),
+    );
+    let ap = store::annotation_path(&session, "jdoe");
+    assert!(
+        err.contains(&format!(
+            "{} is open in another surgemark process",
+            ap.display()
+        )),
+        "{err}"
+    );
+    assert!(!ap.exists());
+}
