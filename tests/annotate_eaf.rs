@@ -10,53 +10,13 @@ use surgemark::annotate::store::{self, LoadCheck, OpenOptions, Workspace};
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::annotate::{Annotation, Edit, Segment, Track, TrackKind};
 use surgemark::cli::import_eaf::session_span;
-use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::session::{Channel, Session, Stream, load_session};
+use surgemark::session::load_session;
 
-/// First timestamp of the test session (ELAN time 0).
-const T0: i64 = 1_700_000_000_000_000_000;
-const MS: i64 = 1_000_000;
-/// The test session: 2001 samples every 10 ms, so it ends at 20 000 ms + one 10 ms sample.
-const SESSION_END_MS: i64 = 20_010;
+mod exchange_support;
+use exchange_support::{MS, SESSION_END_MS, T0, bin, seg, session_in};
 
 fn fx(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/eaf")
-        .join(name)
-}
-
-fn bin() -> Command {
-    Command::cargo_bin("surgemark").unwrap()
-}
-
-fn ms(t: i64) -> i64 {
-    T0 + t * MS
-}
-
-fn seg(a: i64, b: i64, label: &str) -> Segment {
-    Segment::new(ms(a), ms(b), label)
-}
-
-/// A 20 s session (one 100 Hz twist stream) written as MCAP into `dir`.
-fn session_in(dir: &Path, name: &str) -> (PathBuf, Session) {
-    let mut st = Stream::new("/PSM1/measured_cv", "");
-    st.timestamps = (0..2001).map(|i| T0 + i * 10 * MS).collect();
-    st.channels = ["twist.linear.x", "twist.linear.y", "twist.linear.z"]
-        .iter()
-        .enumerate()
-        .map(|(k, n)| Channel {
-            name: n.to_string(),
-            values: (0..2001)
-                .map(|i| (i as f64 * 0.01 + k as f64).sin())
-                .collect(),
-        })
-        .collect();
-    let mut s = Session::default();
-    s.streams.push(st);
-    let path = dir.join(format!("{name}.mcap"));
-    write_session(&s, &path, WriteOptions::default()).unwrap();
-    let loaded = load_session(&path).unwrap();
-    (path, loaded)
+    exchange_support::fixture("eaf", name)
 }
 
 fn import_opts<'a>(v: &'a Vocabularies) -> ImportOptions<'a> {
