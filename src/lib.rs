@@ -6,6 +6,8 @@
 pub mod annotate;
 pub mod cli;
 pub mod core;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod keymap;
 pub mod pipeline;
 pub mod session;

@@ -905,3 +905,21 @@ fn summary_without_channel_records_reads_them_from_the_chunks() {
     assert_eq!(out.streams[0].len(), 50);
     assert_eq!(out.streams[0].channels[6].values[49], 49.0);
 }
+
+/// Fuzz finding (docs/fuzzing.md, `mcap_read`): a channel record inside a chunk whose metadata map length says
+/// 1 937 055 853 bytes made the `mcap` crate's parser reserve 1.9 GB for it. The record is now refused before
+/// it is parsed, with the field named, and the rest of the file is read.
+#[test]
+fn a_channel_record_declaring_metadata_longer_than_itself_is_skipped_with_the_field_named() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/mcap_read/channel_metadata_length_1937055853.mcap");
+    let bytes = std::fs::read(&path).unwrap();
+    let out = read(&bytes);
+    assert!(
+        out.warnings.iter().any(
+            |w| w.contains("the channel metadata declares 1937055853 bytes but the record has")
+        ),
+        "{:#?}",
+        out.warnings
+    );
+}

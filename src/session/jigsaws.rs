@@ -185,6 +185,11 @@ pub fn read_meta(path: &Path) -> Result<Vec<MetaRow>, JigsawsLoadError> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_meta(&text, path)
+}
+
+/// Parse the text of a `meta_file_<Task>.txt`; `path` names it in errors.
+pub fn parse_meta(text: &str, path: &Path) -> Result<Vec<MetaRow>, JigsawsLoadError> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let f: Vec<&str> = line.split_whitespace().collect();

@@ -6,6 +6,7 @@
 //! - Loading a session from a path (hash, id, groups) is [`crate::session::load`].
 
 pub mod cdr;
+pub mod guard;
 pub mod json;
 pub mod read;
 pub mod ros2msg;

@@ -858,7 +858,10 @@ fn register_records(reg: &mut Registry, buf: &[u8]) {
 }
 
 fn register_one(reg: &mut Registry, opcode: u8, body: &[u8]) {
-    match mcap::read::parse_record(opcode, body) {
+    let parsed = super::guard::fields_fit(opcode, body)
+        .map_err(|e| e.to_string())
+        .and_then(|()| mcap::read::parse_record(opcode, body).map_err(|e| e.to_string()));
+    match parsed {
         Ok(records::Record::Schema { header, data }) => {
             reg.add_schema(header.id, header.name, header.encoding, &data)
         }
@@ -1009,7 +1012,10 @@ fn hex_prefix(bytes: &[u8]) -> String {
 
 /// Keep a metadata record; a malformed one is a warning, not an error.
 fn read_metadata(reg: &mut Registry, at: usize, body: &[u8]) {
-    match mcap::read::parse_record(op::METADATA, body) {
+    let parsed = super::guard::fields_fit(op::METADATA, body)
+        .map_err(|e| e.to_string())
+        .and_then(|()| mcap::read::parse_record(op::METADATA, body).map_err(|e| e.to_string()));
+    match parsed {
         Ok(records::Record::Metadata(m)) => {
             reg.metadata.insert(m.name, m.metadata);
         }
@@ -1070,13 +1076,17 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
     let mut reg = Registry::default();
     let mut out = ReadOutput::default();
     if let Ok(Some((op::HEADER, body, _))) = next_record(bytes, MAGIC.len())
+        && super::guard::fields_fit(op::HEADER, body).is_ok()
         && let Ok(records::Record::Header(h)) = mcap::read::parse_record(op::HEADER, body)
     {
         out.profile = h.profile;
     }
     let ends_with_magic = bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC);
     let summary = if ends_with_magic {
-        match mcap::read::Summary::read(bytes) {
+        match super::guard::summary_fits(bytes, MAGIC.len())
+            .map_err(|e| e.to_string())
+            .and_then(|()| mcap::read::Summary::read(bytes).map_err(|e| e.to_string()))
+        {
             Ok(s) => s,
             Err(e) => {
                 reg.warnings.push(format!(
