@@ -2,7 +2,7 @@ use crate::annotate::store::check_annotator;
 use crate::annotate::vocab::Vocabularies;
 use crate::keymap::Keymap;
 use crate::tui::app::{App, Config};
-use crate::tui::load::{LoadFn, discover};
+use crate::tui::load::{FirstLookFn, LoadFn, discover};
 use crate::tui::theme::Theme;
 use anyhow::Context;
 use clap::Args;
@@ -69,5 +69,17 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
     let loader: LoadFn = Arc::new(|path, progress| {
         crate::session::load::load_session_with_progress(path, progress).map_err(|e| e.to_string())
     });
-    crate::tui::runtime::run(app, loader)
+    // Files smaller than this load whole in well under a second (a 10-minute 200 Hz dVRK recording, 213 MB,
+    // loads in 0.7 s, docs/benchmarks.md; 64 MB is about 3 minutes of it).
+    const FIRST_LOOK_FROM_BYTES: u64 = 64 << 20;
+    let first_look: FirstLookFn = Arc::new(|path| {
+        let big = std::fs::metadata(path).is_ok_and(|m| m.len() >= FIRST_LOOK_FROM_BYTES);
+        if !big {
+            return None;
+        }
+        crate::session::load_first(path, crate::session::load::FIRST_LOOK_NS)
+            .ok()
+            .flatten()
+    });
+    crate::tui::runtime::run(app, loader, Some(first_look))
 }

@@ -7,6 +7,7 @@
 //! file and each channel's problem, not an empty session.
 
 use super::groups::find_groups;
+use super::mcap::read::read_mcap_first;
 use super::mcap::{ReadError, Source, read_mcap};
 use super::{Session, SessionMeta};
 use sha2::{Digest, Sha256};
@@ -52,6 +53,50 @@ pub fn load_session_with_progress(
     path: &Path,
     progress: &mut dyn FnMut(f64),
 ) -> Result<Session, LoadError> {
+    check_extension(path)?;
+    let map = map_file(path)?;
+    let bytes: &[u8] = map.as_deref().unwrap_or(&[]);
+    let out = read_mcap(
+        Source {
+            bytes,
+            map: map.as_ref(),
+        },
+        progress,
+    )
+    .map_err(|source| LoadError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    session_from(path, out)
+}
+
+/// How much of a long recording [`load_first`] reads for the first look: 2 minutes.
+pub const FIRST_LOOK_NS: u64 = 120_000_000_000;
+
+/// The first `window_ns` of the recording at `path` (the chunks that start in it), for a first look while the
+/// whole file loads; `None` when that is not quicker than [`load_session`] (no chunk index, or every chunk starts
+/// in the window). The session has no content hash (empty) and ends early; use it for display only.
+pub fn load_first(path: &Path, window_ns: u64) -> Result<Option<Session>, LoadError> {
+    check_extension(path)?;
+    let map = map_file(path)?;
+    let bytes: &[u8] = map.as_deref().unwrap_or(&[]);
+    let out = read_mcap_first(
+        Source {
+            bytes,
+            map: map.as_ref(),
+        },
+        window_ns,
+        &mut |_| {},
+    )
+    .map_err(|source| LoadError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    out.map(|out| session_from(path, out)).transpose()
+}
+
+/// Only `.mcap` files are sessions.
+fn check_extension(path: &Path) -> Result<(), LoadError> {
     let extension = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
@@ -66,32 +111,28 @@ pub fn load_session_with_progress(
             },
         });
     }
+    Ok(())
+}
+
+/// A read-only memory map of the file (`None` for an empty file).
+fn map_file(path: &Path) -> Result<Option<memmap2::Mmap>, LoadError> {
     let io = |source| LoadError::Io {
         path: path.to_path_buf(),
         source,
     };
     let file = std::fs::File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
-    let map = if len == 0 {
-        None
-    } else {
-        // SAFETY: the map is read-only. If another process truncates the file while it is mapped, reads of the
-        // lost pages raise SIGBUS; recordings are not modified while being analysed, the same assumption every
-        // mmap-based MCAP reader makes.
-        Some(unsafe { memmap2::Mmap::map(&file) }.map_err(io)?)
-    };
-    let bytes: &[u8] = map.as_deref().unwrap_or(&[]);
-    let out = read_mcap(
-        Source {
-            bytes,
-            map: map.as_ref(),
-        },
-        progress,
-    )
-    .map_err(|source| LoadError::Mcap {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    if len == 0 {
+        return Ok(None);
+    }
+    // SAFETY: the map is read-only. If another process truncates the file while it is mapped, reads of the
+    // lost pages raise SIGBUS; recordings are not modified while being analysed, the same assumption every
+    // mmap-based MCAP reader makes.
+    Ok(Some(unsafe { memmap2::Mmap::map(&file) }.map_err(io)?))
+}
+
+/// The session of what was read from `path`: id (the file stem), groups, metadata, warnings.
+fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, LoadError> {
     if out.streams.is_empty() && out.channels > 0 {
         return Err(LoadError::Unreadable {
             path: path.to_path_buf(),

@@ -12,5 +12,5 @@ pub mod simulate;
 pub mod timeline;
 pub mod units;
 
-pub use load::{LoadError, load_session, load_session_with_progress};
+pub use load::{LoadError, load_first, load_session, load_session_with_progress};
 pub use model::*;

@@ -78,6 +78,9 @@ impl App {
     /// Apply an edit through the history; journal and save it. Returns false (and says why) if refused.
     pub(crate) fn apply_edit(&mut self, edit: Edit, fx: &mut Vec<Effect>) -> bool {
         let Some(i) = self.current else { return false };
+        if self.still_loading() {
+            return false;
+        }
         let Some(d) = self.doc_mut() else {
             return false;
         };
@@ -95,6 +98,19 @@ impl App {
                 false
             }
         }
+    }
+
+    /// True (and says so) while the current session is a first look at a long recording: the annotation file
+    /// opens, with its journal, when the whole recording is in.
+    fn still_loading(&mut self) -> bool {
+        let Some(f) = self.doc().and_then(|d| d.loading) else {
+            return false;
+        };
+        self.error(format!(
+            "still loading ({:.0}%): editing starts when the whole recording is in",
+            f * 100.0
+        ));
+        true
     }
 
     /// After any change of the annotation: a new generation to save.
@@ -711,6 +727,9 @@ impl App {
             }
             Action::Undo | Action::Redo => {
                 let Some(i) = self.current else { return };
+                if self.still_loading() {
+                    return;
+                }
                 let undo = a == Action::Undo;
                 let d = self.doc_mut().expect("checked");
                 let done = if undo {

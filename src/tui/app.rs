@@ -39,6 +39,12 @@ pub enum Event {
         session: usize,
         result: Result<Box<Opened>, String>,
     },
+    /// The first minutes of a long recording, to show while the rest loads (`Loaded` follows). Its annotation
+    /// is the saved file, read-only: edits wait for `Loaded`.
+    FirstLook {
+        session: usize,
+        opened: Box<Opened>,
+    },
     Saved {
         session: usize,
         generation: u64,
@@ -238,6 +244,9 @@ pub struct Doc {
     /// Template or free marking in progress.
     pub marker: Option<Marker>,
     pub playback: Option<Playback>,
+    /// `Some(fraction loaded)` while this is the first look at a long recording (`Event::FirstLook`): its data
+    /// ends early and editing waits for the whole recording.
+    pub loading: Option<f64>,
     /// Begin mark of a segment being made with segment_begin / segment_end.
     pub begin_mark: Option<i64>,
     /// Label for the next segment made without a label.
@@ -273,6 +282,7 @@ impl Doc {
             save: SaveState::default(),
             marker: None,
             playback: None,
+            loading: None,
             begin_mark: None,
             next_label: None,
             start,
@@ -288,6 +298,29 @@ impl Doc {
     pub fn rel_s(&self, t: i64) -> f64 {
         (t - self.start) as f64 * 1e-9
     }
+}
+
+/// Carry the view `v` of a first look over to the whole recording `d`: the time window and cursor (clamped),
+/// and the plots when every channel they show exists in `d`.
+fn keep_view(d: &mut Doc, v: ViewState) {
+    let valid = v.plots.iter().flat_map(|p| &p.channels).all(|c| {
+        d.session
+            .streams
+            .get(c.stream)
+            .is_some_and(|s| c.channel < s.channels.len())
+    });
+    if valid && !v.plots.is_empty() {
+        d.view.focus = v.focus.min(v.plots.len() - 1);
+        d.view.plots = v.plots;
+    }
+    if v.t0 < v.t1 && v.t0 >= d.start && v.t1 <= d.end {
+        d.view.t0 = v.t0;
+        d.view.t1 = v.t1;
+    }
+    d.view.cursor = v.cursor.clamp(d.start, d.end - 1);
+    d.view.active_track = v
+        .active_track
+        .min(d.annotation.tracks.len().saturating_sub(1));
 }
 
 /// Up to three plots from the semantic groups (PSM positions, force, ...), else the first channels.
@@ -617,16 +650,15 @@ impl App {
             }
             Event::Tick(now) => self.on_tick(now, &mut fx),
             Event::LoadProgress { session, fraction } => {
-                if let Some(SessionEntry {
-                    state: LoadState::Loading { fraction: f },
-                    ..
-                }) = self.sessions.get_mut(session)
-                {
-                    *f = fraction;
-                    self.dirty = true;
+                match self.sessions.get_mut(session).map(|e| &mut e.state) {
+                    Some(LoadState::Loading { fraction: f }) => *f = fraction,
+                    Some(LoadState::Ready(d)) if d.loading.is_some() => d.loading = Some(fraction),
+                    _ => return fx,
                 }
+                self.dirty = true;
             }
             Event::Loaded { session, result } => self.on_loaded(session, result),
+            Event::FirstLook { session, opened } => self.on_first_look(session, opened),
             Event::Saved {
                 session,
                 generation,
@@ -654,17 +686,45 @@ impl App {
         fx
     }
 
+    /// Show the first minutes of a long recording while it loads (only while nothing else is shown).
+    fn on_first_look(&mut self, session: usize, opened: Box<Opened>) {
+        let Some(entry) = self.sessions.get_mut(session) else {
+            return;
+        };
+        let LoadState::Loading { fraction } = entry.state else {
+            return;
+        };
+        let mut doc = Doc::new(*opened);
+        doc.loading = Some(fraction);
+        let shown = doc.rel_s(doc.end);
+        entry.state = LoadState::Ready(Box::new(doc));
+        self.dirty = true;
+        if self.current == Some(session) {
+            self.info(format!(
+                "showing the first {shown:.0} s while the rest loads; editing starts when the whole recording is in"
+            ));
+        }
+    }
+
     fn on_loaded(&mut self, session: usize, result: Result<Box<Opened>, String>) {
         let Some(entry) = self.sessions.get_mut(session) else {
             return;
         };
         self.dirty = true;
+        // The view of a first look carries over (where the user went while the rest loaded).
+        let first_view = match &entry.state {
+            LoadState::Ready(d) if d.loading.is_some() => Some(d.view.clone()),
+            _ => None,
+        };
         match result {
             Ok(o) => {
                 let notes = o.notes.clone();
                 let restored = o.restored;
                 entry.name = o.session.meta.id.clone();
                 let mut doc = Doc::new(*o);
+                if let Some(v) = first_view {
+                    keep_view(&mut doc, v);
+                }
                 if restored > 0 {
                     // The replayed edits are on disk only in the journal until the next save.
                     doc.save.generation = 1;

@@ -12,6 +12,29 @@ use std::sync::Arc;
 /// Reads a session file, reporting the fraction done. The real one is `session::load`; tests pass their own.
 pub type LoadFn = Arc<dyn Fn(&Path, &mut dyn FnMut(f64)) -> Result<Session, String> + Send + Sync>;
 
+/// Reads the first minutes of a long recording, or `None` when the whole file loads as quickly
+/// (`session::load_first`).
+pub type FirstLookFn = Arc<dyn Fn(&Path) -> Option<Session> + Send + Sync>;
+
+/// What a first look shows: the session read so far, and the annotator's saved annotation read-only (the file
+/// is opened for editing, with its lock and journal, by [`open`] once the whole recording is in). Without a
+/// saved file, the default tracks.
+pub fn first_look(path: &Path, annotator: &str, vocab: &Vocabularies, session: Session) -> Opened {
+    let mut o = Opened::new(session, annotator);
+    let file = store::annotation_path(path, annotator);
+    if file.exists() {
+        let check = LoadCheck {
+            session_hash: None,
+            vocabularies: Some(vocab),
+        };
+        match store::load(&file, &check) {
+            Ok(l) => o.annotation = l.annotation,
+            Err(e) => o.notes.push(format!("{}: {e}", file.display())),
+        }
+    }
+    o
+}
+
 /// Why the paths given to `surgemark open` name no sessions.
 #[derive(Debug, thiserror::Error)]
 pub enum DiscoverError {

@@ -673,7 +673,9 @@ impl App {
             .sessions
             .iter()
             .filter_map(|e| match &e.state {
-                LoadState::Ready(d) => Some((d.session.meta.id.clone(), d.annotation.clone())),
+                LoadState::Ready(d) if d.loading.is_none() => {
+                    Some((d.session.meta.id.clone(), d.annotation.clone()))
+                }
                 _ => None,
             })
             .collect();

@@ -12,7 +12,7 @@ use crate::annotate::journal::JournalOp;
 use crate::annotate::store::{SaveJob, Saved};
 use crate::train::job::{JobError, JobEvent, JobHandle, JobId, JobOptions, spawn_job};
 use crate::tui::app::{App, Effect, Event};
-use crate::tui::load::{self, LoadFn};
+use crate::tui::load::{self, FirstLookFn, LoadFn};
 use crate::tui::ml::{RetrainKind, RetrainRequest, TrainerState, run_retrain};
 use crate::tui::view;
 use crossterm::event::{DisableMouseCapture, EnableMouseCapture};
@@ -221,6 +221,7 @@ struct Runtime {
     trainer: Arc<Mutex<TrainerState>>,
     job: Option<JobHandle>,
     loader: LoadFn,
+    first_look: Option<FirstLookFn>,
     ticking: Arc<AtomicBool>,
     saver: Option<Sender<SaveRequest>>,
     workspaces: HashMap<usize, Workspace>,
@@ -365,6 +366,7 @@ impl Runtime {
     fn spawn_load(&mut self, app: &App, session: usize, path: PathBuf) {
         let tx = self.tx.clone();
         let loader = self.loader.clone();
+        let first = self.first_look.clone();
         let vocab = app.vocab.clone();
         let annotator = app.config.annotator.clone();
         let spawned = thread::Builder::new()
@@ -382,6 +384,18 @@ impl Runtime {
                         }));
                     }
                 };
+                if let Some(first) = &first {
+                    // A first look at a long recording while the rest loads; its errors are the full load's.
+                    let look = catch_unwind(AssertUnwindSafe(|| {
+                        first(&path).map(|s| load::first_look(&path, &annotator, &vocab, s))
+                    }));
+                    if let Ok(Some(o)) = look {
+                        let _ = tx.send(Msg::App(Event::FirstLook {
+                            session,
+                            opened: Box::new(o),
+                        }));
+                    }
+                }
                 let result = catch_unwind(AssertUnwindSafe(|| {
                     load::open(&path, &annotator, &vocab, &loader, &mut progress)
                 }))
@@ -476,7 +490,7 @@ impl Runtime {
 }
 
 /// Run the TUI until the user quits. The keymap must already be valid: this takes the terminal over.
-pub fn run(mut app: App, loader: LoadFn) -> anyhow::Result<()> {
+pub fn run(mut app: App, loader: LoadFn, first_look: Option<FirstLookFn>) -> anyhow::Result<()> {
     let (tx, rx) = mpsc::channel::<Msg>();
     let (save_tx, save_rx) = mpsc::channel();
     let ticking = Arc::new(AtomicBool::new(false));
@@ -501,6 +515,7 @@ pub fn run(mut app: App, loader: LoadFn) -> anyhow::Result<()> {
         trainer,
         job: None,
         loader,
+        first_look,
         ticking,
         saver: Some(save_tx),
         workspaces: HashMap::new(),

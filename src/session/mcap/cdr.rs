@@ -232,7 +232,19 @@ struct Compiler<'s> {
     schema: &'s MsgSchema,
     blocks: Vec<Block>,
     has_stamp: bool,
+    /// Fields and array elements compiled so far (bounded by [`MAX_PROGRAM_SIZE`]).
+    size: usize,
+    /// Bytes of the channel names they may get (bounded by [`MAX_PROGRAM_NAME_BYTES`]).
+    name_bytes: usize,
 }
+
+/// Fields and flattened array elements one schema may compile into. Nested fixed-size arrays multiply
+/// (`Parameter[6020]` of a type holding `T[256]` of a type holding ...): a 2 KB schema found by the
+/// `ros2msg_schema` fuzz target (docs/fuzzing.md) asked for more memory than the fuzzer allows, growing
+/// exponentially with the nesting. Real message types stay far below (sensor_msgs/JointState: 4 fields).
+pub const MAX_PROGRAM_SIZE: usize = 1 << 17;
+/// Bytes of channel names one schema may compile into (deeply nested paths are long).
+pub const MAX_PROGRAM_NAME_BYTES: usize = 16 << 20;
 
 impl Compiler<'_> {
     fn push_prims(&mut self, b: usize, kind: Prim, names: impl IntoIterator<Item = String>) {
@@ -318,6 +330,20 @@ impl Compiler<'_> {
         path: &str,
         depth: usize,
     ) -> Result<(), CompileError> {
+        let elements = match field.array {
+            ArrayKind::Fixed(n) => n.min(MAX_ARRAY_CHANNELS),
+            _ => 1,
+        };
+        self.size = self.size.saturating_add(elements);
+        self.name_bytes = self
+            .name_bytes
+            .saturating_add(elements.saturating_mul(path.len() + 6));
+        if self.size > MAX_PROGRAM_SIZE || self.name_bytes > MAX_PROGRAM_NAME_BYTES {
+            return Err(CompileError(format!(
+                "the schema flattens into more than {MAX_PROGRAM_SIZE} fields and array elements (at `{path}`: \
+                 nested fixed-size arrays multiply); not supported"
+            )));
+        }
         match (&field.base, field.array) {
             (BaseType::WString { .. }, _) => Err(CompileError(format!(
                 "field `{path}` is a wstring, whose CDR layout differs between ROS 2 middlewares; wstring \
@@ -412,6 +438,8 @@ impl Program {
             schema,
             blocks: vec![Block::default()],
             has_stamp: false,
+            size: 0,
+            name_bytes: 0,
         };
         c.compile_message(0, &schema.root, "", 0, true)?;
         Ok(Program {

@@ -1030,8 +1030,13 @@ fn read_metadata(reg: &mut Registry, at: usize, body: &[u8]) {
 fn indexed_jobs<'a>(
     bytes: &'a [u8],
     summary: &mcap::read::Summary,
+    until: Option<u64>,
 ) -> Result<Vec<Job<'a>>, String> {
-    let mut idx: Vec<&records::ChunkIndex> = summary.chunk_indexes.iter().collect();
+    let mut idx: Vec<&records::ChunkIndex> = summary
+        .chunk_indexes
+        .iter()
+        .filter(|c| until.is_none_or(|u| c.message_start_time <= u))
+        .collect();
     idx.sort_by_key(|c| c.chunk_start_offset);
     let mut jobs = Vec::with_capacity(idx.len());
     for c in idx {
@@ -1064,6 +1069,27 @@ fn indexed_jobs<'a>(
 
 /// Read every stream of an MCAP file. `progress` receives the fraction of the file processed (0..=1).
 pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadOutput, ReadError> {
+    read_inner(src, None, progress).map(Option::unwrap_or_default)
+}
+
+/// Read only the chunks that start within `window_ns` of the file's first message: a quick first look at a long
+/// recording while the whole file loads. `None` when that would not be quicker than [`read_mcap`]: the file has
+/// no usable chunk index (a linear scan cannot skip ahead), or every chunk starts in the window. The output has
+/// no content hash (`content_hash` is empty), and its streams end where the last chunk read ends.
+pub fn read_mcap_first(
+    src: Source<'_>,
+    window_ns: u64,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Option<ReadOutput>, ReadError> {
+    read_inner(src, Some(window_ns), progress)
+}
+
+/// [`read_mcap`] (`first: None`, always `Some`) or [`read_mcap_first`].
+fn read_inner(
+    src: Source<'_>,
+    first: Option<u64>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Option<ReadOutput>, ReadError> {
     let bytes = src.bytes;
     if bytes.is_empty() {
         return Err(ReadError::Empty);
@@ -1113,8 +1139,27 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
                 .collect();
         }
         if !summary.chunk_indexes.is_empty() {
-            match indexed_jobs(bytes, summary) {
+            let until = first.map(|w| {
+                summary
+                    .chunk_indexes
+                    .iter()
+                    .map(|c| c.message_start_time)
+                    .min()
+                    .unwrap_or(0)
+                    .saturating_add(w)
+            });
+            match indexed_jobs(bytes, summary, until) {
                 Ok(list) => {
+                    if first.is_some() {
+                        let total = summary.chunk_indexes.len();
+                        if list.len() >= total {
+                            return Ok(None);
+                        }
+                        // Reserve for the part read, not the whole file.
+                        for v in reg.expected.values_mut() {
+                            *v = (*v as u128 * (list.len() as u128 + 1) / total as u128) as u64;
+                        }
+                    }
                     let mut schemas: Vec<_> = summary.schemas.values().collect();
                     schemas.sort_by_key(|s| s.id);
                     for s in schemas {
@@ -1156,6 +1201,9 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
             }
         }
     }
+    if first.is_some() && matches!(jobs, Jobs::Linear(_)) {
+        return Ok(None);
+    }
 
     let window = (rayon::current_num_threads() * 4).max(4);
     // The content hash is computed window by window while the window's pages are resident anyway.
@@ -1177,7 +1225,11 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
             break;
         }
         let end = batch.last().map(|j| j.end()).unwrap_or(0);
-        let to_hash = &bytes[hashed.min(end)..end];
+        let to_hash = if first.is_some() {
+            &[][..]
+        } else {
+            &bytes[hashed.min(end)..end]
+        };
         let results: Vec<Result<JobResult, UnpackError>> = if register_from_chunks {
             // Schema and channel records inside chunks must be registered, in file order, before the
             // messages are decoded: decompress all, register, then decode.
@@ -1259,8 +1311,10 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
         }
         progress((end as f64 / bytes.len() as f64).min(1.0));
     }
-    hasher.update(&bytes[hashed.min(bytes.len())..]);
-    out.content_hash = hex::encode(hasher.finalize());
+    if first.is_none() {
+        hasher.update(&bytes[hashed.min(bytes.len())..]);
+        out.content_hash = hex::encode(hasher.finalize());
+    }
     if let Jobs::Linear(scan) = &jobs {
         if scan.clean_end && !ends_with_magic {
             reg.warnings.push(
@@ -1317,5 +1371,5 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
     let outliers = crate::session::timeline::drop_outlier_streams(&mut out.streams);
     out.warnings.splice(0..0, outliers);
     progress(1.0);
-    Ok(out)
+    Ok(Some(out))
 }

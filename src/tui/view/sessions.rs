@@ -49,6 +49,11 @@ impl Widget for SessionList<'_> {
             let state = match &e.state {
                 LoadState::NotLoaded => String::new(),
                 LoadState::Loading { fraction } => format!("loading {:.0}%", fraction * 100.0),
+                LoadState::Ready(d) if d.loading.is_some() => format!(
+                    "loading {:.0}% (first {:.0} s shown)",
+                    d.loading.unwrap_or(0.0) * 100.0,
+                    d.session.duration_s()
+                ),
                 LoadState::Ready(d) => {
                     let m = &d.session.meta;
                     let n: usize = d.annotation.tracks.iter().map(|t| t.segments.len()).sum();

@@ -116,6 +116,9 @@ impl Widget for StatusBar<'_> {
         let mut left = String::new();
         match (doc, app.current.and_then(|c| app.sessions.get(c))) {
             (Some(d), _) => {
+                if let Some(f) = d.loading {
+                    left.push_str(&format!(" loading {:.0}% │", f * 100.0));
+                }
                 left.push_str(&format!(" {:.3} s", d.rel_s(d.view.cursor)));
                 if let Some(tr) = d.active_track() {
                     left.push_str(&format!(" │ {}: ", tr.name));
