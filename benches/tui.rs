@@ -61,6 +61,7 @@ fn hour_session() -> Session {
         },
         streams,
         groups,
+        ..Session::default()
     }
 }
 

@@ -10,9 +10,11 @@
 //! - [`jigsaws`]: JIGSAWS transcriptions (frame-exact import and export); [`segments_csv`]: CSV of segments;
 //!   [`eaf`]: ELAN `.eaf` files (export and import of tiers); [`labelstudio`]: Label Studio time-series tasks
 //!   (export) and Label Studio's JSON export (import).
+//! - [`embedded`]: annotations inside MCAP files (attachment, one JSON topic per track, metadata record).
 
 pub mod eaf;
 pub mod edit;
+pub mod embedded;
 pub mod history;
 pub mod jigsaws;
 pub mod journal;

@@ -23,21 +23,9 @@ pub struct Outcome {
     pub warnings: Vec<String>,
 }
 
-/// First timestamp and end of a session: the end is the latest over streams of the last timestamp plus that
-/// stream's median sample interval (the duration of its last sample).
+/// First timestamp and end of a session ([`Session::span`]).
 pub fn session_span(session: &Session) -> Option<(i64, i64)> {
-    let (start, _) = session.time_range()?;
-    let end = session
-        .streams
-        .iter()
-        .filter_map(|s| {
-            let last = *s.timestamps.last()?;
-            let mut d: Vec<i64> = s.timestamps.windows(2).map(|w| w[1] - w[0]).collect();
-            d.sort_unstable();
-            Some(last.saturating_add(d.get(d.len() / 2).copied().unwrap_or(0).max(0)))
-        })
-        .max()?;
-    Some((start, end))
+    session.span()
 }
 
 /// Import `file` into the annotation of `annotator` on the session at `session_path`.

@@ -5,10 +5,15 @@
 //! the semantic channel groups ([`crate::session::groups`]) and every non-fatal problem as a warning. A file whose
 //! channels are all skipped (unsupported encodings, such as rosbag2's `wrong_rmw_test` bag) is an error naming the
 //! file and each channel's problem, not an empty session.
+//!
+//! An annotated MCAP (`surgemark export mcap`) also gives its embedded annotations
+//! ([`Session::embedded_annotations`], see [`crate::annotate::embedded`]): its annotation topics are not streams,
+//! and an unreadable annotation attachment or message is a warning, not an error.
 
 use super::groups::find_groups;
 use super::mcap::{ReadError, Source, read_mcap};
 use super::{Session, SessionMeta};
+use crate::annotate::embedded;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -114,11 +119,24 @@ pub fn load_session_with_progress(
     if let Some(m) = out.metadata.get(super::mcap::read::SESSION_METADATA) {
         apply_session_metadata(&mut meta, m);
     }
-    Ok(Session {
+    let mut session = Session {
         meta,
         streams: out.streams,
         groups,
-    })
+        embedded_annotations: Vec::new(),
+    };
+    if !out.annotation_attachments.is_empty() || !out.annotation_topics.is_empty() {
+        let (found, warnings) = embedded::embedded_annotations(
+            path,
+            &out.annotation_attachments,
+            &out.annotation_topics,
+            &out.metadata,
+            session.span(),
+        );
+        session.embedded_annotations = found;
+        session.meta.warnings.extend(warnings);
+    }
+    Ok(session)
 }
 
 /// Task, surgeon, skill and the simulated flag from a `surgemark.session` metadata record. The id stays the file

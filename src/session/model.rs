@@ -249,6 +249,10 @@ pub struct Session {
     pub streams: Vec<Stream>,
     /// Semantic groups found in this session (filled by the loaders, see `session::groups`).
     pub groups: Vec<GroupChannels>,
+    /// Annotations carried inside the session file (an MCAP written by `surgemark export mcap`; see
+    /// `annotate::embedded`). Annotation files next to the session take precedence over these.
+    #[serde(skip)]
+    pub embedded_annotations: Vec<crate::annotate::embedded::EmbeddedAnnotation>,
 }
 
 impl Session {
@@ -294,6 +298,24 @@ impl Session {
             }
         }
         (lo <= hi).then_some((lo, hi))
+    }
+
+    /// First timestamp and end of the session: the end is the latest over streams of the last timestamp plus
+    /// that stream's median sample interval (the duration of its last sample). Annotation segments must lie
+    /// within it.
+    pub fn span(&self) -> Option<(i64, i64)> {
+        let (start, _) = self.time_range()?;
+        let end = self
+            .streams
+            .iter()
+            .filter_map(|s| {
+                let last = *s.timestamps.last()?;
+                let mut d: Vec<i64> = s.timestamps.windows(2).map(|w| w[1] - w[0]).collect();
+                d.sort_unstable();
+                Some(last.saturating_add(d.get(d.len() / 2).copied().unwrap_or(0).max(0)))
+            })
+            .max()?;
+        Some((start, end))
     }
 
     pub fn duration_s(&self) -> f64 {

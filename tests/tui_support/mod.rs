@@ -102,6 +102,7 @@ pub fn session(id: &str, task: Option<&str>, secs: f64, hz: f64, force: bool) ->
         },
         streams,
         groups,
+        ..Session::default()
     }
 }
 

@@ -2,9 +2,10 @@
 //!
 //! - [`ros2msg`] parses the schema text, [`cdr`] compiles it into a flat decoding program, [`json`] flattens
 //!   JSON messages, [`read`] walks the file (summary and chunk index when present, a linear scan otherwise),
-//!   [`write`] writes sessions as ROS 2 MCAP.
+//!   [`write`] writes sessions as ROS 2 MCAP, [`annotated`] copies a recording and adds an annotation to the copy.
 //! - Loading a session from a path (hash, id, groups) is [`crate::session::load`].
 
+pub mod annotated;
 pub mod cdr;
 pub mod json;
 pub mod read;

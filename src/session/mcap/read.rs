@@ -33,6 +33,7 @@
 use super::cdr::{ColMap, Columns, DecodeError, Program};
 use super::json::{JsonState, check_schema};
 use super::ros2msg::parse_schema;
+use crate::annotate::embedded::{self, AttachmentBytes, TopicMessages};
 use crate::session::{Channel, Stream};
 use byteorder::{ByteOrder, LittleEndian as LE};
 use mcap::records::{self, op};
@@ -83,8 +84,13 @@ pub struct ReadOutput {
     pub content_hash: String,
     /// The file's metadata records, by name (a later record of the same name wins).
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
-    /// Channel records in the file, including those that were skipped (`streams` has the rest).
+    /// Channel records in the file, including those that were skipped (`streams` has the rest), but not the
+    /// annotation channels.
     pub channels: usize,
+    /// Annotation channels (topics under [`embedded::TOPIC_PREFIX`]) with their raw messages: never streams.
+    pub annotation_topics: Vec<TopicMessages>,
+    /// Attachments named like annotation files (`*.annotation.json`), in file order.
+    pub annotation_attachments: Vec<AttachmentBytes>,
 }
 
 /// A byte source: the file bytes, and the memory map when there is one (to release pages after use).
@@ -96,6 +102,9 @@ pub struct Source<'a> {
 enum DecoderKind {
     Cdr(Arc<Program>),
     Json,
+    /// An annotation channel: messages are kept as they are (`ChannelDecoder::stream` indexes
+    /// `Registry::annotation_topics`).
+    Annotation,
 }
 
 struct ChannelDecoder {
@@ -336,6 +345,8 @@ struct Registry {
     expected: BTreeMap<u16, u64>,
     warnings: Vec<String>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
+    annotation_topics: Vec<TopicMessages>,
+    annotation_attachments: Vec<AttachmentBytes>,
 }
 
 impl Registry {
@@ -382,6 +393,18 @@ impl Registry {
         self.channel_topics.insert(ch.id, ch.topic.clone());
         if self.decoders.len() <= id {
             self.decoders.resize_with(id + 1, || None);
+        }
+        if embedded::is_annotation_topic(&ch.topic) {
+            self.annotation_topics.push(TopicMessages {
+                topic: ch.topic,
+                metadata: ch.metadata,
+                messages: Vec::new(),
+            });
+            self.decoders[id] = Some(Arc::new(ChannelDecoder {
+                kind: DecoderKind::Annotation,
+                stream: self.annotation_topics.len() - 1,
+            }));
+            return;
         }
         let topic = ch.topic.clone();
         let schema = if ch.schema_id == 0 {
@@ -444,6 +467,7 @@ impl Registry {
         let with_stamp = match &kind {
             DecoderKind::Cdr(p) => p.has_stamp,
             DecoderKind::Json => true,
+            DecoderKind::Annotation => false,
         };
         let stream = match self.streams.iter().position(|s| s.topic == topic) {
             Some(i) if self.streams[i].schema == schema_name => i,
@@ -502,9 +526,9 @@ impl Registry {
 
 /// Next record at `pos` in `buf`: `Ok(Some((opcode, body, next_pos)))`, `Ok(None)` at the end, `Err(pos)` when
 /// the record at `pos` is cut off.
-type RecordAt<'a> = (u8, &'a [u8], usize);
+pub(crate) type RecordAt<'a> = (u8, &'a [u8], usize);
 
-fn next_record(buf: &[u8], pos: usize) -> Result<Option<RecordAt<'_>>, usize> {
+pub(crate) fn next_record(buf: &[u8], pos: usize) -> Result<Option<RecordAt<'_>>, usize> {
     if pos >= buf.len() {
         return Ok(None);
     }
@@ -711,6 +735,8 @@ struct JobResult {
     /// Messages whose channel is not registered (or is skipped): channel id → count.
     skipped: HashMap<u16, usize>,
     problem: Option<String>,
+    /// Messages of annotation channels: `(annotation topic index, log time, data)`.
+    annotation_messages: Vec<(usize, u64, Vec<u8>)>,
 }
 
 /// Decode the messages of one unpacked job.
@@ -772,6 +798,11 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
             *res.skipped.entry(channel).or_insert(0) += 1;
             continue;
         };
+        if let DecoderKind::Annotation = dec.kind {
+            res.annotation_messages
+                .push((dec.stream, log_time, data.to_vec()));
+            continue;
+        }
         // A decoder exists only for ids below `decoders.len()`, the length of `slot_of`.
         let slot = match slot_of[channel as usize] {
             u32::MAX => {
@@ -779,7 +810,9 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
                 let mut cols = Columns::with_capacity(expected);
                 let state = match &dec.kind {
                     DecoderKind::Cdr(p) => BatchState::Cdr(p.new_colmap(&mut cols)),
-                    DecoderKind::Json => BatchState::Json(JsonState::new()),
+                    DecoderKind::Json | DecoderKind::Annotation => {
+                        BatchState::Json(JsonState::new())
+                    }
                 };
                 res.batches.push(ChannelBatch {
                     channel,
@@ -972,6 +1005,7 @@ impl<'a> LinearScan<'a> {
                         }
                         op::SCHEMA | op::CHANNEL => register_one(reg, opcode, body),
                         op::METADATA => read_metadata(reg, at, body),
+                        op::ATTACHMENT => read_attachment(reg, at, body),
                         op::DATA_END | op::FOOTER => {
                             self.done = true;
                             self.clean_end = true;
@@ -1017,6 +1051,48 @@ fn read_metadata(reg: &mut Registry, at: usize, body: &[u8]) {
         Err(e) => reg.warnings.push(format!(
             "the metadata record at byte {at} cannot be read ({e}); it was ignored"
         )),
+    }
+}
+
+/// Keep an attachment named like an annotation file (`*.annotation.json`); others are not read. A malformed one
+/// is a warning.
+fn read_attachment(reg: &mut Registry, at: usize, body: &[u8]) {
+    // The name is read before the record is parsed (which checks the CRC over all of the data): a video
+    // attachment is not touched.
+    let name = body
+        .get(16..20)
+        .map(|b| LE::read_u32(b) as usize)
+        .and_then(|n| body.get(20..20usize.checked_add(n)?))
+        .map(String::from_utf8_lossy);
+    if !name.is_some_and(|n| embedded::is_annotation_attachment(&n)) {
+        return;
+    }
+    match mcap::read::parse_record(op::ATTACHMENT, body) {
+        Ok(records::Record::Attachment { header, data, .. }) => {
+            reg.annotation_attachments.push(AttachmentBytes {
+                name: header.name,
+                media_type: header.media_type,
+                data: data.into_owned(),
+            })
+        }
+        Ok(_) => {}
+        Err(e) => reg.warnings.push(format!(
+            "the attachment record at byte {at} cannot be read ({e}); it was ignored"
+        )),
+    }
+}
+
+/// Attachments between the records of the data section, found by walking its top-level records (chunks are
+/// skipped by their length, so only their headers are touched). For files read through the chunk index.
+fn scan_attachments(reg: &mut Registry, bytes: &[u8]) {
+    let mut pos = MAGIC.len();
+    while let Ok(Some((opcode, body, next))) = next_record(bytes, pos) {
+        match opcode {
+            op::ATTACHMENT => read_attachment(reg, pos, body),
+            op::DATA_END | op::FOOTER => break,
+            _ => {}
+        }
+        pos = next;
     }
 }
 
@@ -1228,6 +1304,9 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
                     reg.streams[dec.stream].append(b);
                 }
             }
+            for (i, log_time, data) in r.annotation_messages {
+                reg.annotation_topics[i].messages.push((log_time, data));
+            }
         }
         let start = batch.first().map(|j| j.start()).unwrap_or(0);
         if let Some(map) = src.map
@@ -1289,15 +1368,22 @@ pub fn read_mcap(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadO
             ));
         }
     }
-    out.channels = reg.channel_topics.len();
+    if let Jobs::Indexed(_) = &jobs {
+        scan_attachments(&mut reg, bytes);
+    }
+    out.channels = reg.channel_topics.len() - reg.annotation_topics.len();
     let Registry {
         streams,
         warnings,
         metadata,
+        annotation_topics,
+        annotation_attachments,
         ..
     } = reg;
     out.warnings = warnings;
     out.metadata = metadata;
+    out.annotation_topics = annotation_topics;
+    out.annotation_attachments = annotation_attachments;
     for acc in streams {
         let s = acc.finish(&mut out.warnings);
         out.streams.push(s);
