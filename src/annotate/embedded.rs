@@ -274,7 +274,8 @@ fn secs_to_ns(s: f64) -> Option<i64> {
     (ns.is_finite() && ns.abs() < 9.2e18).then_some(ns as i64)
 }
 
-fn fmt_ns(ns: i64) -> String {
+/// A time as `ns (s)` for messages.
+pub fn fmt_ns(ns: i64) -> String {
     format!("{ns} ns ({:.3} s)", ns as f64 * 1e-9)
 }
 
@@ -602,12 +603,7 @@ pub fn embedded_annotations(
         }
         if let Some((lo, hi)) = span {
             for t in &a.tracks {
-                if let Some((i, s)) = t
-                    .segments
-                    .iter()
-                    .enumerate()
-                    .find(|(_, s)| s.start_ns < lo || s.end_ns > hi)
-                {
+                if let Some((i, s)) = first_outside(t, (lo, hi)) {
                     warnings.push(format!(
                         "{f}: {src}: track {:?}: segment {i} ({:?}, {}..{}) lies outside the session ({}..{})",
                         t.name,
@@ -622,6 +618,14 @@ pub fn embedded_annotations(
         }
     }
     (out, warnings)
+}
+
+/// The first segment (index, segment) of `t` that does not lie within `span`.
+pub fn first_outside(t: &Track, span: (i64, i64)) -> Option<(usize, &Segment)> {
+    t.segments
+        .iter()
+        .enumerate()
+        .find(|(_, s)| s.start_ns < span.0 || s.end_ns > span.1)
 }
 
 fn short(h: &str) -> &str {

@@ -359,7 +359,8 @@ fn validate(a: &mut Annotation, path: &Path) -> Result<(), StoreError> {
     Ok(())
 }
 
-fn label_warnings(a: &Annotation, v: &Vocabularies, path: &Path) -> Vec<Warning> {
+/// Warnings for track vocabularies that are not defined and labels not in their track's vocabulary.
+pub fn label_warnings(a: &Annotation, v: &Vocabularies, path: &Path) -> Vec<Warning> {
     let mut out = Vec::new();
     for t in &a.tracks {
         if t.vocabulary.is_empty() {

@@ -59,6 +59,30 @@ pub enum ExportCommand {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Copy an MCAP recording unchanged and add its annotation inside the copy (attachment + a JSON topic per track).
+    #[command(
+        after_help = "Writes OUT: every schema, channel, message (payload bytes, log and publish time, sequence), \
+attachment and metadata record of SESSION, in file order, with the annotation added as the attachment \
+<session>.<annotator>.annotation.json (the annotation file's bytes), one channel per track on topic \
+/surgemark/annotation/<annotator>/<track> (json messages {start, end, start_ns, end_ns, label, track, annotator}, \
+one per segment at its start time, for Foxglove's State Transitions panel and any MCAP reader) and the metadata \
+record surgemark.annotation.<annotator>. Chunking and compression follow SESSION's first chunk; indexes and \
+summary are written anew. `surgemark open` and `info` show the annotation of OUT; `surgemark import mcap OUT` \
+writes it out as an annotation file. Segments outside the session and overlaps are refused, naming the \
+annotation file; OUT is replaced only with --force."
+    )]
+    Mcap {
+        /// The recording (.mcap) to copy.
+        session: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Whose annotation to add (default: the only annotation file next to SESSION).
+        #[arg(long)]
+        annotator: Option<String>,
+        /// Replace an existing OUT.
+        #[arg(long)]
+        force: bool,
+    },
     /// Export a dataset (a folder of sessions, or one session) as Label Studio time-series tasks.
     #[command(
         after_help = "Writes OUT/tasks.json (a task per session: data.csv, data.session_id, the annotation's \
@@ -118,6 +142,20 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             format: DataFormat::Csv,
             out,
         } => super::export_data::run(&session, channels.as_deref(), layout, rate, out.as_deref()),
+        ExportCommand::Mcap {
+            session,
+            out,
+            annotator,
+            force,
+        } => {
+            let e =
+                super::mcap_annotation::export_mcap(&session, &out, annotator.as_deref(), force)?;
+            for w in &e.warnings {
+                eprintln!("warning: {w}");
+            }
+            print!("{}", super::mcap_annotation::export_report(&session, &e));
+            Ok(())
+        }
         ExportCommand::Labelstudio {
             dataset,
             out,

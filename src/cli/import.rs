@@ -62,6 +62,27 @@ in .backups/ next to it."
         #[arg(long)]
         force: bool,
     },
+    /// Write the annotation embedded in an MCAP file (made by `export mcap`) as an annotation file.
+    #[command(
+        after_help = "Writes <session>.<annotator>.annotation.json next to the session: by default FILE itself \
+(the annotated copy is a session like any other), or --session, e.g. the original recording. The annotation \
+comes from FILE's attachment *.annotation.json, or, when there is none that can be read, is rebuilt from its \
+/surgemark/annotation/<annotator>/<track> topics. Segments outside the session are refused (nothing is written); \
+labels outside a vocabulary and a --session that is not the recording FILE was copied from are warnings. An \
+existing annotation is replaced only with --force, and then kept in .backups/ next to it."
+    )]
+    Mcap {
+        file: PathBuf,
+        /// The session to write the annotation for (default: FILE).
+        #[arg(long)]
+        session: Option<PathBuf>,
+        /// Which embedded annotation (default: the only one); the file written is this annotator's.
+        #[arg(long)]
+        annotator: Option<String>,
+        /// Replace an existing annotation (its old version is kept in .backups/).
+        #[arg(long)]
+        force: bool,
+    },
     /// Import Label Studio's JSON export of tasks made by `export labelstudio` into the sessions' annotations.
     #[command(
         after_help = "Each task's data.session_id names its session under --dataset; its last annotation that \
@@ -114,6 +135,24 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
                 eprintln!("warning: {w}");
             }
             print!("{}", super::import_eaf::report(&file, &o));
+            Ok(())
+        }
+        ImportCommand::Mcap {
+            file,
+            session,
+            annotator,
+            force,
+        } => {
+            let (o, load) = super::mcap_annotation::import_mcap(
+                &file,
+                session.as_deref(),
+                annotator.as_deref(),
+                force,
+            )?;
+            for w in load.iter().chain(&o.warnings) {
+                eprintln!("warning: {w}");
+            }
+            print!("{}", super::mcap_annotation::import_report(&file, &o));
             Ok(())
         }
         ImportCommand::Labelstudio {

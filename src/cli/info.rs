@@ -1,6 +1,7 @@
 //! `surgemark info PATH...`: what is in each session — streams, channels, rates, duration, message counts,
-//! the annotation files next to it, warnings — and, when a dataset manifest lists it, its task, surgeon, skill,
-//! split and whether it is simulated.
+//! the annotation files next to it and the annotations embedded in it (`surgemark export mcap`; one counts when
+//! no file next to the session holds that annotator's annotation), warnings — and, when a dataset manifest lists
+//! it, its task, surgeon, skill, split and whether it is simulated.
 
 use crate::annotate::store::{self, LoadCheck};
 use crate::session::dataset::{self, Dataset, Entry};
@@ -15,7 +16,8 @@ use std::path::{Path, PathBuf};
 #[command(
     after_help = "Folders are searched (recursively) for .mcap files. With --json the output is one JSON \
 array with an object per session: path, id, duration_s, message_count, streams (topic, schema, message_count, \
-rate_hz, channels), groups, annotations (path, annotator, tracks), dataset entry fields when a manifest.json \
+rate_hz, channels), groups, annotations (path, annotator, tracks; `embedded` says where inside the session file an \
+embedded annotation is), dataset entry fields when a manifest.json \
 lists the session, and warnings."
 )]
 pub struct InfoArgs {
@@ -45,7 +47,11 @@ pub struct TrackInfo {
 
 #[derive(Debug, Serialize)]
 pub struct AnnotationInfo {
+    /// The annotation file, or the session file for an annotation embedded in it.
     pub path: PathBuf,
+    /// Where inside the session file an embedded annotation is (`attachment <name>` or `topics …`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub embedded: Option<String>,
     pub annotator: Option<String>,
     pub tracks: Vec<TrackInfo>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -157,8 +163,10 @@ impl Manifests {
 /// Describe one loaded session.
 pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
     let range = s.time_range();
-    let annotations = store::find_annotations(path)
-        .into_iter()
+    let files = store::find_annotations(path);
+    let mut annotations: Vec<AnnotationInfo> = files
+        .iter()
+        .cloned()
         .map(|p| {
             let annotator = store::annotator_of(&p);
             match store::load(
@@ -169,26 +177,16 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
                 },
             ) {
                 Ok(l) => AnnotationInfo {
-                    tracks: l
-                        .annotation
-                        .tracks
-                        .iter()
-                        .map(|t| TrackInfo {
-                            name: t.name.clone(),
-                            kind: serde_json::to_value(t.kind)
-                                .ok()
-                                .and_then(|v| v.as_str().map(str::to_string))
-                                .unwrap_or_default(),
-                            segments: t.segments.len(),
-                        })
-                        .collect(),
+                    tracks: track_infos(&l.annotation.tracks),
                     warnings: l.warnings.iter().map(|w| w.to_string()).collect(),
                     error: None,
                     path: p,
+                    embedded: None,
                     annotator,
                 },
                 Err(e) => AnnotationInfo {
                     path: p,
+                    embedded: None,
                     annotator,
                     tracks: vec![],
                     warnings: vec![],
@@ -197,6 +195,24 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
             }
         })
         .collect();
+    // An embedded annotation counts when no file next to the session holds that annotator's annotation.
+    for e in &s.embedded_annotations {
+        let who = &e.annotation.annotator;
+        if files
+            .iter()
+            .any(|p| store::annotator_of(p).as_deref() == Some(who.as_str()))
+        {
+            continue;
+        }
+        annotations.push(AnnotationInfo {
+            path: path.to_path_buf(),
+            embedded: Some(e.describe_source()),
+            annotator: Some(who.clone()),
+            tracks: track_infos(&e.annotation.tracks),
+            warnings: vec![],
+            error: None,
+        });
+    }
     SessionInfo {
         path: path.to_path_buf(),
         id: s.meta.id.clone(),
@@ -225,6 +241,20 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
         simulated: s.meta.simulated,
         warnings: s.meta.warnings.clone(),
     }
+}
+
+fn track_infos(tracks: &[crate::annotate::Track]) -> Vec<TrackInfo> {
+    tracks
+        .iter()
+        .map(|t| TrackInfo {
+            name: t.name.clone(),
+            kind: serde_json::to_value(t.kind)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            segments: t.segments.len(),
+        })
+        .collect()
 }
 
 fn print_text(i: &SessionInfo) {
@@ -285,11 +315,14 @@ fn print_text(i: &SessionInfo) {
     } else {
         println!("  annotations:");
         for a in &i.annotations {
-            let name = a
-                .path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
+            let name = match &a.embedded {
+                Some(src) => format!("embedded {src} ({})", a.annotator.as_deref().unwrap_or("?")),
+                None => a
+                    .path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            };
             match &a.error {
                 Some(e) => println!("    {name}: cannot load: {e}"),
                 None => {

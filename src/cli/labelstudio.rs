@@ -123,7 +123,10 @@ fn session_csv(
 }
 
 /// The annotation file of a session to export: `--annotator`'s, else the only one.
-fn annotation_for(session_path: &Path, annotator: Option<&str>) -> anyhow::Result<Option<PathBuf>> {
+pub(crate) fn annotation_for(
+    session_path: &Path,
+    annotator: Option<&str>,
+) -> anyhow::Result<Option<PathBuf>> {
     if let Some(a) = annotator {
         let p = store::annotation_path(session_path, a);
         return Ok(p.is_file().then_some(p));

@@ -21,6 +21,7 @@ pub mod info;
 pub mod keys;
 pub mod labelstudio;
 pub mod learn;
+pub mod mcap_annotation;
 pub mod open;
 pub mod simulate;
 pub mod table1;
@@ -46,7 +47,7 @@ pub enum Command {
     /// Import recordings from another layout.
     #[command(subcommand)]
     Import(import::ImportCommand),
-    /// Export annotations or channel data.
+    /// Export annotations, channel data, Label Studio tasks, or a recording with its annotation inside (MCAP).
     #[command(subcommand)]
     Export(export::ExportCommand),
     /// Open sessions in the annotation TUI (files or folders; default: the current folder).

@@ -1,5 +1,5 @@
 //! Finding session files and opening one (session, channel index, annotation workspace with journal recovery,
-//! other annotators' tracks) — the work of the loader thread.
+//! other annotators' tracks, annotations embedded in the file) — the work of the loader thread.
 
 use crate::annotate::store::{self, LoadCheck, OpenOptions};
 use crate::annotate::vocab::Vocabularies;
@@ -79,26 +79,51 @@ pub fn open(
 ) -> Result<Opened, String> {
     let session = load(path, progress)?;
     let index = index_session(&session);
+    let mut notes: Vec<String> = Vec::new();
+    // An annotation embedded in the file (`surgemark export mcap`) is used when no file next to the session holds
+    // that annotator's annotation: the own one as the start of a new annotation (saved next to the session, never
+    // into the MCAP), the others as read-only tracks.
+    let own_file = store::annotation_path(path, annotator);
+    let mut new_tracks = default_tracks(&session);
+    if !own_file.exists()
+        && let Some(e) = session
+            .embedded_annotations
+            .iter()
+            .find(|e| e.annotation.annotator == annotator)
+    {
+        new_tracks = e.annotation.tracks.clone();
+        notes.push(format!(
+            "tracks from the annotation embedded in the file ({}); saving writes {}",
+            e.describe_source(),
+            own_file.display()
+        ));
+        notes.extend(
+            store::label_warnings(&e.annotation, vocab, path)
+                .iter()
+                .map(|w| w.to_string()),
+        );
+    }
     let opts = OpenOptions {
         session_hash: session.meta.content_hash.clone(),
         vocabularies: Some(vocab),
-        new_tracks: default_tracks(&session),
+        new_tracks,
         ..OpenOptions::default()
     };
     let (ws, recovery) = Workspace::open(path, annotator, &opts).map_err(|e| e.to_string())?;
-    let mut notes: Vec<String> = recovery.warnings.iter().map(|w| w.to_string()).collect();
+    notes.splice(0..0, recovery.warnings.iter().map(|w| w.to_string()));
     notes.extend(session.meta.warnings.iter().take(3).cloned());
     let mut read_only_tracks: Vec<Track> = Vec::new();
-    for p in store::find_annotations(path) {
+    let files = store::find_annotations(path);
+    for p in &files {
         if p == ws.path() {
             continue;
         }
-        let who = store::annotator_of(&p).unwrap_or_default();
+        let who = store::annotator_of(p).unwrap_or_default();
         let check = LoadCheck {
             session_hash: Some(&session.meta.content_hash),
             vocabularies: Some(vocab),
         };
-        match store::load(&p, &check) {
+        match store::load(p, &check) {
             Ok(l) => {
                 for mut t in l.annotation.tracks {
                     t.name = format!("{who}:{}", t.name);
@@ -107,6 +132,22 @@ pub fn open(
                 }
             }
             Err(e) => notes.push(format!("skipped {}: {e}", p.display())),
+        }
+    }
+    for e in &session.embedded_annotations {
+        let who = &e.annotation.annotator;
+        if who == annotator
+            || files
+                .iter()
+                .any(|p| store::annotator_of(p).as_deref() == Some(who.as_str()))
+        {
+            continue;
+        }
+        for t in &e.annotation.tracks {
+            let mut t = t.clone();
+            t.name = format!("{who}:{}", t.name);
+            t.read_only = true;
+            read_only_tracks.push(t);
         }
     }
     Ok(Opened {

@@ -204,6 +204,7 @@ struct Copier<'a, W: Write + std::io::Seek> {
     dropped: HashSet<u16>,
     /// Channel ids written so far.
     known: HashSet<u16>,
+    known_schemas: HashSet<u16>,
     first_log_time: Option<u64>,
     report: CopyReport,
 }
@@ -223,7 +224,9 @@ impl<W: Write + std::io::Seek> Copier<'_, W> {
                 self.w
                     .add_schema_with_id(header.id, &header.name, &header.encoding, &data)
                     .map_err(self.write_err())?;
-                self.report.schemas += 1;
+                if self.known_schemas.insert(header.id) {
+                    self.report.schemas += 1;
+                }
             }
             Record::Channel(ch) => {
                 if channel_annotator(&ch).as_deref() == Some(self.annotator) {
@@ -442,6 +445,7 @@ pub fn export_annotated(
         annotator: &embed.annotation.annotator,
         dropped: HashSet::new(),
         known: HashSet::new(),
+        known_schemas: HashSet::new(),
         first_log_time: None,
         report: CopyReport {
             recording_hash: hash_bytes(bytes),
