@@ -223,7 +223,7 @@ pub fn import_mcap(
         .meta
         .warnings
         .iter()
-        .filter(|w| w.contains("[attachment ") || w.contains(embedded::TOPIC_PREFIX))
+        .filter(|w| w.contains("attachment ") || w.contains(embedded::TOPIC_PREFIX))
         .cloned()
         .collect();
     let chosen = choose(file, &source, annotator)?.clone();
