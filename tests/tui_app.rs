@@ -770,3 +770,96 @@ fn template_mode_needs_a_task_template() {
         message(&app)
     );
 }
+
+/// A long recording's first minutes (`Event::FirstLook`) are shown while the rest loads: the view can move,
+/// the loaded fraction shows, edits and undo are refused with a message; when the whole recording arrives the
+/// view (cursor, window) carries over and editing works.
+#[test]
+fn a_first_look_is_shown_while_loading_refuses_edits_and_hands_its_view_over() {
+    let km = surgemark::keymap::Keymap::default_keymap();
+    let config = surgemark::tui::app::Config {
+        annotator: "tester".into(),
+        ..Default::default()
+    };
+    let mut app = surgemark::tui::App::new(
+        km,
+        Theme::colored(),
+        surgemark::annotate::vocab::Vocabularies::builtin(),
+        config,
+        vec!["Long_T001.mcap".into()],
+    );
+    app.update(Event::Resize(120, 40));
+    assert!(matches!(
+        app.start().as_slice(),
+        [Effect::Load { session: 0, .. }]
+    ));
+    let first = session("Long_T001", Some("suturing"), 20.0, 30.0, false);
+    app.update(Event::FirstLook {
+        session: 0,
+        opened: Box::new(Opened::new(first, "tester")),
+    });
+    assert!(
+        message(&app).contains("showing the first 20 s while the rest loads"),
+        "{}",
+        message(&app)
+    );
+    assert_eq!(app.doc().unwrap().loading, Some(0.0));
+    app.update(Event::LoadProgress {
+        session: 0,
+        fraction: 0.4,
+    });
+    assert_eq!(app.doc().unwrap().loading, Some(0.4));
+    let area = ratatui::layout::Rect::new(0, 0, 120, 40);
+    let mut buf = ratatui::buffer::Buffer::empty(area);
+    surgemark::tui::view::render(&app, area, &mut buf);
+    let screen: String = (0..40)
+        .map(|y| {
+            (0..120)
+                .map(|x| buf[(x, y)].symbol().to_string())
+                .collect::<String>()
+                + "\n"
+        })
+        .collect();
+    assert!(screen.contains("loading 40% │"), "{screen}");
+
+    cursor_at(&mut app, 5.0);
+    press(&mut app, "[ 2");
+    cursor_at(&mut app, 6.0);
+    let fx = press(&mut app, "]");
+    assert!(
+        message(&app).contains("still loading (40%)"),
+        "{}",
+        message(&app)
+    );
+    assert!(labels(&app, SURGEME_TRACK).is_empty());
+    assert!(
+        !fx.iter()
+            .any(|e| matches!(e, Effect::Journal { .. } | Effect::Save { .. })),
+        "{fx:?}"
+    );
+    press(&mut app, "u");
+    assert!(message(&app).contains("still loading"), "{}", message(&app));
+
+    let full = session("Long_T001", Some("suturing"), 120.0, 30.0, false);
+    app.update(Event::Loaded {
+        session: 0,
+        result: Ok(Box::new(Opened::new(full, "tester"))),
+    });
+    let d = app.doc().unwrap();
+    assert_eq!(d.loading, None);
+    assert!(
+        d.rel_s(d.end) > 119.0,
+        "the whole recording: {}",
+        d.rel_s(d.end)
+    );
+    assert_eq!(cursor_s(&app), 6.0, "the cursor stays where it was");
+    assert!(
+        d.rel_s(d.view.t1) <= 20.1,
+        "the window stays the first look's"
+    );
+    cursor_at(&mut app, 5.0);
+    press(&mut app, "[ 2");
+    cursor_at(&mut app, 6.0);
+    press(&mut app, "]");
+    assert_eq!(labels(&app, SURGEME_TRACK), vec!["G2"]);
+}

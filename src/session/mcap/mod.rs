@@ -13,5 +13,5 @@ pub mod read;
 pub mod ros2msg;
 pub mod write;
 
-pub use read::{ReadError, ReadOutput, Source, read_mcap};
+pub use read::{ReadError, ReadOutput, Source, read_mcap, read_mcap_first};
 pub use write::{Compression, WriteOptions, write_session};
