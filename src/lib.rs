@@ -6,6 +6,7 @@
 pub mod annotate;
 pub mod cli;
 pub mod core;
+pub mod figure;
 pub mod keymap;
 pub mod pipeline;
 pub mod session;

@@ -118,6 +118,44 @@ pub struct EvaluateArgs {
     /// `SegmentationParams` (reported as method `custom`).
     #[arg(long, value_name = "LIST", default_value = "quick,hybrid")]
     pub segmenters: String,
+    /// Also draw figures into DIR: per test session its manual labels and each method's held-out
+    /// labels with their disagreements (`<task>-<session>-ribbons`), per method the row-normalised
+    /// confusion matrix (`<task>-<method>-confusion`).
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// File format of the `--plot` figures.
+    #[arg(long, value_enum, default_value_t = crate::figure::Format::Svg)]
+    pub plot_format: crate::figure::Format,
+}
+
+/// `evaluate --plot DIR`: the ribbon figures and confusion matrices of `results`.
+fn write_evaluation_figures(
+    dir: &Path,
+    results: &[MethodResult],
+    format: crate::figure::Format,
+) -> anyhow::Result<()> {
+    use crate::figure::evaluation::{confusion_figure, ribbon_figures};
+    use crate::figure::{render_confusion, render_session};
+    let v = crate::annotate::vocab::Vocabularies::load_default()
+        .unwrap_or_else(|_| crate::annotate::vocab::Vocabularies::builtin());
+    let ext = format.extension();
+    let mut n = 0;
+    for (stem, fig) in ribbon_figures(results, &v) {
+        let path = dir.join(format!("{stem}.{ext}"));
+        let bytes =
+            render_session(&fig, format).with_context(|| format!("drawing {}", path.display()))?;
+        super::plot::write_figure(&path, &bytes)?;
+        n += 1;
+    }
+    for (stem, fig) in results.iter().filter_map(confusion_figure) {
+        let path = dir.join(format!("{stem}.{ext}"));
+        let bytes = render_confusion(&fig, format)
+            .with_context(|| format!("drawing {}", path.display()))?;
+        super::plot::write_figure(&path, &bytes)?;
+        n += 1;
+    }
+    eprintln!("{n} figures written to {}", dir.display());
+    Ok(())
 }
 
 /// The segmenters `evaluate --segmenters` names: (method name, parameters).
@@ -190,6 +228,9 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             );
         }
         bar.finish_and_clear();
+    }
+    if let Some(dir) = &a.plot {
+        write_evaluation_figures(dir, &results, a.plot_format)?;
     }
     if a.json {
         #[derive(Serialize)]
@@ -456,7 +497,7 @@ fn accuracy_against(id: &str, reference: &Track, auto: &Track) -> anyhow::Result
         .take_while(|t| *t < last.end_ns)
         .collect();
     let labels = LabelSet::from_tracks([reference, auto]);
-    let t = trial_from_tracks(id, &times, 10.0, reference, auto, &labels);
+    let t = trial_from_tracks(id, first.start_ns, &times, 10.0, reference, auto, &labels);
     let r = review(&[t], &labels, &ReviewConfig::default())
         .with_context(|| format!("scoring the automatic track of {id}"))?;
     Ok(Some(r.pooled.accuracy))

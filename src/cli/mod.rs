@@ -22,6 +22,7 @@ pub mod keys;
 pub mod labelstudio;
 pub mod learn;
 pub mod open;
+pub mod plot;
 pub mod simulate;
 pub mod table1;
 mod table1_gesture;
@@ -59,6 +60,8 @@ pub enum Command {
     Segment(learn::SegmentArgs),
     /// Evaluate automatic labels against the manual annotation.
     Evaluate(learn::EvaluateArgs),
+    /// Draw a session's channels with its manual and automatic tracks (and a GMR band) to SVG or PNG.
+    Plot(plot::PlotArgs),
     /// Print the paper's Table I (DTW / no DTW × skill HMM × task) for a dataset.
     Table1(table1::Table1Args),
 }
@@ -74,6 +77,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(a) => learn::train(a),
         Command::Segment(a) => learn::segment(a),
         Command::Evaluate(a) => learn::evaluate(a),
+        Command::Plot(a) => plot::run(a),
         Command::Table1(a) => table1::run(a),
     }
 }

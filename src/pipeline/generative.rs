@@ -98,6 +98,48 @@ impl Reproduction {
         let b = self.time_s.partition_point(|&t| t < hi).max(a);
         a..b
     }
+
+    /// The reproduction laid on a session, time-normalised per surgeme: its surgeme h (between
+    /// `boundaries_s[h]` and `boundaries_s[h + 1]`) stretched linearly onto the segment of `track`
+    /// (the session's surgeme track) that `template_align` maps to template slot h. Returns
+    /// (reproduction row, session time in ns) in row order per slot; slots the session does not
+    /// supply are left out. What the TUI's GMR overlay and `surgemark plot` draw.
+    pub fn rows_on_track(&self, track: &crate::annotate::Track) -> Vec<(usize, i64)> {
+        let segs: Vec<SegmentRef> = track
+            .segments
+            .iter()
+            .map(|s| SegmentRef {
+                label: &s.label,
+                start_ns: s.start_ns,
+                end_ns: s.end_ns,
+            })
+            .collect();
+        let template: Vec<&str> = self.labels.iter().map(String::as_str).collect();
+        let mapping = align_to_template(&template, &segs);
+        let mut rows: Vec<(usize, i64)> = Vec::new();
+        for (h, slot) in mapping.slots.iter().enumerate() {
+            let (Some(si), Some(b0), Some(b1)) =
+                (slot, self.boundaries_s.get(h), self.boundaries_s.get(h + 1))
+            else {
+                continue;
+            };
+            let Some(seg) = track.segments.get(*si) else {
+                continue;
+            };
+            let (s0, s1) = (seg.start_ns, seg.end_ns);
+            if *b1 <= *b0 {
+                continue;
+            }
+            let last = h + 2 == self.boundaries_s.len();
+            for (k, &t) in self.time_s.iter().enumerate() {
+                if t >= *b0 && (t < *b1 || (last && t <= *b1)) {
+                    let f = (t - b0) / (b1 - b0);
+                    rows.push((k, s0 + ((s1 - s0) as f64 * f) as i64));
+                }
+            }
+        }
+        rows
+    }
 }
 
 /// Problems building the generative model; each names the trial or surgeme.

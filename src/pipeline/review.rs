@@ -24,6 +24,9 @@ pub struct ReviewTrial {
     /// The other labelling (automatic, or the second annotator).
     pub other: Vec<Option<usize>>,
     pub rate_hz: f64,
+    /// Seconds from the session's start to frame 0 (frame i is at `start_s + i / rate_hz`), where
+    /// figures draw the frames (`evaluate --plot`).
+    pub start_s: f64,
 }
 
 /// Review parameters.
@@ -163,6 +166,7 @@ pub fn review(
 /// A review trial from two tracks of one session sampled at `times_ns` (the session's frames).
 pub fn trial_from_tracks(
     session: &str,
+    session_start_ns: i64,
     times_ns: &[i64],
     rate_hz: f64,
     reference: &Track,
@@ -174,6 +178,9 @@ pub fn trial_from_tracks(
         reference: frame_labels(times_ns, reference, labels),
         other: frame_labels(times_ns, other, labels),
         rate_hz,
+        start_s: times_ns
+            .first()
+            .map_or(0.0, |&t| (t - session_start_ns) as f64 * 1e-9),
     }
 }
 
@@ -192,6 +199,34 @@ pub fn disagreements(reference: &[Option<usize>], other: &[Option<usize>]) -> Ve
                 start = None;
             }
             _ => {}
+        }
+    }
+    out
+}
+
+/// Spans `[start, end)` where `other` disagrees with `reference` (reference labelled, other unlabelled
+/// or labelled differently), from the segments' boundaries.
+pub fn disagreement_spans(reference: &Track, other: &Track) -> Vec<(i64, i64)> {
+    let mut b: Vec<i64> = reference
+        .segments
+        .iter()
+        .chain(&other.segments)
+        .flat_map(|s| [s.start_ns, s.end_ns])
+        .collect();
+    b.sort_unstable();
+    b.dedup();
+    fn label(t: &Track, x: i64) -> Option<&str> {
+        t.segment_at(x).map(|i| t.segments[i].label.as_str())
+    }
+    let mut out: Vec<(i64, i64)> = Vec::new();
+    for w in b.windows(2) {
+        let (a, e) = (w[0], w[1]);
+        let r = label(reference, a);
+        if r.is_some() && r != label(other, a) {
+            match out.last_mut() {
+                Some(last) if last.1 == a => last.1 = e,
+                _ => out.push((a, e)),
+            }
         }
     }
     out
@@ -308,6 +343,7 @@ mod tests {
             reference: seq.clone(),
             other: seq.clone(),
             rate_hz: 30.0,
+            start_s: 0.0,
         };
         let r = review(&[t], &labels, &ReviewConfig::default()).expect("review");
         assert_eq!(r.pooled.accuracy, 1.0);
@@ -320,6 +356,7 @@ mod tests {
             reference: seq,
             other,
             rate_hz: 30.0,
+            start_s: 0.0,
         };
         let r = review(&[t], &labels, &ReviewConfig::default()).expect("review");
         assert!((r.pooled.accuracy - 0.75).abs() < 1e-12);

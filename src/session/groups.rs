@@ -20,7 +20,7 @@
 //!   `jaw/` or `gripper/` joint state, or a channel named `jaw`, `jaw_angle`, `gripper` or `gripper_angle`;
 //!   joint positions `position[i]` of `measured_js`.
 
-use super::{Arm, ChannelRef, Group, GroupChannels, Stream};
+use super::{Arm, ChannelRef, Group, GroupChannels, Session, Stream};
 
 const POSITION: &[&str] = &["pose.position", "transform.translation", "position"];
 const ORIENTATION: &[&str] = &["pose.orientation", "transform.rotation", "orientation"];
@@ -186,6 +186,48 @@ pub fn find_groups(streams: &[Stream]) -> Vec<GroupChannels> {
                 .collect(),
         })
         .collect()
+}
+
+/// Up to `max` plots of a session as (title, channels): the semantic groups in the order PSM
+/// positions, forces, PSM1 velocity, jaws, MTM positions; for a session without any, the first three
+/// channels of each stream. What the TUI opens with and `surgemark plot` draws by default.
+pub fn default_panels(s: &Session, max: usize) -> Vec<(String, Vec<ChannelRef>)> {
+    let prefs = [
+        (Arm::PSM1, Group::Position),
+        (Arm::PSM2, Group::Position),
+        (Arm::PSM1, Group::Force),
+        (Arm::PSM2, Group::Force),
+        (Arm::PSM1, Group::LinearVelocity),
+        (Arm::PSM1, Group::Jaw),
+        (Arm::PSM2, Group::Jaw),
+        (Arm::MTML, Group::Position),
+        (Arm::MTMR, Group::Position),
+    ];
+    let mut plots: Vec<(String, Vec<ChannelRef>)> = prefs
+        .iter()
+        .filter_map(|(a, g)| s.group(*a, *g))
+        .filter(|g| !g.channels.is_empty())
+        .take(max)
+        .map(|g| (g.label(), g.channels.clone()))
+        .collect();
+    if plots.is_empty() {
+        for (si, st) in s.streams.iter().enumerate() {
+            if st.channels.is_empty() {
+                continue;
+            }
+            let channels: Vec<ChannelRef> = (0..st.channels.len().min(3))
+                .map(|ci| ChannelRef {
+                    stream: si,
+                    channel: ci,
+                })
+                .collect();
+            plots.push((st.topic.clone(), channels));
+            if plots.len() >= max {
+                break;
+            }
+        }
+    }
+    plots
 }
 
 #[cfg(test)]

@@ -72,6 +72,14 @@ pub fn transfer_template(task: &str, train: &[GenTrial]) -> Option<Vec<String>> 
     best.map(|(_, c)| c)
 }
 
+/// Seconds from an item's session start to `t_ns` (where its review frames start on a figure).
+fn start_s(item: &TrainItem, times_ns: &[i64]) -> f64 {
+    match (item.session.time_range(), times_ns.first()) {
+        (Some((t0, _)), Some(&t)) => (t - t0) as f64 * 1e-9,
+        _ => 0.0,
+    }
+}
+
 fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
     RetrainError::Fit {
         task: task.to_string(),
@@ -134,6 +142,9 @@ pub struct MethodResult {
     pub per_label: Vec<LabelScores>,
     #[serde(skip)]
     pub review: Option<Review>,
+    /// The scored trials, in the order of `review.per_session` (`evaluate --plot` draws them).
+    #[serde(skip)]
+    pub trials: Vec<ReviewTrial>,
 }
 
 /// One label's frame scores.
@@ -263,6 +274,7 @@ impl<'a> FoldScores<'a> {
             sessions,
             per_label: per_label(&r),
             review: Some(r),
+            trials: self.trials,
         }))
     }
 }
@@ -331,6 +343,7 @@ pub fn evaluate_force(
                         reference: truth.clone(),
                         other: pred.into_iter().map(Some).collect(),
                         rate_hz: s.rate_hz,
+                        start_s: start_s(items[i], &s.times_ns),
                     });
                 }
                 per_method.push(arms);
@@ -403,6 +416,7 @@ pub fn evaluate_segmentation(
                 reference: truth.clone(),
                 other: pred.into_iter().map(Some).collect(),
                 rate_hz: t.rate_hz,
+                start_s: start_s(items[i], &t.times_ns),
             }))
         },
     )?;
@@ -552,6 +566,7 @@ pub fn evaluate_transfer(
                     .map(|&h| map.get(h).copied().flatten())
                     .collect(),
                 rate_hz: g.rate_hz(),
+                start_s: start_s(items[i], &g.times_ns),
             }))
         },
     )?;

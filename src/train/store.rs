@@ -121,6 +121,12 @@ pub enum StoreError {
         found: u32,
         expected: u32,
     },
+    #[error("model file {path} holds a {found:?} model, not a {expected:?} one")]
+    Kind {
+        path: PathBuf,
+        found: String,
+        expected: String,
+    },
     #[error("cannot serialise model {name}: {message}")]
     Serialise { name: String, message: String },
 }
@@ -214,10 +220,23 @@ pub fn load_model<M: DeserializeOwned>(
     dataset: &Path,
     name: &str,
 ) -> Result<Option<ModelFile<M>>, StoreError> {
-    let path = model_path(dataset, name);
+    match load_model_file(&model_path(dataset, name), None) {
+        Err(StoreError::Read { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
+            Ok(None)
+        }
+        r => r.map(Some),
+    }
+}
+
+/// Load the model file at `path` (`surgemark plot --model`); with `kind`, a file of another kind
+/// (e.g. a segmenter where a surgeme GMR is wanted) is refused before its model is parsed.
+pub fn load_model_file<M: DeserializeOwned>(
+    path: &Path,
+    kind: Option<&str>,
+) -> Result<ModelFile<M>, StoreError> {
+    let path = path.to_path_buf();
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(source) => return Err(StoreError::Read { path, source }),
     };
     // Check the envelope first so an old version is reported as such, not as a parse error.
@@ -225,6 +244,8 @@ pub fn load_model<M: DeserializeOwned>(
     struct Head {
         format: String,
         version: u32,
+        #[serde(default)]
+        kind: String,
     }
     let head: Head = serde_json::from_slice(&bytes).map_err(|e| StoreError::Parse {
         path: path.clone(),
@@ -243,12 +264,19 @@ pub fn load_model<M: DeserializeOwned>(
             expected: MODEL_FORMAT_VERSION,
         });
     }
-    serde_json::from_slice(&bytes)
-        .map(Some)
-        .map_err(|e| StoreError::Parse {
+    if let Some(k) = kind
+        && head.kind != k
+    {
+        return Err(StoreError::Kind {
             path,
-            message: e.to_string(),
-        })
+            found: head.kind,
+            expected: k.to_string(),
+        });
+    }
+    serde_json::from_slice(&bytes).map_err(|e| StoreError::Parse {
+        path,
+        message: e.to_string(),
+    })
 }
 
 /// Per-part models keyed by the fingerprint of their training data and parameters.

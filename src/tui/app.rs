@@ -11,7 +11,7 @@ use crate::annotate::{
 };
 use crate::keymap::{Action, Key, Keymap, Lookup, Mode};
 use crate::session::decimate::MinMaxIndex;
-use crate::session::{Arm, ChannelRef, Group, Session};
+use crate::session::{ChannelRef, Group, Session};
 use crate::train::job::JobEvent;
 use crate::tui::mark::{Marker, Playback};
 use crate::tui::ml::{MlState, RetrainDone, RetrainRequest};
@@ -290,50 +290,13 @@ impl Doc {
     }
 }
 
-/// Up to three plots from the semantic groups (PSM positions, force, ...), else the first channels.
+/// Up to three plots from the semantic groups (PSM positions, force, ...), else the first channels
+/// (`session::groups::default_panels`, as `surgemark plot` draws them).
 pub fn default_plots(s: &Session) -> Vec<Plot> {
-    let prefs = [
-        (Arm::PSM1, Group::Position),
-        (Arm::PSM2, Group::Position),
-        (Arm::PSM1, Group::Force),
-        (Arm::PSM2, Group::Force),
-        (Arm::PSM1, Group::LinearVelocity),
-        (Arm::PSM1, Group::Jaw),
-        (Arm::PSM2, Group::Jaw),
-        (Arm::MTML, Group::Position),
-        (Arm::MTMR, Group::Position),
-    ];
-    let mut plots: Vec<Plot> = prefs
-        .iter()
-        .filter_map(|(a, g)| s.group(*a, *g))
-        .filter(|g| !g.channels.is_empty())
-        .take(3)
-        .map(|g| Plot {
-            title: g.label(),
-            channels: g.channels.clone(),
-        })
-        .collect();
-    if plots.is_empty() {
-        for (si, st) in s.streams.iter().enumerate() {
-            if st.channels.is_empty() {
-                continue;
-            }
-            let channels: Vec<ChannelRef> = (0..st.channels.len().min(3))
-                .map(|ci| ChannelRef {
-                    stream: si,
-                    channel: ci,
-                })
-                .collect();
-            plots.push(Plot {
-                title: st.topic.clone(),
-                channels,
-            });
-            if plots.len() == 3 {
-                break;
-            }
-        }
-    }
-    plots
+    crate::session::groups::default_panels(s, 3)
+        .into_iter()
+        .map(|(title, channels)| Plot { title, channels })
+        .collect()
 }
 
 /// Loading state of a session in the list.

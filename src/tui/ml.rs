@@ -10,6 +10,7 @@ use crate::pipeline::generative::{Reproduction, SurgemeModel};
 use crate::pipeline::gesture_skill::GestureSkillScore;
 use crate::pipeline::labels::{LabelSet, frame_labels};
 use crate::pipeline::protocol::{HeldOutScheme, Provenance};
+pub use crate::pipeline::review::disagreement_spans;
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, format_review_marked, review};
 use crate::pipeline::skill::{SkillClassifier, SkillScore};
 use crate::session::Skill;
@@ -194,34 +195,6 @@ pub fn pairs(d: &Doc) -> Vec<(&Track, &Track)> {
         .collect()
 }
 
-/// Spans `[start, end)` where `other` disagrees with `reference` (reference labelled, other unlabelled
-/// or labelled differently), from the segments' boundaries.
-pub fn disagreement_spans(reference: &Track, other: &Track) -> Vec<(i64, i64)> {
-    let mut b: Vec<i64> = reference
-        .segments
-        .iter()
-        .chain(&other.segments)
-        .flat_map(|s| [s.start_ns, s.end_ns])
-        .collect();
-    b.sort_unstable();
-    b.dedup();
-    fn label(t: &Track, x: i64) -> Option<&str> {
-        t.segment_at(x).map(|i| t.segments[i].label.as_str())
-    }
-    let mut out: Vec<(i64, i64)> = Vec::new();
-    for w in b.windows(2) {
-        let (a, e) = (w[0], w[1]);
-        let r = label(reference, a);
-        if r.is_some() && r != label(other, a) {
-            match out.last_mut() {
-                Some(last) if last.1 == a => last.1 = e,
-                _ => out.push((a, e)),
-            }
-        }
-    }
-    out
-}
-
 /// The pair the disagreement keys and the accept keys use: the one whose reference or automatic track
 /// has the kind of the active track (the active one itself when it is a reference), else the first.
 fn active_pair(d: &Doc) -> Option<(&Track, &Track)> {
@@ -334,6 +307,8 @@ pub fn review_text(app: &App) -> Vec<String> {
                     reference: frame_labels(&times, r, &labels),
                     other: frame_labels(&times, o, &labels),
                     rate_hz: 10.0,
+                    // `review_times` starts at the session's start.
+                    start_s: 0.0,
                 }
             })
             .collect();
@@ -1014,7 +989,6 @@ impl App {
 /// `template_align` maps to template slot h of the reference surgeme track. Slots the session does not
 /// supply are left out.
 pub fn gmr_overlays(d: &Doc, r: &crate::pipeline::generative::Reproduction) -> Vec<Overlay> {
-    use crate::pipeline::template_align::{SegmentRef, align_to_template};
     let Some(track) = d
         .annotation
         .track(SURGEME_TRACK)
@@ -1027,37 +1001,7 @@ pub fn gmr_overlays(d: &Doc, r: &crate::pipeline::generative::Reproduction) -> V
     else {
         return Vec::new();
     };
-    let segs: Vec<SegmentRef> = track
-        .segments
-        .iter()
-        .map(|s| SegmentRef {
-            label: &s.label,
-            start_ns: s.start_ns,
-            end_ns: s.end_ns,
-        })
-        .collect();
-    let template: Vec<&str> = r.labels.iter().map(String::as_str).collect();
-    let mapping = align_to_template(&template, &segs);
-    // Reproduction row → session time, per slot.
-    let mut rows: Vec<(usize, i64)> = Vec::new();
-    for (h, slot) in mapping.slots.iter().enumerate() {
-        let (Some(si), Some(b0), Some(b1)) =
-            (slot, r.boundaries_s.get(h), r.boundaries_s.get(h + 1))
-        else {
-            continue;
-        };
-        let (s0, s1) = (track.segments[*si].start_ns, track.segments[*si].end_ns);
-        if *b1 <= *b0 {
-            continue;
-        }
-        for (k, &t) in r.time_s.iter().enumerate() {
-            let last = h + 2 == r.boundaries_s.len();
-            if t >= *b0 && (t < *b1 || (last && t <= *b1)) {
-                let f = (t - b0) / (b1 - b0);
-                rows.push((k, s0 + ((s1 - s0) as f64 * f) as i64));
-            }
-        }
-    }
+    let rows = r.rows_on_track(track);
     if rows.is_empty() {
         return Vec::new();
     }

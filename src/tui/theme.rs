@@ -7,10 +7,29 @@
 
 use ratatui::style::{Color, Modifier, Style};
 
-/// Okabe-Ito, xterm-256 approximations: orange, sky blue, bluish green, yellow, blue, vermillion, reddish purple.
-const OKABE_ITO: [u8; 7] = [214, 74, 36, 185, 25, 166, 175];
+use crate::figure::palette;
+
+/// Okabe-Ito, xterm-256 approximations: orange, sky blue, bluish green, yellow, blue, vermillion, reddish purple
+/// (`figure::palette`, which the figures draw in sRGB).
+const OKABE_ITO: [u8; 7] = {
+    let mut out = [0; 7];
+    let mut i = 0;
+    while i < 7 {
+        out[i] = palette::OKABE_ITO[i].xterm;
+        i += 1;
+    }
+    out
+};
 /// Text colour readable on each palette colour (black on the light ones, white on blue and vermillion).
-const ON_OKABE_ITO: [u8; 7] = [16, 16, 16, 16, 231, 231, 16];
+const ON_OKABE_ITO: [u8; 7] = {
+    let mut out = [0; 7];
+    let mut i = 0;
+    while i < 7 {
+        out[i] = palette::OKABE_ITO[i].on_xterm;
+        i += 1;
+    }
+    out
+};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Theme {

@@ -2,6 +2,7 @@
 
 use crate::annotate::Track;
 use crate::annotate::vocab::Vocabulary;
+use crate::figure::palette::label_hash;
 use crate::tui::theme::Theme;
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -104,10 +105,4 @@ impl Widget for TrackView<'_> {
             }
         }
     }
-}
-
-/// A stable colour index for labels of free tiers (no vocabulary to number them).
-fn label_hash(s: &str) -> usize {
-    s.bytes()
-        .fold(0usize, |h, b| h.wrapping_mul(31).wrapping_add(b as usize))
 }
