@@ -249,6 +249,21 @@ fn text_width<DB: DrawingBackend>(root: &Area<DB>, s: &str, style: &TextStyle<'_
         .map_or(s.chars().count() as i32 * 7, |(w, _)| w as i32)
 }
 
+/// `s`, cut with "…" to fit `width` pixels.
+fn fit<DB: DrawingBackend>(root: &Area<DB>, s: &str, style: &TextStyle<'_>, width: i32) -> String {
+    if text_width(root, s, style) <= width {
+        return s.to_string();
+    }
+    let chars: Vec<char> = s.chars().collect();
+    for n in (1..chars.len()).rev() {
+        let cut: String = chars[..n].iter().collect::<String>() + "…";
+        if text_width(root, &cut, style) <= width {
+            return cut;
+        }
+    }
+    "…".to_string()
+}
+
 /// Draw the plots-and-ribbons figure on `root` (of the figure's size).
 pub fn session<DB: DrawingBackend>(root: &Area<DB>, f: &SessionFigure) -> Result<(), FigureError> {
     root.fill(&WHITE).map_err(err)?;
@@ -301,7 +316,7 @@ pub fn session<DB: DrawingBackend>(root: &Area<DB>, f: &SessionFigure) -> Result
     y = top;
     for r in &f.ribbons {
         let (y0, y1) = (y, y + layout::RIBBON as i32);
-        let name = format!("{}{}", r.name, if r.automatic { " ·auto" } else { "" });
+        let name = fit(root, &r.name, &label, axis.x0 - 14);
         draw_text(root, &name, (axis.x0 - 8, (y0 + y1) / 2), &label)?;
         root.draw(&Rectangle::new(
             [(axis.x0, y0), (axis.x1, y1)],

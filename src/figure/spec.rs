@@ -499,6 +499,119 @@ mod tests {
         assert_eq!(frame_spans(&[(1, 3)], 1.0, 2.0), [(1.5, 2.5)]);
     }
 
+    /// A session of one 10 s channel at 10 Hz, a manual track G1 [2, 5) G2 [5, 8), and a reproduction of
+    /// that channel over G1 G2: the band covers the two segments, a panel per group, a ribbon per track
+    /// with the auto track's mismatches, and everything clipped to the window.
+    #[test]
+    fn session_figure_lays_the_band_on_the_track_and_clips_to_the_window() {
+        use crate::annotate::{Segment, TrackKind};
+        use crate::core::linalg::Matrix;
+        use crate::session::{Channel, Stream};
+        let s0 = 1_000_000_000_000i64;
+        let mut st = Stream::new("/PSM1/measured_cp", "geometry_msgs/msg/PoseStamped");
+        st.timestamps = (0..=100).map(|k| s0 + k * 100_000_000).collect();
+        st.channels.push(Channel {
+            name: "pose.position.x".into(),
+            values: (0..=100).map(|k| k as f64 * 0.01).collect(),
+        });
+        let session = Session {
+            meta: Default::default(),
+            streams: vec![st],
+            groups: Vec::new(),
+        };
+        let sec = |x: f64| s0 + (x * 1e9) as i64;
+        let mut manual = Track::new("surgemes", TrackKind::Surgeme, "jigsaws");
+        manual.segments = vec![
+            Segment::new(sec(2.0), sec(5.0), "G1"),
+            Segment::new(sec(5.0), sec(8.0), "G2"),
+        ];
+        let mut auto = Track::new("surgemes (auto)", TrackKind::Surgeme, "jigsaws");
+        auto.read_only = true;
+        auto.segments = vec![
+            Segment::new(sec(2.0), sec(6.0), "G1"),
+            Segment::new(sec(6.0), sec(8.0), "G2"),
+        ];
+        let n = 11;
+        let rep = Reproduction {
+            channels: vec!["/PSM1/measured_cp/pose.position.x".into()],
+            time_s: (0..n).map(|k| k as f64 * 0.1).collect(),
+            mean: Matrix::new(n, 1, (0..n).map(|k| k as f64).collect()).expect("shape"),
+            std: Matrix::new(n, 1, vec![0.5; n]).expect("shape"),
+            boundaries_s: vec![0.0, 0.5, 1.0],
+            labels: vec!["G1".into(), "G2".into()],
+            dtw: true,
+        };
+        let v = Vocabularies::builtin();
+        let plot = |window_ns| SessionPlot {
+            session: &session,
+            title: "t".into(),
+            panels: vec![(
+                "PSM1 position".into(),
+                vec![ChannelRef {
+                    stream: 0,
+                    channel: 0,
+                }],
+            )],
+            manual: vec![TrackRow {
+                name: "surgemes",
+                track: &manual,
+                reference: None,
+            }],
+            automatic: vec![TrackRow {
+                name: "surgemes (auto)",
+                track: &auto,
+                reference: Some(&manual),
+            }],
+            vocabularies: &v,
+            reproduction: Some((&rep, &manual)),
+            window_ns,
+            width: 1000,
+            height: 600,
+        };
+        let (f, notes) = session_figure(&plot((s0, sec(10.0))));
+        assert!(notes.is_empty(), "{notes:?}");
+        assert_eq!(f.panels.len(), 1);
+        assert_eq!(f.panels[0].y_label, "m");
+        let band = &f.panels[0].bands[0];
+        let pts: Vec<&(f64, f64, f64)> = band.runs.iter().flatten().collect();
+        assert!((pts[0].0 - 2.0).abs() < 1e-6, "{pts:?}");
+        assert!(pts.iter().all(|p| (2.0..=8.0).contains(&p.0) && p.2 == 0.5));
+        assert_eq!(f.ribbons.len(), 2);
+        assert_eq!(f.ribbons[1].mismatches, Some(vec![(5.0, 6.0)]));
+        let jig = v.vocabulary("jigsaws").expect("jigsaws");
+        assert_eq!(
+            f.ribbons[0].segments[1].style.fill,
+            palette::series(jig.index_of("G2").expect("G2")).rgb
+        );
+        // A window from 3 s to 5.5 s: segments and lines clipped to it.
+        let (f, _) = session_figure(&plot((sec(3.0), sec(5.5))));
+        assert_eq!((f.t0_s, f.t1_s), (3.0, 5.5));
+        let segs: Vec<(f64, f64)> = f.ribbons[0]
+            .segments
+            .iter()
+            .map(|s| (s.t0_s, s.t1_s))
+            .collect();
+        assert_eq!(segs, [(3.0, 5.0), (5.0, 5.5)]);
+        assert!(
+            f.panels[0].lines[0]
+                .runs
+                .iter()
+                .flatten()
+                .all(|p| (3.0..=5.5).contains(&p.0))
+        );
+        // A reproduction of another channel: no band, and a note saying why.
+        let mut other = rep.clone();
+        other.channels = vec!["/PSM2/measured_cp/pose.position.x".into()];
+        let mut p = plot((s0, sec(10.0)));
+        p.reproduction = Some((&other, &manual));
+        let (f, notes) = session_figure(&p);
+        assert!(f.panels[0].bands.is_empty());
+        assert!(
+            notes[0].contains("/PSM2/measured_cp/pose.position.x"),
+            "{notes:?}"
+        );
+    }
+
     #[test]
     fn confusion_rows_are_normalised() {
         let f = ConfusionFigure {
