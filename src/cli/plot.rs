@@ -128,7 +128,13 @@ pub fn channel_panels(
             }
         }
         if chosen.len() == before && !all.iter().any(|(_, n)| g.is_match(n)) {
-            let some: Vec<&str> = all.iter().take(6).map(|(_, n)| n.as_str()).collect();
+            // One channel of each stream says best what there is.
+            let some: Vec<&str> = all
+                .iter()
+                .filter(|(r, _)| r.channel == 0)
+                .take(8)
+                .map(|(_, n)| n.as_str())
+                .collect();
             bail!(
                 "--channels: {pat:?} matches no channel of {}; its channels include {}{} (see `surgemark info`)",
                 session.meta.id,
