@@ -182,7 +182,7 @@ pub fn hatch_lines(
 
 /// Split a pixel polyline into the dashes of `pattern` (on, off, on, off … lengths); solid when empty.
 pub fn dash_polyline(points: &[(f64, f64)], pattern: &[f64]) -> Vec<Vec<(f64, f64)>> {
-    if pattern.is_empty() || pattern.iter().any(|l| !(*l > 0.0)) {
+    if pattern.is_empty() || pattern.iter().any(|l| l.is_nan() || *l <= 0.0) {
         return vec![points.to_vec()];
     }
     let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
@@ -433,7 +433,7 @@ fn panel<DB: DrawingBackend>(
             hi = hi.max(m + 2.0 * s);
         }
     }
-    if !(lo <= hi) {
+    if lo.is_nan() || hi.is_nan() || lo > hi {
         (lo, hi) = (-1.0, 1.0);
     } else if hi - lo < 1e-12 * hi.abs().max(1.0) {
         let pad = (hi.abs() * 0.1).max(1e-9);

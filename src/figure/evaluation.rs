@@ -54,8 +54,9 @@ fn styles(r: &MethodResult, v: &Vocabularies) -> (Vec<String>, Vec<LabelStyle>) 
 /// One ribbon figure per test session of a task, named `<task>-<session>-ribbons`: the manual labels and,
 /// per method, its labels with their disagreements. Results of several tasks give figures for each.
 pub fn ribbon_figures(results: &[MethodResult], v: &Vocabularies) -> Vec<(String, SessionFigure)> {
-    // (task, session) in first-seen order, with the rows found for it.
-    let mut figs: Vec<((String, String), Vec<Ribbon>, f64, f64)> = Vec::new();
+    // (task, session) in first-seen order, with the rows found for it and its time span.
+    type Rows = ((String, String), Vec<Ribbon>, f64, f64);
+    let mut figs: Vec<Rows> = Vec::new();
     for r in results {
         let (names, st) = styles(r, v);
         let style_of = |c: usize| {

@@ -101,14 +101,20 @@ fn fonts() -> Result<(), FigureError> {
     }
 }
 
+/// A figure drawn on the SVG and on the bitmap backend (any lifetime of their buffers).
+type SvgDrawing<'a> =
+    &'a dyn Fn(&DrawingArea<SVGBackend<'_>, plotters::coord::Shift>) -> Result<(), FigureError>;
+type BitmapDrawing<'a> =
+    &'a dyn Fn(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), FigureError>;
+
 /// Draw with `f` on a backend of the format and return the file's bytes. A panic inside the drawing library
 /// becomes an error, never an abort of the command.
 fn render(
     width: u32,
     height: u32,
     format: Format,
-    f: &dyn Fn(&DrawingArea<SVGBackend<'_>, plotters::coord::Shift>) -> Result<(), FigureError>,
-    g: &dyn Fn(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), FigureError>,
+    f: SvgDrawing<'_>,
+    g: BitmapDrawing<'_>,
 ) -> Result<Vec<u8>, FigureError> {
     check_size(width, height)?;
     fonts()?;
@@ -213,7 +219,7 @@ mod tests {
     }
 
     #[test]
-    fn an_empty_confusion_matrix_and_a_png() {
+    fn a_confusion_matrix_in_svg_and_png() {
         let f = ConfusionFigure {
             title: "t".into(),
             width: 300,
@@ -224,7 +230,8 @@ mod tests {
             column_title: "automatic".into(),
         };
         let svg = String::from_utf8(render_confusion(&f, Format::Svg).expect("svg")).expect("utf8");
-        assert!(svg.contains(">83%<"), "{svg}");
+        // 5 of 6 frames of row G1: the share written in its cell (plotters puts text on its own line).
+        assert!(svg.contains("\n83%\n"), "{svg}");
         let png = render_confusion(&f, Format::Png).expect("png");
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     }

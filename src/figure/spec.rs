@@ -133,8 +133,9 @@ pub fn decimate(
     let first = times_s.partition_point(|&t| t < t0);
     let mut run: Vec<(f64, f64)> = Vec::new();
     // The open column: its index and (time, value) of its min and max.
-    let mut col: Option<(usize, (f64, f64), (f64, f64))> = None;
-    let flush = |run: &mut Vec<(f64, f64)>, c: Option<(usize, (f64, f64), (f64, f64))>| {
+    type Column = (usize, (f64, f64), (f64, f64));
+    let mut col: Option<Column> = None;
+    let flush = |run: &mut Vec<(f64, f64)>, c: Option<Column>| {
         if let Some((_, lo, hi)) = c {
             if lo == hi {
                 run.push(lo);
