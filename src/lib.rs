@@ -1,6 +1,8 @@
 //! surgemark: keyboard-driven annotation, review and learning for robotic-surgery recordings.
 //!
-//! Dependencies point one way: `tui → train → pipeline → core`, `tui → annotate, session, keymap`.
+//! Dependencies point one way: `tui → train → pipeline → core`, `tui → annotate, session, keymap`;
+//! `figure` (plots to SVG / PNG) sits beside `cli`, over `train`, `pipeline`, `annotate` and `session`; the TUI
+//! takes only its palette.
 //! `core` is pure numerics (no UI, no file I/O).
 
 pub mod annotate;
