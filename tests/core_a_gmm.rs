@@ -589,7 +589,10 @@ proptest! {
         let model = GaussianMixture::new(k).seed(seed).tol(0.0).max_iter(25).fit_quiet(&x).unwrap();
         let lbs = &model.fit_info().unwrap().lower_bounds;
         for w in lbs.windows(2) {
-            prop_assert!(w[1] >= w[0] - 1e-9 * w[0].abs().max(1.0), "{} then {}", w[0], w[1]);
+            // Exact EM never lowers the likelihood; with `reg_covar` added to every covariance the M-step is not
+            // the exact maximiser, so tiny drops are possible (one of ~3e-9 was seen with seed 672, k = 3). A real
+            // bug (a wrong responsibility or weight) drops by orders of magnitude more.
+            prop_assert!(w[1] >= w[0] - 1e-7 * w[0].abs().max(1.0), "{} then {}", w[0], w[1]);
         }
     }
 }

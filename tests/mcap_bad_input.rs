@@ -923,3 +923,22 @@ fn a_channel_record_declaring_metadata_longer_than_itself_is_skipped_with_the_fi
         out.warnings
     );
 }
+
+/// Fuzz finding (docs/fuzzing.md, `ros2msg_schema`): a 2.4 KB schema whose fixed-size arrays of nested types
+/// (`Parameter[6020]` of types holding further fixed arrays) multiply made the CDR compiler build millions of
+/// channel names. Compiling it is now an error naming the limit and the field.
+#[test]
+fn a_schema_whose_nested_fixed_arrays_multiply_is_refused_by_the_compiler() {
+    use surgemark::session::mcap::cdr::Program;
+    use surgemark::session::mcap::ros2msg::parse_schema;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/ros2msg_schema/nested_fixed_arrays_multiply.txt");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let (root, body) = text.split_once('\n').unwrap();
+    let schema = parse_schema(root, body).expect("the schema itself parses");
+    let e = Program::compile(&schema).err().expect("compiling it is refused");
+    assert!(
+        e.0.contains("the schema flattens into more than") && e.0.contains("nested fixed-size arrays"),
+        "{e}"
+    );
+}
