@@ -326,6 +326,22 @@ fn main() {
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(20))
         .configure_from_args();
+    // What `surgemark open` does before it draws a long recording's first minutes (the first look): read the
+    // chunks of the first 2 minutes and build the min/max pyramids of every channel.
+    let mut g = c.benchmark_group("first_look");
+    g.bench_function("dvrk_1h_first_2min_read_and_index", |b| {
+        b.iter(|| {
+            let s = surgemark::session::load_first(&hour, surgemark::session::load::FIRST_LOOK_NS)
+                .expect("load")
+                .expect("a 1 h file has a first look");
+            surgemark::tui::app::Opened::new(s, "bench")
+        })
+    });
+    g.finish();
+    if std::env::var_os("SURGEMARK_BENCH_ONLY_FIRST_LOOK").is_some() {
+        c.final_summary();
+        return;
+    }
     let mut g = c.benchmark_group("load");
     for (label, path, msgs) in [
         ("dvrk_10min_2.4M_msgs", &ten, 600 * 20 * RATE_HZ),

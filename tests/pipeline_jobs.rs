@@ -114,7 +114,7 @@ fn panic_becomes_failed_job_with_message() {
 
 #[test]
 fn exactly_one_result_and_rate_limited_progress() {
-    let (tx, rx) = mpsc::channel::<JobEvent<usize>>();
+    let (tx, rx) = mpsc::channel::<JobEvent<(usize, Duration)>>();
     let opts = JobOptions {
         min_progress_interval: Duration::from_millis(20),
         ..JobOptions::default()
@@ -129,8 +129,10 @@ fn exactly_one_result_and_rate_limited_progress() {
             let _ = ctx.stage("loop");
             let start = Instant::now();
             let mut n = 0;
-            // ~200 ms of reports every 0.1 ms: thousands of reports, about 10 events.
-            while start.elapsed() < Duration::from_millis(200) {
+            // 2000 reports at least 0.1 ms apart (at least 200 ms, longer on a loaded machine): with a 20 ms
+            // interval, far fewer events than reports. The count is checked against the time it really took, so
+            // the test holds however slow the machine is.
+            while n < 2000 || start.elapsed() < Duration::from_millis(200) {
                 n += 1;
                 let _ = ctx.fit(Progress {
                     phase: "em",
@@ -140,7 +142,7 @@ fn exactly_one_result_and_rate_limited_progress() {
                 });
                 std::thread::sleep(Duration::from_micros(100));
             }
-            Ok(n)
+            Ok((n, start.elapsed()))
         },
     )
     .expect("spawn");
@@ -158,11 +160,13 @@ fn exactly_one_result_and_rate_limited_progress() {
         })
         .collect();
     assert_eq!(finished.len(), 1);
-    let n = finished[0].clone().expect("ok");
-    assert!(n > 300, "the loop ran {n} times");
+    let (n, took) = finished[0].clone().expect("ok");
+    assert!(n >= 2000, "the loop ran {n} times");
+    // At most one event per 20 ms interval (plus the first), at least a few over >= 200 ms.
+    let most = (took.as_millis() / 20) as usize + 2;
     assert!(
-        (3..=20).contains(&progress),
-        "{progress} progress events for {n} reports"
+        (3..=most).contains(&progress),
+        "{progress} progress events for {n} reports in {took:?} (at most {most})"
     );
 }
 

@@ -450,3 +450,59 @@ fn evaluate_writes_ribbons_and_confusion_matrices() {
         assert!((sum - 100.0).abs() <= 6.0, "row at {y}: {sum}");
     }
 }
+
+/// The GMR band from a model `surgemark train` wrote: on the simulated sample set, train the suturing models,
+/// then plot a suturing session with `--model`: the band's legend entry and its ±1σ / ±2σ fills are drawn (and
+/// are not without the model).
+#[test]
+fn a_trained_gmr_model_draws_its_band() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ds = dir.path().join("ds");
+    Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["simulate", "--protocol", "sample", "--seed", "2", "--out"])
+        .arg(&ds)
+        .assert()
+        .success();
+    Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["train", "--task", "suturing", "--segmenter", "quick"])
+        .arg(&ds)
+        .assert()
+        .success();
+    let model = ds.join(".surgemark/models/suturing-surgeme_gmr.json");
+    assert!(model.exists(), "train wrote {}", model.display());
+    let session = std::fs::read_dir(ds.join("suturing"))
+        .expect("suturing sessions")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .min()
+        .expect("a suturing session");
+    let draw = |with_model: bool| {
+        let out = dir.path().join(format!("p{with_model}.svg"));
+        let mut args: Vec<String> = vec![
+            session.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        if with_model {
+            args.extend(["--model".into(), model.display().to_string()]);
+        }
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = plot(&refs);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        (
+            std::fs::read_to_string(&out).expect("svg").to_uppercase(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (with, err) = draw(true);
+    assert!(!err.contains("no GMR band"), "{err}");
+    assert!(with.contains("GMR MEAN"), "the band's legend entry");
+    assert!(
+        with.contains("#C4C4C4") && with.contains("#E6E6E6"),
+        "the ±1σ and ±2σ fills"
+    );
+    let (without, _) = draw(false);
+    assert!(!without.contains("GMR MEAN") && !without.contains("#C4C4C4"));
+}

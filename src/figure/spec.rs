@@ -519,6 +519,7 @@ mod tests {
             meta: Default::default(),
             streams: vec![st],
             groups: Vec::new(),
+            ..Session::default()
         };
         let sec = |x: f64| s0 + (x * 1e9) as i64;
         let mut manual = Track::new("surgemes", TrackKind::Surgeme, "jigsaws");
