@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Run the fuzz targets, two at a time (docs/fuzzing.md). Usage: fuzz/run.sh SECONDS [TARGET...]
 # Needs cargo-fuzz (`cargo install cargo-fuzz`); builds the targets with `cargo fuzz build -s none --release`
-# (libFuzzer with stable codegen flags: no sanitizer, so no nightly toolchain). Working corpora grow in
+# (libFuzzer with stable codegen flags: no sanitizer, so no nightly toolchain) and --debug-assertions (overflow
+# checks on: an overflow is a finding, docs/fuzzing.md finding 3). Working corpora grow in
 # fuzz/work/<target> (seeded from fuzz/corpus/<target> and fuzz/seeds/<target>), logs go to fuzz/logs/, crashes
 # to fuzz/artifacts/<target>/.
 set -euo pipefail
@@ -11,7 +12,7 @@ targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
   mapfile -t targets < <(ls fuzz_targets | sed 's/\.rs$//')
 fi
-cargo fuzz build -s none --release >/dev/null
+cargo fuzz build -s none --release --debug-assertions >/dev/null
 bin=target/x86_64-unknown-linux-gnu/release
 mkdir -p logs
 max_len() {

@@ -126,13 +126,20 @@ unsafe impl GlobalAlloc for CountingAlloc {
 /// Run `entry` on `data` with allocations held to [`ALLOCATION_LIMIT`] above what is live now (only effective
 /// when [`CountingAlloc`] is the global allocator).
 pub fn run_limited(entry: Entry, data: &[u8]) {
+    /// Lifts the limit however the call ends (a panic unwinding through the replay test included).
+    struct Lift;
+    impl Drop for Lift {
+        fn drop(&mut self) {
+            CEILING.store(usize::MAX, Ordering::Relaxed);
+        }
+    }
     let live = LIVE.load(Ordering::Relaxed);
     CEILING.store(
         live.saturating_add(ALLOCATION_LIMIT.bytes_for(data.len())),
         Ordering::Relaxed,
     );
+    let _lift = Lift;
     entry(data);
-    CEILING.store(usize::MAX, Ordering::Relaxed);
 }
 
 /// Heap bytes live now through [`CountingAlloc`] (0 when another allocator is installed).

@@ -98,9 +98,11 @@ impl JsonState {
             Ok(()) => {
                 out.end_row();
                 Ok(match (stamp.sec, stamp.nsec) {
-                    (Some(s), Some(n)) if s.is_finite() && n.is_finite() => {
-                        Some((s as i64).saturating_mul(1_000_000_000) + n as i64)
-                    }
+                    (Some(s), Some(n)) if s.is_finite() && n.is_finite() => Some(
+                        (s as i64)
+                            .saturating_mul(1_000_000_000)
+                            .saturating_add(n as i64),
+                    ),
                     (Some(s), None) if s.is_finite() => Some((s * 1e9) as i64),
                     _ => None,
                 })
@@ -367,6 +369,16 @@ impl Parser<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Replay finding (docs/fuzzing.md, `json_decode`): seconds so large that sec × 10⁹ saturates made adding
+    /// the nanoseconds overflow (a panic with overflow checks, a wrapped negative time without).
+    #[test]
+    fn a_stamp_beyond_the_i64_range_saturates_instead_of_overflowing() {
+        let mut st = JsonState::new();
+        let mut out = Columns::new();
+        let msg = br#"{"header": {"stamp": {"sec": 0718000000000, "nsec": 395}}}"#;
+        assert_eq!(st.decode(msg, &mut out).unwrap(), Some(i64::MAX));
+    }
 
     #[test]
     fn flattens_nested_objects_arrays_and_stamp() {
