@@ -936,9 +936,9 @@ fn a_schema_whose_nested_fixed_arrays_multiply_is_refused_by_the_compiler() {
     let text = std::fs::read_to_string(&path).unwrap();
     let (root, body) = text.split_once('\n').unwrap();
     let schema = parse_schema(root, body).expect("the schema itself parses");
-    let e = Program::compile(&schema)
-        .err()
-        .expect("compiling it is refused");
+    let Err(e) = Program::compile(&schema) else {
+        panic!("compiling it is refused")
+    };
     assert!(
         e.0.contains("the schema flattens into more than")
             && e.0.contains("nested fixed-size arrays"),
