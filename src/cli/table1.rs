@@ -237,7 +237,17 @@ pub fn run(a: Table1Args) -> anyhow::Result<()> {
                 all.iter().map(|t| t.surgeon.as_deref()).collect();
             surgeons.sort();
             surgeons.dedup();
-            if surgeons.len() >= 2 && surgeons.iter().all(Option::is_some) {
+            let mut levels: Vec<Skill> = all.iter().map(|t| t.skill).collect();
+            levels.sort();
+            levels.dedup();
+            if levels.len() < 2 {
+                // A documented fallback: with one level every classification is that level, so a
+                // held-out accuracy would be 100 % and mean nothing; it is not computed.
+                notes.push(format!(
+                    "{task}: skill features {v}: every trial is {}: the skill HMMs have one level, every classification is that level, and no leave-one-user-out skill accuracy is computed (it needs trials of two levels or more)",
+                    levels.first().map(|l| l.name()).unwrap_or("unlabelled")
+                ));
+            } else if surgeons.len() >= 2 && surgeons.iter().all(Option::is_some) {
                 let (scheme, r) = skill_held_out(&all, channels, &params, &mut quiet)
                     .with_context(|| format!("leave-one-user-out skill evaluation of {task}"))?;
                 louo.push(LouoLine {

@@ -26,12 +26,10 @@ pub enum FeatureError {
     },
     #[error("session {session}: stream {topic} has no samples")]
     Empty { session: String, topic: String },
-    #[error("session {session}: {channel} has a non-finite value at sample {index}")]
-    NonFinite {
-        session: String,
-        channel: String,
-        index: usize,
-    },
+    #[error(
+        "session {session}: {channel} has no finite sample (every value NaN or infinite); leave the trial out or choose other features"
+    )]
+    NoFiniteSample { session: String, channel: String },
 }
 
 /// A feature set as (arm, group) pairs in column order.
@@ -210,14 +208,16 @@ pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, Fea
                     None,
                 ))
             };
+        // A documented fallback for real recordings (a dropped message, a field a message lacked,
+        // a glitch written as NaN or ±∞): non-finite samples are filled linearly between the
+        // column's nearest finite samples and held at the ends, as the segmenters do
+        // (`segmentation::finite_features`); `retrain::load_dataset` counts them in a note. A
+        // column with no finite sample at all is an error naming the session and channel.
+        let column = fill_non_finite(&column).ok_or_else(|| FeatureError::NoFiniteSample {
+            session: sid(),
+            channel: name.clone(),
+        })?;
         for (i, &v) in column.iter().enumerate() {
-            if !v.is_finite() {
-                return Err(FeatureError::NonFinite {
-                    session: sid(),
-                    channel: name.clone(),
-                    index: i,
-                });
-            }
             data[i * d + j] = v;
         }
     }
@@ -233,6 +233,35 @@ pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, Fea
         names: cols,
         rate_hz,
     })
+}
+
+/// `values` with every non-finite sample replaced by linear interpolation between its nearest finite
+/// neighbours (the first / last finite value before the first / after the last one); borrowed when
+/// every sample is finite, `None` when none is (an empty column is returned as it is).
+pub fn fill_non_finite(values: &[f64]) -> Option<std::borrow::Cow<'_, [f64]>> {
+    use std::borrow::Cow;
+    if values.iter().all(|v| v.is_finite()) {
+        return Some(Cow::Borrowed(values));
+    }
+    let finite: Vec<usize> = (0..values.len())
+        .filter(|&i| values[i].is_finite())
+        .collect();
+    let (&first, &last) = (finite.first()?, finite.last()?);
+    let mut out = values.to_vec();
+    for v in &mut out[..first] {
+        *v = values[first];
+    }
+    for v in &mut out[last + 1..] {
+        *v = values[last];
+    }
+    for w in finite.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let (va, vb) = (values[a], values[b]);
+        for (i, v) in out.iter_mut().enumerate().take(b).skip(a + 1) {
+            *v = va + (vb - va) * (i - a) as f64 / (b - a) as f64;
+        }
+    }
+    Some(Cow::Owned(out))
 }
 
 /// Per-column z-scoring `(x − mean) / std`, fitted on training data only and applied to any data

@@ -263,6 +263,9 @@ pub fn load_dataset(
             if session.groups.is_empty() {
                 session.groups = crate::session::groups::find_groups(&session.streams);
             }
+            if !non_finite_check(&session, &t.name, &mut out.notes) {
+                continue;
+            }
             out.items.push(TrainItem {
                 info: TrialInfo {
                     id: t.name.clone(),
@@ -300,6 +303,9 @@ pub fn load_dataset(
                 session.meta.skill = e.skill;
             }
             session.meta.simulated |= e.simulated || ds.manifest.simulated;
+            if !non_finite_check(&session, &e.id, &mut out.notes) {
+                continue;
+            }
             let truth = match ds.ground_truth_path(e) {
                 Some(p) => Some(
                     crate::annotate::store::load(&p, &Default::default())
@@ -334,6 +340,54 @@ pub fn load_dataset(
         return Err(RetrainError::NoSessions(path.to_path_buf()));
     }
     Ok(out)
+}
+
+/// Non-finite samples (NaN, ±∞) in the channels of the session's recognised groups (the arms' poses,
+/// velocities, jaws, forces: what the models read). A documented fallback, not an error: the models
+/// interpolate such samples between their neighbours (`features::extract`), and one note per
+/// session says how many there were and where the first was. A channel without any finite sample
+/// cannot be filled: the trial is skipped with a note naming the channel, and the others train.
+/// Returns whether the trial is kept.
+pub fn non_finite_check(session: &Session, id: &str, notes: &mut Vec<String>) -> bool {
+    let mut count = 0usize;
+    let mut channels = 0usize;
+    let mut first: Option<(String, usize)> = None;
+    let mut seen = std::collections::HashSet::new();
+    for g in &session.groups {
+        for &r in &g.channels {
+            if !seen.insert((r.stream, r.channel)) {
+                continue;
+            }
+            let (stream, ch) = session.channel(r);
+            let bad: Vec<usize> = (0..ch.values.len())
+                .filter(|&i| !ch.values[i].is_finite())
+                .collect();
+            if bad.is_empty() {
+                continue;
+            }
+            if bad.len() == ch.values.len() {
+                notes.push(format!(
+                    "skipped {id}: {} has no finite sample (every one of its {} values is NaN or infinite)",
+                    stream.full_name(ch),
+                    ch.values.len()
+                ));
+                return false;
+            }
+            count += bad.len();
+            channels += 1;
+            if first.is_none() {
+                first = Some((stream.full_name(ch), bad[0]));
+            }
+        }
+    }
+    if let Some((name, at)) = first {
+        notes.push(format!(
+            "{id}: {count} non-finite sample{} (NaN or infinite) in {channels} channel{}, the first in {name} at sample {at}; the models interpolate them between the neighbouring samples",
+            if count == 1 { "" } else { "s" },
+            if channels == 1 { "" } else { "s" },
+        ));
+    }
+    true
 }
 
 /// Lay an annotator's manual tracks over the ground truth: every editable track of `manual` with

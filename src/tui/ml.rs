@@ -450,6 +450,13 @@ pub fn skill_lines(app: &App) -> Vec<String> {
         },
         format!(" features {}; trials {}", v.features, trained.join(", ")),
     ];
+    if v.trained.len() == 1 {
+        // A documented fallback: HMMs of one level classify everything as that level.
+        out.push(format!(
+            " one skill level only ({}): every classification below is that level by construction, not evidence",
+            v.trained[0].0.name()
+        ));
+    }
     match v.sessions.get(&d.session.meta.id) {
         Some((level, s)) => {
             let gesture = v
