@@ -70,6 +70,9 @@ pub enum Edit {
     AddTrack { track: Track },
     /// Remove a track (read-only tracks may be removed: that discards automatic results).
     RemoveTrack { track: String },
+    /// Replace every track at once (an import): one edit, so one journal line — a crash leaves the
+    /// old annotation or the new one, never half of each. Names must be unique and non-empty.
+    ReplaceTracks { tracks: Vec<Track> },
 }
 
 impl Edit {
@@ -87,6 +90,7 @@ impl Edit {
             | Edit::ReplaceSegments { track, .. }
             | Edit::RemoveTrack { track } => track,
             Edit::AddTrack { track } => &track.name,
+            Edit::ReplaceTracks { tracks } => tracks.first().map_or("", |t| t.name.as_str()),
         }
     }
 
@@ -116,6 +120,7 @@ impl Edit {
             }
             Edit::AddTrack { track } => format!("add track {}", track.name),
             Edit::RemoveTrack { track } => format!("remove track {track}"),
+            Edit::ReplaceTracks { tracks } => format!("replace all tracks by {}", tracks.len()),
         }
     }
 }
@@ -188,6 +193,11 @@ pub enum Change {
     TrackAdded { index: usize, track: Track },
     /// The track at `index` was removed.
     TrackRemoved { index: usize, track: Track },
+    /// Every track was replaced: `removed` were the tracks before, `inserted` after.
+    TracksReplaced {
+        removed: Vec<Track>,
+        inserted: Vec<Track>,
+    },
 }
 
 impl Change {
@@ -208,6 +218,7 @@ impl Change {
             Change::TrackRemoved { index, .. } => {
                 a.tracks.remove(*index);
             }
+            Change::TracksReplaced { inserted, .. } => a.tracks = inserted.clone(),
         }
     }
 
@@ -228,6 +239,7 @@ impl Change {
                 a.tracks.remove(*index);
             }
             Change::TrackRemoved { index, track } => a.tracks.insert(*index, track.clone()),
+            Change::TracksReplaced { removed, .. } => a.tracks = removed.clone(),
         }
     }
 }
@@ -527,6 +539,21 @@ pub fn plan(a: &Annotation, edit: &Edit) -> Result<Change, EditError> {
                 track: a.tracks[index].clone(),
             })
         }
+        Edit::ReplaceTracks { tracks } => {
+            for (k, t) in tracks.iter().enumerate() {
+                if t.name.is_empty() {
+                    return Err(EditError::EmptyTrackName);
+                }
+                if tracks[..k].iter().any(|o| o.name == t.name) {
+                    return Err(EditError::DuplicateTrack(t.name.clone()));
+                }
+                validate_segments(&t.name, &t.segments)?;
+            }
+            Ok(Change::TracksReplaced {
+                removed: a.tracks.clone(),
+                inserted: tracks.clone(),
+            })
+        }
     }
 }
 
@@ -792,6 +819,45 @@ mod tests {
             e.to_string(),
             "segments for track \"surgemes\" are invalid at segment 1: it starts before the previous segment ends (overlap or unsorted)"
         );
+    }
+
+    #[test]
+    fn replace_tracks_is_one_change_that_reverts_and_validates() {
+        let mut a = ann(&[(0, 10, "A"), (10, 20, "B")]);
+        let before = a.clone();
+        let mut f = Track::new("force_states", TrackKind::ForceState, "force_states");
+        f.segments.push(Segment::new(3, 9, "idle"));
+        let mut s = Track::new("surgemes", TrackKind::Surgeme, "jigsaws");
+        s.segments.push(Segment::new(1, 2, "G1"));
+        let e = Edit::ReplaceTracks {
+            tracks: vec![s.clone(), f.clone()],
+        };
+        let c = apply(&mut a, &e).unwrap();
+        assert_eq!(a.tracks, vec![s.clone(), f.clone()]);
+        c.revert(&mut a);
+        assert_eq!(a, before);
+        c.apply(&mut a);
+        assert_eq!(a.tracks.len(), 2);
+        // One journal line: the edit serialises whole.
+        let j = serde_json::to_string(&e).unwrap();
+        assert!(j.starts_with(r#"{"op":"replace_tracks","tracks":["#), "{j}");
+        assert_eq!(serde_json::from_str::<Edit>(&j).unwrap(), e);
+        let mut a = before.clone();
+        let dup = apply(
+            &mut a,
+            &Edit::ReplaceTracks {
+                tracks: vec![f.clone(), f.clone()],
+            },
+        )
+        .unwrap_err();
+        assert_eq!(dup, EditError::DuplicateTrack("force_states".into()));
+        let mut bad = s.clone();
+        bad.segments.push(Segment::new(0, 5, "G2"));
+        assert!(matches!(
+            apply(&mut a, &Edit::ReplaceTracks { tracks: vec![bad] }),
+            Err(EditError::BadSegments { index: 1, .. })
+        ));
+        assert_eq!(a, before, "a refused edit changes nothing");
     }
 
     #[test]

@@ -128,27 +128,15 @@ pub fn replace_tracks(
         ws.save()?;
     }
     let old_generation = ws.generation();
-    let mut edits: Vec<Edit> = ws
-        .annotation()
-        .tracks
-        .iter()
-        .map(|t| Edit::RemoveTrack {
-            track: t.name.clone(),
-        })
-        .collect();
-    edits.extend(tracks.iter().map(|t| Edit::AddTrack { track: t.clone() }));
-    for (applied, e) in edits.into_iter().enumerate() {
-        let what = e.describe();
-        if let Err(err) = ws.apply(e) {
-            // Put the annotation back as it was (journalled, so a crash now cannot leave half an import).
-            for _ in 0..applied {
-                let _ = ws.undo();
-            }
-            return Err(
-                anyhow::Error::new(err).context(format!("{}: cannot {what}", path.display()))
-            );
-        }
-    }
+    // One edit for the whole replacement: the journal gets one line, so a crash before the save
+    // below leaves the old annotation (file and journal) or, replayed, the whole import.
+    let e = Edit::ReplaceTracks {
+        tracks: tracks.clone(),
+    };
+    let what = e.describe();
+    ws.apply(e).map_err(|err| {
+        anyhow::Error::new(err).context(format!("{}: cannot {what}", path.display()))
+    })?;
     ws.save()?;
     let backup = if existing && path.exists() {
         store::backups(&path)
