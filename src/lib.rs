@@ -16,3 +16,4 @@ pub mod pipeline;
 pub mod session;
 pub mod train;
 pub mod tui;
+pub mod video;

@@ -83,6 +83,23 @@ annotation file; OUT is replaced only with --force."
         #[arg(long)]
         force: bool,
     },
+    /// Write the camera frame nearest a time as PNG (for figures, and to check video/kinematics sync).
+    #[command(
+        after_help = "TIME is seconds from the session's first sample (as the TUI's cursor shows it). The frame \
+nearest to it is decoded (jpeg, png or raw pixels from the MCAP, or a JIGSAWS video through ffmpeg) and written \
+as an RGB PNG; the frame's own time is printed."
+    )]
+    Frame {
+        session: PathBuf,
+        /// Seconds from the session's first sample.
+        #[arg(long, allow_hyphen_values = true)]
+        time: f64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Which image stream (topic or camera name; default: the first).
+        #[arg(long)]
+        stream: Option<String>,
+    },
     /// Export a dataset (a folder of sessions, or one session) as Label Studio time-series tasks.
     #[command(
         after_help = "Writes OUT/tasks.json (a task per session: data.csv, data.session_id, the annotation's \
@@ -156,6 +173,25 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             print!("{}", super::mcap_annotation::export_report(&session, &e));
             Ok(())
         }
+        ExportCommand::Frame {
+            session,
+            time,
+            out,
+            stream,
+        } => {
+            let f = export_frame(&session, time, stream.as_deref(), &out)?;
+            println!(
+                "{}: frame {} of {} at {:.3} s ({}×{}) → {}",
+                session.display(),
+                f.index,
+                f.stream,
+                f.time_s,
+                f.width,
+                f.height,
+                out.display()
+            );
+            Ok(())
+        }
         ExportCommand::Labelstudio {
             dataset,
             out,
@@ -174,4 +210,71 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             },
         ),
     }
+}
+
+/// What `export frame` wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportedFrame {
+    pub stream: String,
+    pub index: usize,
+    /// The frame's time, seconds from the session's start.
+    pub time_s: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Write the frame of `stream` (default: the first image stream) nearest `time_s` (seconds from the
+/// session's start) to `out` as PNG.
+pub fn export_frame(
+    session: &std::path::Path,
+    time_s: f64,
+    stream: Option<&str>,
+    out: &std::path::Path,
+) -> anyhow::Result<ExportedFrame> {
+    use anyhow::{Context, bail};
+    if !time_s.is_finite() {
+        bail!("--time must be a number of seconds, not {time_s}");
+    }
+    let s = crate::session::load_session(session)?;
+    let origin = crate::video::origin_ns(&s);
+    if s.images.is_empty() {
+        bail!(
+            "{}: the session has no image stream (sensor_msgs/msg/CompressedImage, sensor_msgs/msg/Image, foxglove.CompressedImage, foxglove.RawImage; or a JIGSAWS video)",
+            session.display()
+        );
+    }
+    let im = match stream {
+        None => &s.images[0],
+        Some(name) => s.images.iter().find(|i| i.name == name).ok_or_else(|| {
+            let names: Vec<&str> = s.images.iter().map(|i| i.name.as_str()).collect();
+            anyhow::anyhow!(
+                "{}: no image stream {name:?} (it has {})",
+                session.display(),
+                names.join(", ")
+            )
+        })?,
+    };
+    let t = origin.saturating_add((time_s * 1e9).round() as i64);
+    let Some(index) = im.nearest(t) else {
+        bail!(
+            "{}: image stream {} has no frames",
+            session.display(),
+            im.name
+        );
+    };
+    let mut src = crate::video::FrameSource::new(match &im.source {
+        crate::session::images::ImageSource::Mcap { path, .. }
+        | crate::session::images::ImageSource::Video { path } => path,
+    });
+    let img = crate::video::decode_frame(im, index, &mut src, origin)
+        .with_context(|| format!("{}", session.display()))?;
+    img.save_with_format(out, image::ImageFormat::Png)
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(ExportedFrame {
+        stream: im.name.clone(),
+        index,
+        time_s: (im.frames[index].time_ns - origin) as f64 * 1e-9,
+        width: img.width(),
+        height: img.height(),
+    })
 }

@@ -38,6 +38,20 @@ pub struct StreamInfo {
     pub channels: Vec<String>,
 }
 
+/// An image stream: frames, rate and the size of its first frame (decoded to find it out).
+#[derive(Debug, Serialize)]
+pub struct ImageInfo {
+    pub topic: String,
+    pub schema: String,
+    pub frames: usize,
+    pub rate_hz: f64,
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    /// Why the first frame could not be decoded.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
 #[derive(Debug, Serialize)]
 pub struct TrackInfo {
     pub name: String,
@@ -70,6 +84,8 @@ pub struct SessionInfo {
     pub message_count: usize,
     pub content_hash: String,
     pub streams: Vec<StreamInfo>,
+    /// Image streams (endoscope cameras).
+    pub images: Vec<ImageInfo>,
     pub groups: Vec<String>,
     pub annotations: Vec<AnnotationInfo>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -232,6 +248,7 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
                 channels: st.channels.iter().map(|c| c.name.clone()).collect(),
             })
             .collect(),
+        images: image_infos(s),
         groups: s.groups.iter().map(|g| g.label()).collect(),
         annotations,
         dataset: entry,
@@ -241,6 +258,33 @@ pub fn describe(path: &Path, s: &Session, entry: Option<Entry>) -> SessionInfo {
         simulated: s.meta.simulated,
         warnings: s.meta.warnings.clone(),
     }
+}
+
+fn image_infos(s: &Session) -> Vec<ImageInfo> {
+    let origin = crate::video::origin_ns(s);
+    s.images
+        .iter()
+        .map(|im| {
+            let mut src = crate::video::FrameSource::new(match &im.source {
+                crate::session::images::ImageSource::Mcap { path, .. }
+                | crate::session::images::ImageSource::Video { path } => path,
+            });
+            let first = if im.frames.is_empty() {
+                Err("no frames".to_string())
+            } else {
+                crate::video::decode_frame(im, 0, &mut src, origin).map_err(|e| e.to_string())
+            };
+            ImageInfo {
+                topic: im.name.clone(),
+                schema: im.schema.clone(),
+                frames: im.frames.len(),
+                rate_hz: im.rate_hz(),
+                width: first.as_ref().ok().map(|f| f.width()),
+                height: first.as_ref().ok().map(|f| f.height()),
+                error: first.err(),
+            }
+        })
+        .collect()
 }
 
 fn track_infos(tracks: &[crate::annotate::Track]) -> Vec<TrackInfo> {
@@ -306,6 +350,21 @@ fn print_text(i: &SessionInfo) {
             if s.schema.is_empty() { "?" } else { &s.schema },
             s.channels.join(", ")
         );
+    }
+    if !i.images.is_empty() {
+        println!("  image streams:");
+        let w = i.images.iter().map(|s| s.topic.len()).max().unwrap_or(0);
+        for im in &i.images {
+            let size = match (im.width, im.height, &im.error) {
+                (Some(w), Some(h), _) => format!("{w}×{h}"),
+                (_, _, Some(e)) => format!("first frame not decoded: {e}"),
+                _ => "?".to_string(),
+            };
+            println!(
+                "    {:w$}  {:>8} frames  {:>7.2} Hz  {}  {size}",
+                im.topic, im.frames, im.rate_hz, im.schema
+            );
+        }
     }
     if !i.groups.is_empty() {
         println!("  groups: {}", i.groups.join(", "));

@@ -435,6 +435,7 @@ pub fn session_from_rows(id: &str, rows: &[[f64; COLUMNS]], sides: Sides) -> Ses
         streams,
         groups,
         embedded_annotations: Vec::new(),
+        images: Vec::new(),
     }
 }
 

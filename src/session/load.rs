@@ -138,7 +138,7 @@ fn map_file(path: &Path) -> Result<Option<memmap2::Mmap>, LoadError> {
 
 /// The session of what was read from `path`: id (the file stem), groups, metadata, warnings.
 fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, LoadError> {
-    if out.streams.is_empty() && out.channels > 0 {
+    if out.streams.is_empty() && out.images.is_empty() && out.channels > 0 {
         return Err(LoadError::Unreadable {
             path: path.to_path_buf(),
             channels: out.channels,
@@ -160,11 +160,18 @@ fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, Lo
     if let Some(m) = out.metadata.get(super::mcap::read::SESSION_METADATA) {
         apply_session_metadata(&mut meta, m);
     }
+    let mut images = out.images;
+    for im in &mut images {
+        if let super::images::ImageSource::Mcap { path: p, .. } = &mut im.source {
+            *p = path.to_path_buf();
+        }
+    }
     let mut session = Session {
         meta,
         streams: out.streams,
         groups,
         embedded_annotations: Vec::new(),
+        images,
     };
     if !out.annotation_attachments.is_empty() || !out.annotation_topics.is_empty() {
         let (found, warnings) = embedded::embedded_annotations(

@@ -3,6 +3,7 @@
 pub mod dataset;
 pub mod decimate;
 pub mod groups;
+pub mod images;
 pub mod jigsaws;
 pub mod load;
 pub mod mcap;

@@ -253,6 +253,9 @@ pub struct Session {
     /// `annotate::embedded`). Annotation files next to the session take precedence over these.
     #[serde(skip)]
     pub embedded_annotations: Vec<crate::annotate::embedded::EmbeddedAnnotation>,
+    /// Image streams (endoscope cameras), indexed only: `crate::video` decodes their frames.
+    #[serde(skip)]
+    pub images: Vec<crate::session::images::ImageStream>,
 }
 
 impl Session {

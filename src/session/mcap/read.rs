@@ -34,6 +34,9 @@ use super::cdr::{ColMap, Columns, DecodeError, Program};
 use super::json::{JsonState, check_schema};
 use super::ros2msg::parse_schema;
 use crate::annotate::embedded::{self, AttachmentBytes, TopicMessages};
+use crate::session::images::{
+    FrameLoc, FrameRef, ImageKind, ImageSource, ImageStream, MessageEncoding,
+};
 use crate::session::{Channel, Stream};
 use byteorder::{ByteOrder, LittleEndian as LE};
 use mcap::records::{self, op};
@@ -91,6 +94,9 @@ pub struct ReadOutput {
     pub annotation_topics: Vec<TopicMessages>,
     /// Attachments named like annotation files (`*.annotation.json`), in file order.
     pub annotation_attachments: Vec<AttachmentBytes>,
+    /// Image topics, indexed (time and place of each frame; no pixels). Their `ImageSource::Mcap`
+    /// path is empty: the loader sets it.
+    pub images: Vec<ImageStream>,
 }
 
 /// A byte source: the file bytes, and the memory map when there is one (to release pages after use).
@@ -105,6 +111,9 @@ enum DecoderKind {
     /// An annotation channel: messages are kept as they are (`ChannelDecoder::stream` indexes
     /// `Registry::annotation_topics`).
     Annotation,
+    /// An image channel: each message's time and place are indexed (`ChannelDecoder::stream` indexes
+    /// `Registry::images`), never decoded here.
+    Image(MessageEncoding),
 }
 
 struct ChannelDecoder {
@@ -347,6 +356,13 @@ struct Registry {
     metadata: BTreeMap<String, BTreeMap<String, String>>,
     annotation_topics: Vec<TopicMessages>,
     annotation_attachments: Vec<AttachmentBytes>,
+    images: Vec<ImageAcc>,
+}
+
+/// One image stream being indexed.
+struct ImageAcc {
+    stream: ImageStream,
+    stamp_fallbacks: usize,
 }
 
 impl Registry {
@@ -423,6 +439,49 @@ impl Registry {
             }
         };
         let (schema_name, schema_enc) = schema.clone().unwrap_or_default();
+        if let Some(kind) = ImageKind::of_schema(&schema_name) {
+            let encoding = match ch.message_encoding.as_str() {
+                "cdr" => MessageEncoding::Cdr,
+                "json" => MessageEncoding::Json,
+                other => {
+                    self.warnings.push(format!(
+                        "topic {topic}: image messages in the `{other}` encoding are not supported (cdr or json); channel skipped"
+                    ));
+                    return;
+                }
+            };
+            let index = match self.images.iter().position(|a| a.stream.name == topic) {
+                Some(i) if self.images[i].stream.schema == schema_name => i,
+                Some(_) => {
+                    self.warnings.push(format!(
+                        "topic {topic}: a second channel with another schema (`{schema_name}`); channel {} skipped",
+                        ch.id
+                    ));
+                    return;
+                }
+                None => {
+                    self.images.push(ImageAcc {
+                        stream: ImageStream {
+                            name: topic.clone(),
+                            schema: schema_name.clone(),
+                            source: ImageSource::Mcap {
+                                path: Default::default(),
+                                kind,
+                                encoding,
+                            },
+                            frames: Vec::new(),
+                        },
+                        stamp_fallbacks: 0,
+                    });
+                    self.images.len() - 1
+                }
+            };
+            self.decoders[id] = Some(Arc::new(ChannelDecoder {
+                kind: DecoderKind::Image(encoding),
+                stream: index,
+            }));
+            return;
+        }
         let kind = match (ch.message_encoding.as_str(), schema_enc.as_str()) {
             ("cdr", "ros2msg") => match self.program(ch.schema_id) {
                 Ok(p) => DecoderKind::Cdr(p),
@@ -467,7 +526,7 @@ impl Registry {
         let with_stamp = match &kind {
             DecoderKind::Cdr(p) => p.has_stamp,
             DecoderKind::Json => true,
-            DecoderKind::Annotation => false,
+            DecoderKind::Annotation | DecoderKind::Image(_) => false,
         };
         let stream = match self.streams.iter().position(|s| s.topic == topic) {
             Some(i) if self.streams[i].schema == schema_name => i,
@@ -737,6 +796,37 @@ struct JobResult {
     problem: Option<String>,
     /// Messages of annotation channels: `(annotation topic index, log time, data)`.
     annotation_messages: Vec<(usize, u64, Vec<u8>)>,
+    /// Frames of image channels: `(image stream index, frame, the stamp was replaced by the log time)`.
+    image_frames: Vec<(usize, FrameRef, bool)>,
+}
+
+/// The decompressed records of the chunk whose record starts at byte `offset` of `bytes` (fetching an
+/// indexed image frame). A chunk cut off by the end of the file gives the records it has.
+pub(crate) fn chunk_records(bytes: &[u8], offset: usize) -> Result<Vec<u8>, String> {
+    let job = match next_record(bytes, offset) {
+        Ok(Some((op::CHUNK, body, _))) => Job::Chunk {
+            offset,
+            body,
+            truncated: false,
+        },
+        Err(_) if bytes.get(offset) == Some(&op::CHUNK) && bytes.len() > offset + 9 => Job::Chunk {
+            offset,
+            body: &bytes[offset + 9..],
+            truncated: true,
+        },
+        _ => {
+            return Err(format!(
+                "there is no chunk record at byte {offset} of the file"
+            ));
+        }
+    };
+    match unpack(job) {
+        Ok(u) => Ok(u.records.into_owned()),
+        Err(UnpackError::Compression(c)) => Err(format!(
+            "chunk at byte {offset}: compression `{c}` is not supported (zstd, lz4 or none)"
+        )),
+        Err(UnpackError::Other(m)) => Err(m),
+    }
 }
 
 /// Decode the messages of one unpacked job.
@@ -759,6 +849,7 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
     }
     let mut pos = 0usize;
     loop {
+        let record_at = pos;
         let (opcode, body, next) = match next_record(buf, pos) {
             Ok(Some(r)) => r,
             Ok(None) => break,
@@ -803,6 +894,42 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
                 .push((dec.stream, log_time, data.to_vec()));
             continue;
         }
+        if let DecoderKind::Image(encoding) = dec.kind {
+            // The data follows the record's opcode and length (9 bytes) and the message header (22).
+            let at = record_at + 9 + 22;
+            let len = data.len().min(u32::MAX as usize) as u32;
+            let loc = if unpacked.in_chunk {
+                FrameLoc::Chunk {
+                    chunk: unpacked.offset as u64,
+                    offset: at.min(u32::MAX as usize) as u32,
+                    len,
+                }
+            } else {
+                FrameLoc::File {
+                    offset: (unpacked.offset + at) as u64,
+                    len,
+                }
+            };
+            let base = if log_time != 0 {
+                log_time
+            } else {
+                publish_time
+            };
+            let base = base.min(i64::MAX as u64) as i64;
+            let (time_ns, fallback) = match crate::video::decode::stamp_ns(data, encoding) {
+                Some(s)
+                    if s == base
+                        || s != 0 && (base == 0 || (s - base).abs() <= STAMP_WINDOW_NS) =>
+                {
+                    (s, false)
+                }
+                Some(_) => (base, true),
+                None => (base, false),
+            };
+            res.image_frames
+                .push((dec.stream, FrameRef { time_ns, loc }, fallback));
+            continue;
+        }
         // A decoder exists only for ids below `decoders.len()`, the length of `slot_of`.
         let slot = match slot_of[channel as usize] {
             u32::MAX => {
@@ -810,7 +937,7 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
                 let mut cols = Columns::with_capacity(expected);
                 let state = match &dec.kind {
                     DecoderKind::Cdr(p) => BatchState::Cdr(p.new_colmap(&mut cols)),
-                    DecoderKind::Json | DecoderKind::Annotation => {
+                    DecoderKind::Json | DecoderKind::Annotation | DecoderKind::Image(_) => {
                         BatchState::Json(JsonState::new())
                     }
                 };
@@ -1366,6 +1493,11 @@ fn read_inner(
                     reg.streams[dec.stream].append(b);
                 }
             }
+            for (i, frame, fallback) in r.image_frames {
+                let acc = &mut reg.images[i];
+                acc.stamp_fallbacks += usize::from(fallback);
+                acc.stream.frames.push(frame);
+            }
             for (i, log_time, data) in r.annotation_messages {
                 reg.annotation_topics[i].messages.push((log_time, data));
             }
@@ -1442,9 +1574,23 @@ fn read_inner(
         metadata,
         annotation_topics,
         annotation_attachments,
+        images,
         ..
     } = reg;
-    out.warnings = warnings;
+    for mut acc in images {
+        let name = acc.stream.name.clone();
+        if acc.stamp_fallbacks > 0 {
+            out.warnings.push(format!(
+                    "topic {name}: the image timestamp is zero or more than 1 h from the log time in {} of {} messages; their log time is used instead",
+                    acc.stamp_fallbacks,
+                    acc.stream.frames.len()
+            ));
+        }
+        // Frames in time order (a stable sort keeps file order for equal times).
+        acc.stream.frames.sort_by_key(|f| f.time_ns);
+        out.images.push(acc.stream);
+    }
+    out.warnings.splice(0..0, warnings);
     out.metadata = metadata;
     out.annotation_topics = annotation_topics;
     out.annotation_attachments = annotation_attachments;

@@ -1,0 +1,131 @@
+//! Fetching a frame's bytes: from the memory-mapped MCAP file (decompressing the chunk it sits in,
+//! the last chunk kept for the next frame), from memory, or from a video file through `ffmpeg`.
+
+use super::decode::{self, ImageError};
+use crate::session::images::{FrameLoc, ImageSource, ImageStream};
+use image::RgbImage;
+use std::borrow::Cow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A frame that cannot be shown, with the stream, frame and time it is about.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("image stream {stream}, frame {index} at {time_s:.3} s: {message}")]
+pub struct FrameError {
+    pub stream: String,
+    pub index: usize,
+    /// Seconds from the session's start.
+    pub time_s: f64,
+    pub message: String,
+}
+
+/// Reads frame bytes of the streams of one file.
+pub struct FrameSource {
+    path: PathBuf,
+    map: Option<memmap2::Mmap>,
+    /// The last decompressed chunk: its file offset and records.
+    chunk: Option<(u64, Arc<Vec<u8>>)>,
+}
+
+impl std::fmt::Debug for FrameSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameSource")
+            .field("path", &self.path)
+            .finish()
+    }
+}
+
+impl FrameSource {
+    /// A source for `path` (mapped at the first fetch that needs the file).
+    pub fn new(path: &Path) -> FrameSource {
+        FrameSource {
+            path: path.to_path_buf(),
+            map: None,
+            chunk: None,
+        }
+    }
+
+    fn bytes(&mut self) -> Result<&[u8], String> {
+        if self.map.is_none() {
+            let f = std::fs::File::open(&self.path)
+                .map_err(|e| format!("cannot open {}: {e}", self.path.display()))?;
+            // SAFETY: read-only map of a recording that is not modified while it is shown (as in
+            // `session::load`).
+            let m = unsafe { memmap2::Mmap::map(&f) }
+                .map_err(|e| format!("cannot map {}: {e}", self.path.display()))?;
+            self.map = Some(m);
+        }
+        Ok(self.map.as_deref().unwrap_or(&[]))
+    }
+
+    /// The serialised message of a frame.
+    pub fn message(&mut self, loc: &FrameLoc) -> Result<Cow<'_, [u8]>, String> {
+        match loc {
+            FrameLoc::Inline(b) => Ok(Cow::Owned(b.to_vec())),
+            FrameLoc::File { offset, len } => {
+                let b = self.bytes()?;
+                let (a, e) = (*offset as usize, *offset as usize + *len as usize);
+                b.get(a..e).map(Cow::Borrowed).ok_or_else(|| {
+                    format!(
+                        "the message at byte {a} is beyond the end of the file ({} bytes)",
+                        b.len()
+                    )
+                })
+            }
+            FrameLoc::Chunk { chunk, offset, len } => {
+                let records = match &self.chunk {
+                    Some((at, r)) if at == chunk => r.clone(),
+                    _ => {
+                        let r = Arc::new(crate::session::mcap::read::chunk_records(
+                            self.bytes()?,
+                            *chunk as usize,
+                        )?);
+                        self.chunk = Some((*chunk, r.clone()));
+                        r
+                    }
+                };
+                let (a, e) = (*offset as usize, *offset as usize + *len as usize);
+                records.get(a..e).map(|s| Cow::Owned(s.to_vec())).ok_or_else(|| {
+                    format!("the message at byte {a} of the chunk at byte {chunk} is beyond the chunk's end")
+                })
+            }
+            FrameLoc::VideoFrame(_) => Err("not a message: a video frame".into()),
+        }
+    }
+}
+
+/// Decode frame `index` of `stream` to RGB. `origin_ns` is the session's start (for the time in errors).
+pub fn decode_frame(
+    stream: &ImageStream,
+    index: usize,
+    src: &mut FrameSource,
+    origin_ns: i64,
+) -> Result<RgbImage, FrameError> {
+    let err = |message: String| FrameError {
+        stream: stream.name.clone(),
+        index,
+        time_s: stream
+            .frames
+            .get(index)
+            .map_or(0.0, |f| (f.time_ns - origin_ns) as f64 * 1e-9),
+        message,
+    };
+    let frame = stream
+        .frames
+        .get(index)
+        .ok_or_else(|| err(format!("the stream has {} frames", stream.frames.len())))?;
+    match &stream.source {
+        ImageSource::Mcap { kind, encoding, .. } => {
+            let data = src.message(&frame.loc).map_err(err)?;
+            let p = decode::parse(&data, *kind, *encoding)
+                .map_err(|e: ImageError| err(e.to_string()))?;
+            decode::to_rgb(&p).map_err(|e| err(e.to_string()))
+        }
+        ImageSource::Video { path } => {
+            let FrameLoc::VideoFrame(k) = frame.loc else {
+                return Err(err("a video stream's frame is not a video frame".into()));
+            };
+            super::ffmpeg::frame(path, k).map_err(err)
+        }
+    }
+}
