@@ -523,8 +523,8 @@ fn unknown_encodings_are_skipped_by_topic() {
     assert_eq!(out.warnings.len(), 3, "{:?}", out.warnings);
     assert_eq!(
         out.warnings[0],
-        "topic /camera/image: message encoding `protobuf` with schema encoding `protobuf` is not supported (cdr \
-         with ros2msg, json with jsonschema); channel skipped"
+        "topic /camera/image: image messages in the `protobuf` encoding are not supported (cdr or json); channel \
+         skipped"
     );
     assert_eq!(
         out.warnings[1],
