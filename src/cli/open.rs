@@ -35,6 +35,10 @@ pub struct OpenArgs {
     /// (as `surgemark train --gmr-features`).
     #[arg(long, value_name = "LIST", default_value = super::DEFAULT_GMR_FEATURES)]
     pub gmr_features: String,
+    /// How the video pane draws camera frames: `auto` asks the terminal (kitty, sixel or iTerm2 graphics
+    /// where it has them, Unicode half-blocks elsewhere, e.g. in tmux or over plain SSH); the others force one.
+    #[arg(long, value_enum, default_value_t = crate::tui::video::Graphics::Auto)]
+    pub graphics: crate::tui::video::Graphics,
 }
 
 /// The annotator name: `--annotator`, else `$USER`, else `annotator`.
@@ -64,6 +68,7 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
         dataset: crate::tui::ml::find_dataset(&paths),
         auto_retrain: args.auto_retrain,
         gmr_features,
+        graphics: args.graphics,
     };
     let app = App::new(keymap, Theme::from_env(), vocab, config, files);
     let loader: LoadFn = Arc::new(|path, progress| {

@@ -126,6 +126,9 @@ actions! {
     NextDisagreement = "next_disagreement", "next diff", "Jump to the next span where the automatic and the manual track disagree";
     PrevDisagreement = "prev_disagreement", "prev diff", "Jump to the previous span where the automatic and the manual track disagree";
     ToggleOverlay = "toggle_overlay", "GMR", "Cycle the GMR reproduction overlay: DTW-GMR, no-DTW GMR, off";
+    // Video (issue #16).
+    ToggleVideo = "toggle_video", "video", "Show or hide the video pane: the camera frame at the cursor, beside or above the plots";
+    VideoNextStream = "video_next_stream", "camera", "Show the next image stream (camera) in the video pane";
     // Lists (pickers, session list, help).
     ListUp = "list_up", "up", "Move the selection up";
     ListDown = "list_down", "down", "Move the selection down";

@@ -876,7 +876,9 @@ impl App {
             | Action::RetrainQuick
             | Action::CancelJob
             | Action::ToggleAutoRetrain
-            | Action::ToggleReview => {}
+            | Action::ToggleReview
+            | Action::ToggleVideo
+            | Action::VideoNextStream => {}
             Action::Quit
             | Action::ToggleHelp
             | Action::SaveNow

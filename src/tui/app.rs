@@ -58,6 +58,8 @@ pub enum Event {
     RetrainDue {
         edits: u64,
     },
+    /// A frame for the video pane (or why it cannot be shown), from the player thread.
+    Frame(crate::video::player::FrameReply<crate::tui::video::PaneImage>),
 }
 
 /// Work for the runtime.
@@ -94,6 +96,8 @@ pub enum Effect {
         edits: u64,
         delay: std::time::Duration,
     },
+    /// Decode a frame for the video pane on the player thread; it comes back as `Event::Frame`.
+    RequestFrame(crate::video::player::FrameRequest),
 }
 
 /// A session as the loader hands it over.
@@ -254,6 +258,8 @@ pub struct Doc {
     /// Start and end of the session (end exclusive), ns.
     pub start: i64,
     pub end: i64,
+    /// The session's image streams, shared with the player thread.
+    pub images: Vec<std::sync::Arc<crate::session::images::ImageStream>>,
 }
 
 impl Doc {
@@ -261,9 +267,34 @@ impl Doc {
         let (start, end) = o
             .session
             .time_range()
+            .or_else(|| {
+                // A recording of cameras only: the frames' span.
+                let f = o
+                    .session
+                    .images
+                    .iter()
+                    .filter_map(|i| i.frames.first())
+                    .map(|f| f.time_ns)
+                    .min()?;
+                let l = o
+                    .session
+                    .images
+                    .iter()
+                    .filter_map(|i| i.frames.last())
+                    .map(|f| f.time_ns)
+                    .max()?;
+                Some((f, l))
+            })
             .map(|(a, b)| (a, b + 1))
             .unwrap_or((0, 1_000_000_000));
         let plots = default_plots(&o.session);
+        let images = o
+            .session
+            .images
+            .iter()
+            .cloned()
+            .map(std::sync::Arc::new)
+            .collect();
         Doc {
             view: ViewState {
                 t0: start,
@@ -287,6 +318,7 @@ impl Doc {
             next_label: None,
             start,
             end,
+            images,
         }
     }
 
@@ -418,6 +450,8 @@ pub struct Config {
     pub auto_retrain: bool,
     /// Spatial features of the GMR reproductions and the skill HMMs (`open --gmr-features`).
     pub gmr_features: crate::pipeline::features::GroupList,
+    /// How the video pane draws (`open --graphics`).
+    pub graphics: crate::tui::video::Graphics,
 }
 
 impl Default for Config {
@@ -429,6 +463,7 @@ impl Default for Config {
             dataset: None,
             auto_retrain: false,
             gmr_features: crate::pipeline::features::gmr_groups(),
+            graphics: crate::tui::video::Graphics::Auto,
         }
     }
 }
@@ -458,6 +493,8 @@ pub struct App {
     pub dirty: bool,
     /// Models: jobs, automatic tracks, review, GMR overlay (`tui::ml`).
     pub ml: MlState,
+    /// The video pane (`tui::video`).
+    pub video: crate::tui::video::VideoState,
 }
 
 impl App {
@@ -500,6 +537,7 @@ impl App {
                 auto_retrain: auto_retrain_at_start,
                 ..MlState::new()
             },
+            video: Default::default(),
         }
     }
 
@@ -584,6 +622,10 @@ impl App {
 
     /// Plot columns at the current terminal width.
     pub fn columns(&self) -> usize {
+        if self.video_shown() {
+            let (_, rest) = crate::tui::video::split(self.main_area());
+            return view::plot_columns(rest.width);
+        }
         view::plot_columns(self.size.0)
     }
 
@@ -645,7 +687,9 @@ impl App {
             Event::BackgroundError(e) => self.error(format!("background: {e}")),
             Event::Job(ev) => self.on_job(ev, &mut fx),
             Event::RetrainDue { edits } => self.on_retrain_due(edits, &mut fx),
+            Event::Frame(r) => self.on_frame(r),
         }
+        self.want_frame(&mut fx);
         fx
     }
 
@@ -815,6 +859,8 @@ impl App {
             | Action::CancelJob
             | Action::ToggleAutoRetrain
             | Action::ToggleReview => self.ml_action(action, fx),
+            Action::ToggleVideo => self.toggle_video(),
+            Action::VideoNextStream => self.next_video_stream(),
             a => {
                 if self.doc().is_none() {
                     let loading = self

@@ -24,6 +24,7 @@ pub mod ml;
 pub mod picker;
 pub mod runtime;
 pub mod theme;
+pub mod video;
 pub mod view;
 
 pub use app::{App, Config, Effect, Event};

@@ -225,6 +225,8 @@ struct Runtime {
     ticking: Arc<AtomicBool>,
     saver: Option<Sender<SaveRequest>>,
     workspaces: HashMap<usize, Workspace>,
+    /// Decodes the video pane's frames (`video::player`).
+    player: Option<crate::video::player::Player>,
     quit: bool,
 }
 
@@ -256,6 +258,14 @@ impl Runtime {
                     }));
                 }
             }
+            Effect::RequestFrame(r) => match &self.player {
+                Some(p) => {
+                    if !p.request(r) {
+                        app.video.error = Some("the video thread has stopped".into());
+                    }
+                }
+                None => app.video.error = Some("the video thread could not start".into()),
+            },
             Effect::CancelJob => {
                 if let Some(j) = &self.job {
                     j.cancel();
@@ -501,6 +511,16 @@ pub fn run(mut app: App, loader: LoadFn, first_look: Option<FirstLookFn>) -> any
     let guard = TerminalGuard;
     install_panic_hook(tx.clone());
     let _ = crossterm::execute!(std::io::stdout(), EnableMouseCapture);
+    // The graphics query reads the terminal's answer from stdin: before the input thread starts.
+    let picker = crate::tui::video::picker(app.config.graphics);
+    let frames_tx = tx.clone();
+    let player = crate::video::player::Player::spawn(
+        move |img, size| crate::tui::video::render(&picker, img, size),
+        move |r| {
+            let _ = frames_tx.send(Msg::App(Event::Frame(r)));
+        },
+    )
+    .ok();
     spawn_input(tx.clone());
 
     let mut state = TrainerState::new(
@@ -519,6 +539,7 @@ pub fn run(mut app: App, loader: LoadFn, first_look: Option<FirstLookFn>) -> any
         ticking,
         saver: Some(save_tx),
         workspaces: HashMap::new(),
+        player,
         quit: false,
     };
     let size = terminal.size()?;

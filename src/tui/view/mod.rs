@@ -11,6 +11,7 @@ pub mod review;
 pub mod sessions;
 pub mod status;
 pub mod tracks;
+pub mod video;
 
 use crate::tui::app::{App, Doc, LoadState, Panel, Popup};
 use ratatui::Frame;
@@ -86,6 +87,11 @@ pub fn render(app: &App, area: Rect, buf: &mut Buffer) {
         Panel::Annotate => {
             if let Some(e) = app.current.and_then(|c| app.sessions.get(c)) {
                 match &e.state {
+                    LoadState::Ready(d) if app.video_shown() => {
+                        let (pane, rest) = crate::tui::video::split(main);
+                        video::VideoPane { app }.render(pane, buf);
+                        annotate_screen(app, d, rest, buf);
+                    }
                     LoadState::Ready(d) => annotate_screen(app, d, main, buf),
                     LoadState::Loading { fraction } => loading(app, &e.name, *fraction, main, buf),
                     LoadState::Failed(msg) => {

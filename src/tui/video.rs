@@ -1,0 +1,248 @@
+//! The video pane's state and its part of `App::update`: which stream is shown, which frame the
+//! cursor wants, and the frames the player thread (`video::player`) sends back. The frame arrives
+//! already turned into terminal graphics for the pane's size (`PaneImage`), so drawing it is cheap
+//! and the UI thread never decodes.
+
+use crate::session::images::ImageStream;
+use crate::tui::app::{App, Effect};
+use crate::video::player::{FrameReply, FrameRequest};
+use ratatui::layout::Rect;
+use std::sync::Arc;
+
+/// How the pane draws images: detected from the terminal, or forced (`open --graphics`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Graphics {
+    /// Ask the terminal (kitty, sixel or iTerm2 graphics where it has them, half-blocks elsewhere).
+    #[default]
+    Auto,
+    /// Unicode half-blocks (any terminal with colours; tmux, plain SSH).
+    Halfblocks,
+    Sixel,
+    Kitty,
+    Iterm2,
+}
+
+/// A frame ready to draw: ratatui-image's protocol data for one pane size.
+pub struct PaneImage(pub ratatui_image::protocol::Protocol);
+
+impl std::fmt::Debug for PaneImage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("PaneImage")
+    }
+}
+
+/// What a request is for: session, stream, frame, pane size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameKey {
+    pub session: usize,
+    pub stream: String,
+    pub index: usize,
+    pub size: (u16, u16),
+}
+
+/// The pane.
+#[derive(Debug, Default)]
+pub struct VideoState {
+    pub open: bool,
+    /// The chosen stream (index into the session's image streams; kept across sessions, clamped).
+    pub stream: usize,
+    /// The last frame asked of the player.
+    pub requested: Option<FrameKey>,
+    /// The frame on screen and what it is.
+    pub shown: Option<(FrameKey, PaneImage)>,
+    /// Why the requested frame cannot be shown.
+    pub error: Option<String>,
+    /// Frames drawn and requests the player dropped (overtaken by newer ones) since the pane opened.
+    pub frames: u64,
+    pub dropped: u64,
+}
+
+/// The pane and the rest of the annotate area: beside the plots (right) when the area is wide for
+/// its height, else above them. Terminal cells are about twice as tall as wide, so a 4:3 frame of
+/// `r` rows is about `8r/3` columns wide.
+pub fn split(main: Rect) -> (Rect, Rect) {
+    let wide = main.width >= 100 && main.width as u32 * 10 >= main.height as u32 * 28;
+    if wide {
+        let w = (main.width * 2 / 5).min((main.height as u32 * 8 / 3) as u16 + 2);
+        let rest = Rect::new(main.x, main.y, main.width - w, main.height);
+        (
+            Rect::new(main.x + main.width - w, main.y, w, main.height),
+            rest,
+        )
+    } else {
+        let h = (main.height * 2 / 5)
+            .max(6)
+            .min(main.height.saturating_sub(8));
+        let rest = Rect::new(main.x, main.y + h, main.width, main.height - h);
+        (Rect::new(main.x, main.y, main.width, h), rest)
+    }
+}
+
+/// Inside the pane's border and title.
+pub fn inner(pane: Rect) -> Rect {
+    Rect::new(
+        pane.x + 1,
+        pane.y + 1,
+        pane.width.saturating_sub(2),
+        pane.height.saturating_sub(2),
+    )
+}
+
+impl App {
+    /// The annotate area (between the title and the status lines) at the current size.
+    pub fn main_area(&self) -> Rect {
+        let (w, h) = self.size;
+        Rect::new(0, 1, w, h.saturating_sub(3))
+    }
+
+    /// Whether the video pane takes part of the screen now.
+    pub fn video_shown(&self) -> bool {
+        self.video.open && self.doc().is_some_and(|d| !d.images.is_empty())
+    }
+
+    /// The stream the pane shows, if any.
+    pub fn video_stream(&self) -> Option<&Arc<ImageStream>> {
+        let d = self.doc()?;
+        d.images
+            .get(self.video.stream.min(d.images.len().saturating_sub(1)))
+    }
+
+    pub(crate) fn toggle_video(&mut self) {
+        self.video.open = !self.video.open;
+        self.video.requested = None;
+        if !self.video.open {
+            self.video.shown = None;
+            self.video.error = None;
+            return;
+        }
+        self.video.frames = 0;
+        self.video.dropped = 0;
+        let n = self.doc().map_or(0, |d| d.images.len());
+        if n == 0 {
+            self.info(
+                "this session has no image stream or video: the pane stays empty (V closes it)",
+            );
+        } else if let Some(s) = self.video_stream() {
+            let name = s.name.clone();
+            self.info(format!(
+                "video: {name} ({} of {n}; C shows the next)",
+                self.video.stream.min(n - 1) + 1
+            ));
+        }
+    }
+
+    pub(crate) fn next_video_stream(&mut self) {
+        let n = self.doc().map_or(0, |d| d.images.len());
+        if n == 0 {
+            self.error("this session has no image stream or video");
+            return;
+        }
+        self.video.stream = (self.video.stream.min(n - 1) + 1) % n;
+        self.video.open = true;
+        self.video.requested = None;
+        let name = self
+            .video_stream()
+            .map(|s| s.name.clone())
+            .unwrap_or_default();
+        self.info(format!("video: {name} ({} of {n})", self.video.stream + 1));
+    }
+
+    /// After every update: ask the player for the frame at the cursor when it is not the one asked
+    /// for last (a new cursor position, stream, session or pane size).
+    pub(crate) fn want_frame(&mut self, fx: &mut Vec<Effect>) {
+        if !self.video_shown() {
+            return;
+        }
+        let Some(session) = self.current else { return };
+        let (pane, _) = split(self.main_area());
+        let area = inner(pane);
+        if area.width < 4 || area.height < 2 {
+            return;
+        }
+        let Some(d) = self.doc() else { return };
+        let Some(stream) = self.video_stream().cloned() else {
+            return;
+        };
+        let Some(index) = stream.nearest(d.view.cursor) else {
+            return;
+        };
+        let key = FrameKey {
+            session,
+            stream: stream.name.clone(),
+            index,
+            size: (area.width, area.height),
+        };
+        if self.video.requested.as_ref() == Some(&key) {
+            return;
+        }
+        let origin_ns = d.start;
+        self.video.requested = Some(key);
+        fx.push(Effect::RequestFrame(FrameRequest {
+            session,
+            stream,
+            index,
+            origin_ns,
+            size: (area.width, area.height),
+        }));
+    }
+
+    /// A frame (or why not) from the player.
+    pub(crate) fn on_frame(&mut self, r: FrameReply<PaneImage>) {
+        self.video.dropped += r.dropped as u64;
+        let key = FrameKey {
+            session: r.session,
+            stream: r.stream,
+            index: r.index,
+            size: r.size,
+        };
+        if self.current != Some(key.session) {
+            return;
+        }
+        match r.result {
+            Ok(img) => {
+                self.video.frames += 1;
+                self.video.error = None;
+                self.video.shown = Some((key, img));
+            }
+            Err(e) => self.video.error = Some(e),
+        }
+        self.dirty = true;
+    }
+}
+
+/// The image protocol picker for `g`: asks the terminal for its graphics support and font size (must run
+/// before the input thread reads stdin), or forces a protocol. Half-blocks when the terminal does not answer.
+pub fn picker(g: Graphics) -> ratatui_image::picker::Picker {
+    use ratatui_image::picker::{Picker, ProtocolType};
+    if g == Graphics::Halfblocks {
+        return Picker::halfblocks();
+    }
+    let mut p = Picker::from_query_stdio().unwrap_or_else(|_| Picker::halfblocks());
+    let forced = match g {
+        Graphics::Sixel => Some(ProtocolType::Sixel),
+        Graphics::Kitty => Some(ProtocolType::Kitty),
+        Graphics::Iterm2 => Some(ProtocolType::Iterm2),
+        Graphics::Auto | Graphics::Halfblocks => None,
+    };
+    if let Some(t) = forced {
+        p.set_protocol_type(t);
+    }
+    p
+}
+
+/// A decoded frame as terminal graphics scaled to fit `size` (columns, rows), keeping its aspect; run on the
+/// player thread.
+pub fn render(
+    picker: &ratatui_image::picker::Picker,
+    img: &image::RgbImage,
+    size: (u16, u16),
+) -> Result<PaneImage, String> {
+    picker
+        .new_protocol(
+            image::DynamicImage::ImageRgb8(img.clone()),
+            ratatui::layout::Size::new(size.0, size.1),
+            ratatui_image::Resize::Scale(Some(image::imageops::FilterType::Triangle)),
+        )
+        .map(PaneImage)
+        .map_err(|e| format!("the frame cannot be drawn: {e}"))
+}
