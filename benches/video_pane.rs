@@ -28,7 +28,11 @@ fn message() -> Vec<u8> {
         let tissue = 150.0 + 60.0 * (fx * 9.0).sin() * (fy * 7.0).cos();
         let tool = ((x as i32 - 320).abs() < 18 && y > 200) as i32 * 90;
         let v = |base: f64, k: i32| (base as i32 + k + noise()).clamp(0, 255) as u8;
-        image::Rgb([v(tissue + 40.0, tool), v(tissue * 0.55, tool), v(tissue * 0.5, tool)])
+        image::Rgb([
+            v(tissue + 40.0, tool),
+            v(tissue * 0.55, tool),
+            v(tissue * 0.5, tool),
+        ])
     });
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 85)
@@ -58,7 +62,12 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("video_pane");
     g.bench_function("decode_640x480_jpeg", |b| {
         b.iter(|| {
-            let p = decode::parse(black_box(&msg), ImageKind::RosCompressed, MessageEncoding::Cdr).unwrap();
+            let p = decode::parse(
+                black_box(&msg),
+                ImageKind::RosCompressed,
+                MessageEncoding::Cdr,
+            )
+            .unwrap();
             decode::to_rgb(&p).unwrap()
         })
     });
@@ -70,7 +79,12 @@ fn bench(c: &mut Criterion) {
     g.bench_function("frame_decode_render_draw", |b| {
         let mut buf = Buffer::empty(Rect::new(0, 0, 60, 30));
         b.iter(|| {
-            let p = decode::parse(black_box(&msg), ImageKind::RosCompressed, MessageEncoding::Cdr).unwrap();
+            let p = decode::parse(
+                black_box(&msg),
+                ImageKind::RosCompressed,
+                MessageEncoding::Cdr,
+            )
+            .unwrap();
             let rgb = decode::to_rgb(&p).unwrap();
             let img = surgemark::tui::video::render(&picker, &rgb, (60, 30)).unwrap();
             ratatui_image::Image::new(&img.0).render(buf.area, &mut buf);

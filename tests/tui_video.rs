@@ -120,7 +120,10 @@ fn the_pane_shows_the_frame_at_the_cursor_in_half_blocks() {
         .nearest(app.doc().unwrap().view.cursor)
         .unwrap();
     assert_eq!(reqs.last().unwrap().index, want);
-    assert!((150..=157).contains(&want), "{want}: one column right of 5 s");
+    assert!(
+        (150..=157).contains(&want),
+        "{want}: one column right of 5 s"
+    );
     // The same frame again asks for nothing.
     assert!(
         !app.update(Event::Resize(120, 36))

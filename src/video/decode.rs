@@ -309,11 +309,17 @@ pub fn to_rgb(p: &Picture<'_>) -> Result<RgbImage, ImageError> {
             } else {
                 return Err(ImageError::UnknownFormat(format.clone()));
             };
-            let img =
-                image::load_from_memory_with_format(data, fmt).map_err(|e| ImageError::Codec {
-                    format: format.clone(),
-                    message: e.to_string(),
-                })?;
+            // Limits before decoding: a corrupt header must not allocate gigabytes.
+            let mut limits = image::Limits::default();
+            limits.max_image_width = Some(MAX_SIDE);
+            limits.max_image_height = Some(MAX_SIDE);
+            limits.max_alloc = Some(MAX_SIDE as u64 * MAX_SIDE as u64);
+            let mut reader = image::ImageReader::with_format(std::io::Cursor::new(&data[..]), fmt);
+            reader.limits(limits);
+            let img = reader.decode().map_err(|e| ImageError::Codec {
+                format: format.clone(),
+                message: e.to_string(),
+            })?;
             if img.width() == 0
                 || img.height() == 0
                 || img.width() > MAX_SIDE
