@@ -27,7 +27,7 @@ fn message() -> Vec<u8> {
         let (fx, fy) = (x as f64 / 640.0, y as f64 / 480.0);
         let tissue = 150.0 + 60.0 * (fx * 9.0).sin() * (fy * 7.0).cos();
         let tool = ((x as i32 - 320).abs() < 18 && y > 200) as i32 * 90;
-        let v = |base: f64, k: i32| (base as i32 + k + noise()).clamp(0, 255) as u8;
+        let mut v = |base: f64, k: i32| (base as i32 + k + noise()).clamp(0, 255) as u8;
         image::Rgb([
             v(tissue + 40.0, tool),
             v(tissue * 0.55, tool),
@@ -43,12 +43,12 @@ fn message() -> Vec<u8> {
     m.extend(0u32.to_le_bytes());
     m.extend(1u32.to_le_bytes());
     m.push(0); // frame_id ""
-    while (m.len() - 4) % 4 != 0 {
+    while !(m.len() - 4).is_multiple_of(4) {
         m.push(0);
     }
     m.extend(5u32.to_le_bytes());
     m.extend(b"jpeg\0");
-    while (m.len() - 4) % 4 != 0 {
+    while !(m.len() - 4).is_multiple_of(4) {
         m.push(0);
     }
     m.extend((jpeg.len() as u32).to_le_bytes());

@@ -231,18 +231,53 @@ pub fn picker(g: Graphics) -> ratatui_image::picker::Picker {
 }
 
 /// A decoded frame as terminal graphics scaled to fit `size` (columns, rows), keeping its aspect; run on the
-/// player thread.
+/// player thread. The frame is first shrunk by area averaging (`imageops::thumbnail`) to the pane's pixel size —
+/// one pixel per column and two per row for half-blocks, the font's cell size for the graphics protocols — so
+/// the protocol encodes an image of the size it draws (scaling a 640×480 frame to ratatui-image's nominal 10×20
+/// pixel cells and back down took 30 ms of the 36 ms a frame cost; docs/benchmarks.md).
 pub fn render(
     picker: &ratatui_image::picker::Picker,
     img: &image::RgbImage,
     size: (u16, u16),
 ) -> Result<PaneImage, String> {
+    use ratatui_image::picker::ProtocolType;
+    use ratatui_image::protocol::{Protocol, halfblocks::Halfblocks};
+    let halfblocks = picker.protocol_type() == ProtocolType::Halfblocks;
+    let font = picker.font_size();
+    let (cw, ch) = if halfblocks {
+        (1.0, 2.0)
+    } else {
+        (f64::from(font.width.max(1)), f64::from(font.height.max(1)))
+    };
+    let (max_w, max_h) = (f64::from(size.0) * cw, f64::from(size.1) * ch);
+    let (iw, ih) = (
+        f64::from(img.width().max(1)),
+        f64::from(img.height().max(1)),
+    );
+    let scale = (max_w / iw).min(max_h / ih);
+    let w = ((iw * scale).floor() as u32).max(1);
+    let h = ((ih * scale).floor() as u32).max(1);
+    let fitted = if scale < 1.0 {
+        image::imageops::thumbnail(img, w, h)
+    } else {
+        image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle)
+    };
+    let err = |e: ratatui_image::errors::Errors| format!("the frame cannot be drawn: {e}");
+    if halfblocks {
+        let cells = ratatui::layout::Size::new(
+            w.min(u32::from(size.0)) as u16,
+            h.div_ceil(2).min(u32::from(size.1)) as u16,
+        );
+        return Halfblocks::new(image::DynamicImage::ImageRgb8(fitted), cells)
+            .map(|h| PaneImage(Protocol::Halfblocks(h)))
+            .map_err(err);
+    }
     picker
         .new_protocol(
-            image::DynamicImage::ImageRgb8(img.clone()),
+            image::DynamicImage::ImageRgb8(fitted),
             ratatui::layout::Size::new(size.0, size.1),
-            ratatui_image::Resize::Scale(Some(image::imageops::FilterType::Triangle)),
+            ratatui_image::Resize::Fit(None),
         )
         .map(PaneImage)
-        .map_err(|e| format!("the frame cannot be drawn: {e}"))
+        .map_err(err)
 }
