@@ -373,3 +373,52 @@ fn escape_and_a_key_sequence_in_one_read_are_two_keys() {
     );
     assert!(screen.contains("EXITED:0"), "{screen}");
 }
+
+/// The video pane in a real terminal (tmux: half-blocks): V opens it on a recording with a camera topic
+/// (tests/fixtures/images/long_jpeg.mcap, written by Python `mcap` + Pillow), the frame follows the cursor,
+/// playback moves it on, and q quits cleanly.
+#[test]
+fn the_video_pane_follows_the_cursor_and_playback() {
+    if !tmux_available() {
+        eprintln!(
+            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("long_jpeg.mcap");
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/images/long_jpeg.mcap"),
+        &file,
+    )
+    .unwrap();
+    let t = Tmux::new("video");
+    t.start("main", dir.path());
+    t.type_text(
+        "main",
+        &open_command(&file, "e2e", &dir.path().join("pid"), ""),
+    );
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", LOADED, TIMEOUT);
+    t.keys("main", &["V"]);
+    let screen = t.wait_for("main", "/endoscope/left/compressed · #0 · 0.00 s", TIMEOUT);
+    let blocks = screen.matches(['▀', '▄']).count();
+    assert!(blocks > 300, "{blocks} half-blocks:\n{screen}");
+    // End: the last frame.
+    t.keys("main", &["End"]);
+    t.wait_for("main", "· #299 · 9.97 s", TIMEOUT);
+    // Playback from the start: the frame number moves on by itself.
+    t.keys("main", &["Home"]);
+    t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
+    t.keys("main", &["p"]);
+    let s = t.wait_for_any(
+        "main",
+        &["· #3", "· #4", "· #5", "· #6", "· #7", "· #8", "· #9"],
+        TIMEOUT,
+    );
+    assert!(s.contains("PLAYBACK"), "{s}");
+    t.keys("main", &["Escape"]);
+    t.wait_for("main", ESCAPED, TIMEOUT);
+    t.keys("main", &["q"]);
+    t.wait_for("main", "EXITED:0", TIMEOUT);
+}
