@@ -5,6 +5,7 @@
 //!   kinematics/AllGestures/Suturing_B001.txt   76 space-separated columns per frame, 30 Hz
 //!   transcriptions/Suturing_B001.txt           `start end Gk` lines, 1-based inclusive frames
 //!   meta_file_Suturing.txt                     trial, skill (N/I/E), GRS total, six GRS item scores
+//!   video/Suturing_B001_capture1.avi           left endoscope camera (optional; `_capture2` the right)
 //! ```
 //!
 //! Kinematics columns (1-based): master left 1–19, master right 20–38, patient side 39–57 and 58–76; each block
@@ -24,9 +25,16 @@
 //! available in [`Trial::rows`]. Transcriptions are read with [`crate::annotate::jigsaws`]; a transcription that
 //! runs past the last kinematics frame is an error for that trial (the transcription belongs to another trial
 //! or the kinematics are truncated), so an import skips it and says why.
+//!
+//! **Videos.** The readme lists `capture1: left`, `capture2: right`; the kinematics were recorded at the video's
+//! frame rate, one row per video frame, so frame k of a video (from 0) is shown at the time of kinematics row k.
+//! A trial with `video/<Trial>_capture1.avi` and/or `_capture2.avi` gets image streams `left` / `right`
+//! ([`video_streams`]); a missing file is no stream. Loading only looks for the files: a video that cannot be
+//! decoded, or that is shorter than the kinematics, gives an error for the frames concerned when they are shown.
 
 use crate::annotate::jigsaws::{FrameClock, JigsawsError, Transcription};
 use crate::annotate::{Annotation, SURGEME_TRACK, Track, TrackKind};
+use crate::session::images::{FrameLoc, FrameRef, ImageSource, ImageStream};
 use crate::session::{Arm, Channel, Session, SessionMeta, Skill, Stream, groups};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use std::collections::BTreeMap;
@@ -439,6 +447,40 @@ pub fn session_from_rows(id: &str, rows: &[[f64; COLUMNS]], sides: Sides) -> Ses
     }
 }
 
+/// The cameras of a JIGSAWS trial: image stream name and video file suffix (the dataset's readme:
+/// `capture1: left`, `capture2: right`).
+pub const CAMERAS: [(&str, &str); 2] = [("left", "_capture1.avi"), ("right", "_capture2.avi")];
+
+/// Schema name of an image stream read from a video file.
+pub const VIDEO_SCHEMA: &str = "video";
+
+/// The image streams of trial `trial`'s videos in `video_dir` ([`CAMERAS`]), one frame per kinematics row at
+/// `times` (frame k at `times[k]`). A camera without its file has no stream. Nothing is decoded here.
+pub fn video_streams(video_dir: &Path, trial: &str, times: &[i64]) -> Vec<ImageStream> {
+    CAMERAS
+        .iter()
+        .filter_map(|(camera, suffix)| {
+            let path = video_dir.join(format!("{trial}{suffix}"));
+            path.is_file().then(|| ImageStream {
+                name: camera.to_string(),
+                schema: VIDEO_SCHEMA.to_string(),
+                // Absolute, so an imported session names the file wherever it is opened from.
+                source: ImageSource::Video {
+                    path: std::path::absolute(&path).unwrap_or(path),
+                },
+                frames: times
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &t)| FrameRef {
+                        time_ns: t,
+                        loc: FrameLoc::VideoFrame(k as u64),
+                    })
+                    .collect(),
+            })
+        })
+        .collect()
+}
+
 /// One loaded trial.
 #[derive(Debug, Clone)]
 pub struct Trial {
@@ -555,7 +597,8 @@ fn stems(dir: &Path) -> BTreeMap<String, PathBuf> {
 }
 
 /// Load a task folder. Sides are decided from the data of all trials that load (see the module docs) unless
-/// `sides` forces them. Trials that cannot be loaded are listed in `skipped` with the reason.
+/// `sides` forces them. Trials that cannot be loaded are listed in `skipped` with the reason. A trial's videos in
+/// `video/` become its session's image streams ([`video_streams`]).
 pub fn load_task(dir: &Path, sides: Option<Sides>) -> Result<TaskLoad, JigsawsLoadError> {
     let kin_dir = dir.join("kinematics").join("AllGestures");
     if !kin_dir.is_dir() {
@@ -648,6 +691,7 @@ pub fn load_task(dir: &Path, sides: Option<Sides>) -> Result<TaskLoad, JigsawsLo
             s.meta = t.session.meta.clone();
             t.session = s;
         }
+        t.session.images = video_streams(&dir.join("video"), &t.name, &frame_times(t.rows.len()));
         if sides.is_none() && t.evidence.sides() != decided {
             t.warnings.push(format!(
                 "on its own this trial's master/slave speed correlations point to the other slave assignment \

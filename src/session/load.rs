@@ -9,6 +9,11 @@
 //! An annotated MCAP (`surgemark export mcap`) also gives its embedded annotations
 //! ([`Session::embedded_annotations`], see [`crate::annotate::embedded`]): its annotation topics are not streams,
 //! and an unreadable annotation attachment or message is a warning, not an error.
+//!
+//! A `surgemark.video` metadata record (an imported JIGSAWS trial, see [`super::mcap::read::VIDEO_METADATA`])
+//! gives the session's video streams: frame k of each video at the time of message k of the record's
+//! `kinematics_topic`. Only the files' existence is checked here; a video file that is missing, or a topic the
+//! file does not have, is a warning and no stream.
 
 use super::groups::find_groups;
 use super::mcap::read::read_mcap_first;
@@ -166,6 +171,11 @@ fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, Lo
             *p = path.to_path_buf();
         }
     }
+    if let Some(m) = out.metadata.get(super::mcap::read::VIDEO_METADATA) {
+        let (videos, warnings) = video_streams(path, m, &out.streams, &images);
+        images.extend(videos);
+        meta.warnings.extend(warnings);
+    }
     let mut session = Session {
         meta,
         streams: out.streams,
@@ -185,6 +195,82 @@ fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, Lo
         session.meta.warnings.extend(warnings);
     }
     Ok(session)
+}
+
+/// The video streams of a `surgemark.video` record of the file at `path`, and the warnings about the entries that
+/// give none. A relative video path is relative to the file's folder. `existing` are the image streams already
+/// found: a video with the same name as one of them is not added.
+fn video_streams(
+    path: &Path,
+    m: &std::collections::BTreeMap<String, String>,
+    streams: &[super::Stream],
+    existing: &[super::images::ImageStream],
+) -> (Vec<super::images::ImageStream>, Vec<String>) {
+    use super::images::{FrameLoc, FrameRef, ImageSource, ImageStream};
+    use super::mcap::read::{VIDEO_METADATA, VIDEO_TOPIC_KEY};
+    let cameras: Vec<(&String, &String)> =
+        m.iter().filter(|(k, _)| *k != VIDEO_TOPIC_KEY).collect();
+    let names = || {
+        cameras
+            .iter()
+            .map(|(k, _)| k.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let Some(topic) = m.get(VIDEO_TOPIC_KEY) else {
+        return (
+            Vec::new(),
+            vec![format!(
+                "metadata `{VIDEO_METADATA}` has no `{VIDEO_TOPIC_KEY}`: the videos ({}) have no frame times and \
+                 are not shown",
+                names()
+            )],
+        );
+    };
+    let Some(stream) = streams.iter().find(|s| &s.topic == topic) else {
+        return (
+            Vec::new(),
+            vec![format!(
+                "metadata `{VIDEO_METADATA}`: `{VIDEO_TOPIC_KEY}` {topic} is not a topic of the file: the videos \
+                 ({}) have no frame times and are not shown",
+                names()
+            )],
+        );
+    };
+    let dir = path.parent().unwrap_or(Path::new(""));
+    let mut out = Vec::new();
+    let mut warnings = Vec::new();
+    for (name, file) in cameras {
+        let video = dir.join(file);
+        if existing.iter().any(|im| &im.name == name) {
+            warnings.push(format!(
+                "metadata `{VIDEO_METADATA}`: the video {name} ({}) has the name of an image topic of the file; \
+                 it is not shown",
+                video.display()
+            ));
+        } else if !video.is_file() {
+            warnings.push(format!(
+                "metadata `{VIDEO_METADATA}`: the {name} video {} is missing; no {name} image stream",
+                video.display()
+            ));
+        } else {
+            out.push(ImageStream {
+                name: name.clone(),
+                schema: super::jigsaws::VIDEO_SCHEMA.to_string(),
+                source: ImageSource::Video { path: video },
+                frames: stream
+                    .timestamps
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &t)| FrameRef {
+                        time_ns: t,
+                        loc: FrameLoc::VideoFrame(k as u64),
+                    })
+                    .collect(),
+            });
+        }
+    }
+    (out, warnings)
 }
 
 /// Task, surgeon, skill and the simulated flag from a `surgemark.session` metadata record. The id stays the file
@@ -223,4 +309,88 @@ pub fn hash_file(path: &Path) -> std::io::Result<String> {
         h.update(&buf[..n]);
     }
     Ok(hex::encode(h.finalize()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    #[test]
+    fn video_record_problems_are_warnings() {
+        let dir = tempfile::tempdir().unwrap();
+        let video = dir.path().join("T_B001_capture1.avi");
+        std::fs::write(&video, b"only its existence counts here").unwrap();
+        let mut stream =
+            crate::session::Stream::new("/MTML/measured_cp", "geometry_msgs/msg/PoseStamped");
+        stream.timestamps = vec![0, 33_333_333, 66_666_667];
+        let streams = vec![stream];
+        let file = dir.path().join("T_B001.mcap");
+        let record = |pairs: &[(&str, &str)]| -> BTreeMap<String, String> {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect()
+        };
+        // A relative path is relative to the file's folder; frames are the topic's times.
+        let m = record(&[
+            ("left", "T_B001_capture1.avi"),
+            ("kinematics_topic", "/MTML/measured_cp"),
+        ]);
+        let (found, warnings) = video_streams(&file, &m, &streams, &[]);
+        assert!(warnings.is_empty(), "{warnings:?}");
+        assert_eq!(found.len(), 1);
+        assert_eq!(
+            found[0].source,
+            crate::session::images::ImageSource::Video {
+                path: video.clone()
+            }
+        );
+        let times: Vec<i64> = found[0].frames.iter().map(|f| f.time_ns).collect();
+        assert_eq!(times, vec![0, 33_333_333, 66_666_667]);
+        assert_eq!(
+            found[0].frames[2].loc,
+            crate::session::images::FrameLoc::VideoFrame(2)
+        );
+        // A name already taken by an image topic.
+        let (found2, w) = video_streams(&file, &m, &streams, &found);
+        assert!(
+            found2.is_empty() && w[0].contains("has the name of an image topic"),
+            "{w:?}"
+        );
+        // No topic key, an unknown topic, a missing file.
+        let (f, w) = video_streams(
+            &file,
+            &record(&[("left", "T_B001_capture1.avi")]),
+            &streams,
+            &[],
+        );
+        assert!(f.is_empty());
+        assert_eq!(
+            w,
+            vec![
+                "metadata `surgemark.video` has no `kinematics_topic`: the videos (left) have no frame times and \
+                 are not shown"
+            ]
+        );
+        let m = record(&[
+            ("right", "x.avi"),
+            ("kinematics_topic", "/PSM9/measured_cp"),
+        ]);
+        let (f, w) = video_streams(&file, &m, &streams, &[]);
+        assert!(
+            f.is_empty() && w[0].contains("/PSM9/measured_cp is not a topic of the file"),
+            "{w:?}"
+        );
+        let m = record(&[
+            ("right", "gone.avi"),
+            ("kinematics_topic", "/MTML/measured_cp"),
+        ]);
+        let (f, w) = video_streams(&file, &m, &streams, &[]);
+        assert!(f.is_empty());
+        assert!(
+            w[0].contains("the right video") && w[0].contains("gone.avi is missing"),
+            "{w:?}"
+        );
+    }
 }

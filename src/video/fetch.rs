@@ -1,7 +1,10 @@
 //! Fetching a frame's bytes: from the memory-mapped MCAP file (decompressing the chunk it sits in,
-//! the last chunk kept for the next frame), from memory, or from a video file through `ffmpeg`.
+//! the last chunk kept for the next frame), from memory, or from a video file through `ffmpeg`: a frame just
+//! after the last one served (playback) is read on from a running `ffmpeg` ([`ffmpeg::Sequential`]), any other
+//! frame is sought ([`ffmpeg::frame`]).
 
 use super::decode::{self, ImageError};
+use super::ffmpeg;
 use crate::session::images::{FrameLoc, ImageSource, ImageStream};
 use image::RgbImage;
 use std::borrow::Cow;
@@ -19,12 +22,22 @@ pub struct FrameError {
     pub message: String,
 }
 
+/// A video frame at most this many frames after the last one served is read on from the running `ffmpeg`
+/// (decoding and discarding the frames between) instead of sought: on a 640×480 JIGSAWS video a seek costs
+/// 0.31 s and reading on under 10 ms a frame (benches/video.rs), so 15 frames read and dropped cost less than
+/// one seek.
+pub const READ_AHEAD_FRAMES: u64 = 15;
+
 /// Reads frame bytes of the streams of one file.
 pub struct FrameSource {
     path: PathBuf,
     map: Option<memmap2::Mmap>,
     /// The last decompressed chunk: its file offset and records.
     chunk: Option<(u64, Arc<Vec<u8>>)>,
+    /// The last video frame served: file and frame.
+    last_video: Option<(PathBuf, u64)>,
+    /// The running reader of playback, if any.
+    sequential: Option<ffmpeg::Sequential>,
 }
 
 impl std::fmt::Debug for FrameSource {
@@ -42,7 +55,52 @@ impl FrameSource {
             path: path.to_path_buf(),
             map: None,
             chunk: None,
+            last_video: None,
+            sequential: None,
         }
+    }
+
+    /// Frame `k` of the video at `path`: read on from the running reader when `k` is just after the last
+    /// frame served ([`READ_AHEAD_FRAMES`]), else sought. A reader that fails is dropped (its child killed)
+    /// and the frame sought instead, so an error is the seek's.
+    pub fn video_frame(&mut self, path: &Path, k: u64) -> Result<RgbImage, String> {
+        // Frames `from..=from + READ_AHEAD_FRAMES` of `path` count as "just after" `from`.
+        let near = |p: &Path, from: u64| p == path && k >= from && k - from <= READ_AHEAD_FRAMES;
+        let playing = self
+            .last_video
+            .as_ref()
+            .is_some_and(|(p, last)| k > *last && near(p, *last));
+        if playing {
+            let reusable = self
+                .sequential
+                .as_ref()
+                .is_some_and(|s| near(s.path(), s.position()));
+            if !reusable {
+                self.sequential = None;
+                self.sequential = ffmpeg::Sequential::open(path, k).ok();
+            }
+            if let Some(s) = &mut self.sequential {
+                let skip = k - s.position();
+                match s.skip(skip).and_then(|()| s.next_frame()) {
+                    Ok(img) => {
+                        self.last_video = Some((path.to_path_buf(), k));
+                        return Ok(img);
+                    }
+                    Err(_) => self.sequential = None,
+                }
+            }
+        } else {
+            self.sequential = None;
+        }
+        let got = ffmpeg::frame(path, k);
+        self.last_video = got.is_ok().then(|| (path.to_path_buf(), k));
+        got
+    }
+
+    /// The frame the running playback reader gives next, `None` when none runs (the last video frame was
+    /// sought, or there was none).
+    pub fn reader_position(&self) -> Option<u64> {
+        self.sequential.as_ref().map(|s| s.position())
     }
 
     fn bytes(&mut self) -> Result<&[u8], String> {
@@ -125,7 +183,7 @@ pub fn decode_frame(
             let FrameLoc::VideoFrame(k) = frame.loc else {
                 return Err(err("a video stream's frame is not a video frame".into()));
             };
-            super::ffmpeg::frame(path, k).map_err(err)
+            src.video_frame(path, k).map_err(err)
         }
     }
 }

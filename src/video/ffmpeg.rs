@@ -4,9 +4,10 @@
 
 use image::RgbImage;
 use std::collections::HashMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::sync::Mutex;
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::{Arc, Mutex};
 
 /// What the pane and `export frame` say when `ffmpeg` cannot be run.
 pub const INSTALL_HINT: &str = "video files are decoded by ffmpeg, which is not installed: install it (Debian/Ubuntu: `apt install ffmpeg`, macOS: `brew install ffmpeg`) and reopen";
@@ -30,15 +31,22 @@ pub fn available() -> bool {
         .is_ok_and(|s| s.success())
 }
 
-/// Frame rate and size of a video file's first video stream.
+/// Frame rate, size and first frame time of a video file's first video stream.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VideoInfo {
     pub fps: f64,
     pub width: u32,
     pub height: u32,
+    /// The time of the first decoded frame (frame 0) from the file's start, in seconds: what `ffmpeg -ss`
+    /// counts from. Not 0 in the JIGSAWS videos: MPEG-4 with B-frames in AVI, whose decoded frames are time
+    /// stamped from 1/30 s (ffprobe `best_effort_timestamp`, the time ffmpeg's `-ss` compares with).
+    pub first_s: f64,
 }
 
 static INFO: Mutex<Option<HashMap<PathBuf, VideoInfo>>> = Mutex::new(None);
+
+/// Packets ffprobe reads to find the first decoded frame's time (more than any B-frame delay).
+const PROBE_PACKETS: u32 = 16;
 
 /// `ffprobe` of the file (cached per path).
 pub fn info(path: &Path) -> Result<VideoInfo, String> {
@@ -54,9 +62,12 @@ pub fn info(path: &Path) -> Result<VideoInfo, String> {
     }
     let out = Command::new(program("ffprobe"))
         .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
-        .arg("stream=r_frame_rate,width,height")
-        .args(["-of", "csv=p=0"])
+        .arg("stream=r_frame_rate,width,height:format=start_time:frame=best_effort_timestamp_time")
+        .arg("-read_intervals")
+        .arg(format!("%+#{PROBE_PACKETS}"))
+        .args(["-of", "json"])
         .arg(path)
+        .stdin(Stdio::null())
         .output()
         .map_err(|e| match e.kind() {
             std::io::ErrorKind::NotFound => INSTALL_HINT.to_string(),
@@ -70,24 +81,11 @@ pub fn info(path: &Path) -> Result<VideoInfo, String> {
         ));
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let parts: Vec<&str> = text.trim().split(',').collect();
-    let parse = || -> Option<VideoInfo> {
-        let (w, h, r) = (parts.first()?, parts.get(1)?, parts.get(2)?);
-        let fps = match r.split_once('/') {
-            Some((a, b)) => a.parse::<f64>().ok()? / b.parse::<f64>().ok()?,
-            None => r.parse().ok()?,
-        };
-        (fps.is_finite() && fps > 0.0).then_some(VideoInfo {
-            fps,
-            width: w.parse().ok()?,
-            height: h.parse().ok()?,
-        })
-    };
-    let i = parse().ok_or_else(|| {
+    let i = parse_probe(&text).ok_or_else(|| {
         format!(
-            "{}: no video stream with a frame rate and size (ffprobe said {:?})",
+            "{}: no video stream with a frame rate and size (ffprobe said {})",
             path.display(),
-            text.trim()
+            text.split_whitespace().collect::<Vec<_>>().join(" ")
         )
     })?;
     if let Ok(mut m) = INFO.lock() {
@@ -97,22 +95,83 @@ pub fn info(path: &Path) -> Result<VideoInfo, String> {
     Ok(i)
 }
 
-/// Frame `k` (from 0) of the video, as RGB.
+/// The JSON of `ffprobe -show_entries stream=r_frame_rate,width,height:format=start_time:frame=
+/// best_effort_timestamp_time -of json`. Without any frame time, frame 0 counts as at the file's start.
+fn parse_probe(text: &str) -> Option<VideoInfo> {
+    let v: serde_json::Value = serde_json::from_str(text).ok()?;
+    let st = v.get("streams")?.get(0)?;
+    let r = st.get("r_frame_rate")?.as_str()?;
+    let fps = match r.split_once('/') {
+        Some((a, b)) => a.parse::<f64>().ok()? / b.parse::<f64>().ok()?,
+        None => r.parse().ok()?,
+    };
+    let dim = |k: &str| st.get(k)?.as_u64().and_then(|x| u32::try_from(x).ok());
+    let (width, height) = (dim("width")?, dim("height")?);
+    let secs = |x: Option<&serde_json::Value>| {
+        x.and_then(|x| x.as_str())
+            .and_then(|x| x.parse::<f64>().ok())
+            .filter(|x| x.is_finite())
+    };
+    let start = secs(v.get("format").and_then(|f| f.get("start_time"))).unwrap_or(0.0);
+    // The first frame with a time, `j` frames in, dates frame 0 at j frames before it (a frame decoded at a
+    // flush may have none).
+    let first = v.get("frames").and_then(|f| f.as_array()).and_then(|f| {
+        f.iter().enumerate().find_map(|(j, fr)| {
+            secs(fr.get("best_effort_timestamp_time")).map(|t| t - j as f64 / fps)
+        })
+    });
+    let first_s = first.map_or(0.0, |t| (t - start).max(0.0));
+    (fps.is_finite() && fps > 0.0 && width > 0 && height > 0).then_some(VideoInfo {
+        fps,
+        width,
+        height,
+        first_s,
+    })
+}
+
+/// Frames whose seek time is earlier than this are not sought but decoded from the start of the file and
+/// counted: ffmpeg moves an input seek 3/23 s earlier when a stream has B-frames (`dts_heuristic` in
+/// fftools), which before the file's start lands on a frame that is not a keyframe and decodes grey (seen on
+/// the JIGSAWS videos for seek times below 0.12 s). Decoding up to a second of video costs about a seek.
+const SEEK_FROM_S: f64 = 1.0;
+
+/// How ffmpeg is asked for frame `k`: `Some(t)` — input seek to `t` seconds, after which frame k is the first
+/// frame out; `None` — no seek: frame k is the (k+1)-th frame out.
+fn seek_time(i: &VideoInfo, k: u64) -> Option<f64> {
+    // ffmpeg's input seek outputs from the frame at or nearest after `t`; +¼ frame so rounding never lands on
+    // the previous frame.
+    let t = i.first_s + (k as f64 + 0.25) / i.fps;
+    (t >= SEEK_FROM_S).then_some(t)
+}
+
+fn cannot_run(e: std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::NotFound => INSTALL_HINT.to_string(),
+        _ => format!("ffmpeg cannot run: {e}"),
+    }
+}
+
+/// Frame `k` (from 0) of the video, as RGB: the (k+1)-th frame a decoding from the start gives.
 pub fn frame(path: &Path, k: u64) -> Result<RgbImage, String> {
     let i = info(path)?;
-    // Seeking to the frame's time (input seeking is frame-accurate when decoding); +¼ frame so
-    // rounding never lands on the previous frame.
-    let t = (k as f64 + 0.25) / i.fps;
-    let out = Command::new(program("ffmpeg"))
-        .args(["-v", "error", "-ss", &format!("{t:.6}"), "-i"])
-        .arg(path)
+    let mut cmd = Command::new(program("ffmpeg"));
+    cmd.args(["-v", "error", "-nostdin"]);
+    match seek_time(&i, k) {
+        Some(t) => {
+            cmd.args(["-ss", &format!("{t:.6}"), "-i"]).arg(path);
+        }
+        None => {
+            // `n` of the select filter counts the decoded frames from 0.
+            cmd.arg("-i")
+                .arg(path)
+                .args(["-vf", &format!("select=eq(n\\,{k})")]);
+        }
+    }
+    let out = cmd
         .args(["-frames:v", "1", "-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
         .stdin(Stdio::null())
         .output()
-        .map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => INSTALL_HINT.to_string(),
-            _ => format!("ffmpeg cannot run: {e}"),
-        })?;
+        .map_err(cannot_run)?;
     let need = i.width as usize * i.height as usize * 3;
     if !out.status.success() || out.stdout.len() < need {
         let why = String::from_utf8_lossy(&out.stderr);
@@ -128,4 +187,261 @@ pub fn frame(path: &Path, k: u64) -> Result<RgbImage, String> {
     }
     RgbImage::from_raw(i.width, i.height, out.stdout[..need].to_vec())
         .ok_or_else(|| "ffmpeg's frame has the wrong size".to_string())
+}
+
+/// How much of a failing child's stderr is kept for its error message.
+const STDERR_KEEP: usize = 2000;
+
+/// Successive frames of a video from one `ffmpeg` process: it decodes from frame `start` on and writes raw RGB
+/// frames to its stdout, which [`Sequential::next_frame`] reads one frame at a time. Playback asks for frame
+/// after frame; a seek ([`frame`]) costs a process start, a seek and a decode each time (0.31 s per frame on a
+/// 640×480 JIGSAWS video, benches/video.rs: 3 frames/s, too slow for 30), a read from the running process only
+/// the decode (60 consecutive frames, the first sought, at 105 frames/s). The child is killed when this is
+/// dropped.
+pub struct Sequential {
+    path: PathBuf,
+    info: VideoInfo,
+    child: Child,
+    stdout: ChildStdout,
+    /// The last bytes of the child's stderr (collected by a thread so the child never blocks on a full pipe).
+    stderr: Arc<Mutex<Vec<u8>>>,
+    /// The thread copying stderr; it ends when the child's stderr closes (the child exits).
+    drain: Option<std::thread::JoinHandle<()>>,
+    /// The frame the next [`Sequential::next_frame`] returns.
+    next: u64,
+    buf: Vec<u8>,
+    /// The first read error; every later read repeats it (the stream is not resumed).
+    failed: Option<String>,
+}
+
+impl std::fmt::Debug for Sequential {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sequential")
+            .field("path", &self.path)
+            .field("next", &self.next)
+            .finish()
+    }
+}
+
+impl Sequential {
+    /// Start decoding `path` at frame `start` (from 0).
+    pub fn open(path: &Path, start: u64) -> Result<Sequential, String> {
+        let info = info(path)?;
+        let frame_bytes = info.width as usize * info.height as usize * 3;
+        // The same start as `frame`, so both paths give the same frame k. The rawvideo output has no
+        // timestamps, so ffmpeg's default constant-frame-rate output is used, as for `frame`: a frame missing
+        // from the file repeats the previous one in both paths.
+        let seek = seek_time(&info, start);
+        let mut cmd = Command::new(program("ffmpeg"));
+        cmd.args(["-v", "error", "-nostdin"]);
+        if let Some(t) = seek {
+            cmd.args(["-ss", &format!("{t:.6}")]);
+        }
+        let mut child = cmd
+            .arg("-i")
+            .arg(path)
+            .args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(cannot_run)?;
+        let (Some(stdout), Some(mut err)) = (child.stdout.take(), child.stderr.take()) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err("ffmpeg was started without its output pipes".into());
+        };
+        let stderr = Arc::new(Mutex::new(Vec::new()));
+        let keep = stderr.clone();
+        let drained = std::thread::Builder::new()
+            .name("ffmpeg-stderr".into())
+            .spawn(move || {
+                let mut chunk = [0u8; 1024];
+                while let Ok(n) = err.read(&mut chunk) {
+                    if n == 0 {
+                        break;
+                    }
+                    if let Ok(mut k) = keep.lock() {
+                        k.extend_from_slice(&chunk[..n]);
+                        let over = k.len().saturating_sub(STDERR_KEEP);
+                        k.drain(..over);
+                    }
+                }
+            });
+        let drain = match drained {
+            Ok(h) => Some(h),
+            Err(e) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(format!("cannot start a thread for ffmpeg's messages: {e}"));
+            }
+        };
+        let mut s = Sequential {
+            path: path.to_path_buf(),
+            info,
+            child,
+            stdout,
+            stderr,
+            drain,
+            next: if seek.is_some() { start } else { 0 },
+            buf: vec![0; frame_bytes],
+            failed: None,
+        };
+        // Without a seek the output starts at frame 0.
+        s.skip(start - s.next)?;
+        Ok(s)
+    }
+
+    /// The video file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The frame the next [`Sequential::next_frame`] returns.
+    pub fn position(&self) -> u64 {
+        self.next
+    }
+
+    /// Read the next frame into `buf`.
+    fn read(&mut self) -> Result<(), String> {
+        if let Some(e) = &self.failed {
+            return Err(e.clone());
+        }
+        match self.stdout.read_exact(&mut self.buf) {
+            Ok(()) => {
+                self.next += 1;
+                Ok(())
+            }
+            Err(e) => {
+                let why = self.finish_child();
+                let msg = match (e.kind(), why.is_empty()) {
+                    (std::io::ErrorKind::UnexpectedEof, true) => format!(
+                        "ffmpeg gave no frame {} of {} (the video is shorter)",
+                        self.next,
+                        self.path.display()
+                    ),
+                    (std::io::ErrorKind::UnexpectedEof, false) => format!(
+                        "ffmpeg gave no frame {} of {}: {why}",
+                        self.next,
+                        self.path.display()
+                    ),
+                    _ => format!(
+                        "cannot read frame {} of {} from ffmpeg: {e}",
+                        self.next,
+                        self.path.display()
+                    ),
+                };
+                self.failed = Some(msg.clone());
+                Err(msg)
+            }
+        }
+    }
+
+    /// The child after its output ended: wait for it to exit (up to 2 s, then kill it) and return what it said.
+    fn finish_child(&mut self) -> String {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if std::time::Instant::now() < deadline => {
+                    std::thread::sleep(std::time::Duration::from_millis(10))
+                }
+                _ => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    break;
+                }
+            }
+        }
+        // The child is gone, so its stderr is closed and the thread ends after copying the last message.
+        if let Some(h) = self.drain.take() {
+            let _ = h.join();
+        }
+        self.stderr
+            .lock()
+            .map(|k| String::from_utf8_lossy(&k).trim().to_string())
+            .unwrap_or_default()
+    }
+
+    /// Decode the next frame (frame [`Sequential::position`]).
+    pub fn next_frame(&mut self) -> Result<RgbImage, String> {
+        self.read()?;
+        RgbImage::from_raw(self.info.width, self.info.height, self.buf.clone())
+            .ok_or_else(|| "ffmpeg's frame has the wrong size".to_string())
+    }
+
+    /// Read and discard `n` frames.
+    pub fn skip(&mut self, n: u64) -> Result<(), String> {
+        for _ in 0..n {
+            self.read()?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Sequential {
+    fn drop(&mut self) {
+        // Killing a child that has already exited fails harmlessly; `wait` reaps it either way.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn probe_gives_rate_size_and_first_frame_time() {
+        // ffprobe 5.1 on JIGSAWS Suturing_B001_capture1.avi (MPEG-4 with B-frames in AVI), first frames only.
+        let jigsaws = r#"{ "frames": [ { "best_effort_timestamp_time": "0.033333" },
+            { "best_effort_timestamp_time": "0.066667" } ], "programs": [],
+            "streams": [ { "width": 640, "height": 480, "r_frame_rate": "30/1" } ],
+            "format": { "start_time": "0.000000" } }"#;
+        let i = parse_probe(jigsaws).unwrap();
+        assert_eq!((i.fps, i.width, i.height), (30.0, 640, 480));
+        assert!((i.first_s - 1.0 / 30.0).abs() < 1e-6, "{}", i.first_s);
+        // Frame 0 without a time (decoded at a flush), frame 1 at 0.1 s with start 0.05: frame 0 at 0.0167 s.
+        let late = r#"{ "frames": [ {}, { "best_effort_timestamp_time": "0.100000" } ],
+            "streams": [ { "width": 64, "height": 48, "r_frame_rate": "30000/1001" } ],
+            "format": { "start_time": "0.050000" } }"#;
+        let i = parse_probe(late).unwrap();
+        assert!((i.fps - 29.97).abs() < 0.01);
+        assert!(
+            (i.first_s - (0.1 - 1001.0 / 30000.0 - 0.05)).abs() < 1e-6,
+            "{}",
+            i.first_s
+        );
+        // No frame times at all: frame 0 at the start.
+        let none = r#"{ "frames": [ {} ], "streams": [ { "width": 8, "height": 8, "r_frame_rate": "25" } ] }"#;
+        assert_eq!(parse_probe(none).unwrap().first_s, 0.0);
+        // Not a video stream: no rate, a zero rate or size, or not JSON.
+        for bad in [
+            r#"{ "streams": [ { "width": 8, "height": 8 } ] }"#,
+            r#"{ "streams": [ { "width": 8, "height": 8, "r_frame_rate": "0/0" } ] }"#,
+            r#"{ "streams": [ { "width": 0, "height": 8, "r_frame_rate": "30/1" } ] }"#,
+            r#"{ "streams": [] }"#,
+            "",
+            "{",
+        ] {
+            assert_eq!(parse_probe(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn early_frames_are_decoded_from_the_start_later_ones_sought() {
+        let i = VideoInfo {
+            fps: 30.0,
+            width: 640,
+            height: 480,
+            first_s: 1.0 / 30.0,
+        };
+        // Frame k is at first_s + k/30; +¼ frame.
+        assert_eq!(seek_time(&i, 0), None);
+        assert_eq!(seek_time(&i, 28), None);
+        let t = seek_time(&i, 29).unwrap();
+        assert!((t - (1.0 + 29.25) / 30.0).abs() < 1e-12, "{t}");
+        let t = seek_time(&i, 5639).unwrap();
+        assert!((t - 5640.25 / 30.0).abs() < 1e-9, "{t}");
+    }
 }

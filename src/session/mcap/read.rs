@@ -55,6 +55,15 @@ pub const CHANNEL_NAMES_KEY: &str = "surgemark.channel_names";
 /// `surgeon`, `skill`, and `simulated = "true"` for simulated sessions).
 pub const SESSION_METADATA: &str = "surgemark.session";
 
+/// Name of the MCAP metadata record in which [`super::write`] stores the session's video files (JIGSAWS
+/// `video/<Trial>_capture1.avi`): one key per image stream (`left`, `right`) whose value is the video's path
+/// (absolute when written by surgemark), and [`VIDEO_TOPIC_KEY`]. Frame k of each video is shown at the time of
+/// message k of that topic.
+pub const VIDEO_METADATA: &str = "surgemark.video";
+
+/// The key of [`VIDEO_METADATA`] naming the topic whose message times are the video frames' times.
+pub const VIDEO_TOPIC_KEY: &str = "kinematics_topic";
+
 /// How far `header.stamp` may be from the log time and still be used (see the module docs).
 pub const STAMP_WINDOW_NS: i64 = 3_600 * 1_000_000_000;
 

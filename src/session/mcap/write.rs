@@ -27,7 +27,7 @@
 //! Messages of all streams are written in time order, as a recorder would. The file is written to a temporary
 //! file next to `path` and renamed into place when complete.
 
-use super::read::{CHANNEL_NAMES_KEY, SESSION_METADATA};
+use super::read::{CHANNEL_NAMES_KEY, SESSION_METADATA, VIDEO_METADATA, VIDEO_TOPIC_KEY};
 use crate::session::{Arm, Session, Stream};
 use anyhow::{Context, bail};
 use std::cmp::Reverse;
@@ -763,6 +763,7 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
     for s in &session.streams {
         check_stream(s)?;
     }
+    let videos = video_metadata(session)?;
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -873,6 +874,14 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
             })
             .with_context(|| format!("cannot write the session metadata of {}", path.display()))?;
     }
+    if let Some(videos) = videos {
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: VIDEO_METADATA.to_string(),
+                metadata: videos,
+            })
+            .with_context(|| format!("cannot write the video metadata of {}", path.display()))?;
+    }
     writer
         .finish()
         .with_context(|| format!("cannot finish {}", path.display()))?;
@@ -910,6 +919,77 @@ fn current_umask() -> u32 {
         .unwrap_or(0o022)
 }
 
+/// The `surgemark.video` metadata record of the session's video streams (`ImageSource::Video`), `None` without
+/// any: stream name → absolute path of the video, and the topic whose timestamps are the frame times (the first
+/// stream whose timestamps are exactly those of the videos' frames, frame k ↔ message k). The frames of MCAP image
+/// topics are not written by `write_session` at all. An error when a video's frames are not a stream's timestamps
+/// (they could not be recovered from the file), a video stream is named like the topic key or its path is not
+/// UTF-8 (metadata values are strings). A video stream without frames is not recorded.
+fn video_metadata(session: &Session) -> anyhow::Result<Option<BTreeMap<String, String>>> {
+    let videos: Vec<_> = session
+        .images
+        .iter()
+        .filter_map(|im| match &im.source {
+            crate::session::images::ImageSource::Video { path } if !im.frames.is_empty() => {
+                Some((im, path))
+            }
+            _ => None,
+        })
+        .collect();
+    let Some((first, _)) = videos.first() else {
+        return Ok(None);
+    };
+    let times: Vec<i64> = first.frames.iter().map(|f| f.time_ns).collect();
+    let Some(topic) = session
+        .streams
+        .iter()
+        .find(|s| s.timestamps == times)
+        .map(|s| s.topic.clone())
+    else {
+        bail!(
+            "cannot record video stream {}: its {} frame times are not the timestamps of any stream",
+            first.name,
+            times.len()
+        );
+    };
+    let mut m = BTreeMap::new();
+    for (im, path) in &videos {
+        if im.name == VIDEO_TOPIC_KEY {
+            bail!(
+                "cannot record a video stream named {VIDEO_TOPIC_KEY}: the name is the topic key"
+            );
+        }
+        let in_order = im
+            .frames
+            .iter()
+            .enumerate()
+            .all(|(k, f)| f.loc == crate::session::images::FrameLoc::VideoFrame(k as u64));
+        if !in_order
+            || !im
+                .frames
+                .iter()
+                .map(|f| f.time_ns)
+                .eq(times.iter().copied())
+        {
+            bail!(
+                "cannot record video stream {}: its frames are not frame k at message k of {topic}",
+                im.name
+            );
+        }
+        let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+        let Some(text) = abs.to_str() else {
+            bail!(
+                "cannot record video stream {}: its path {} is not UTF-8",
+                im.name,
+                abs.display()
+            );
+        };
+        m.insert(im.name.clone(), text.to_string());
+    }
+    m.insert(VIDEO_TOPIC_KEY.to_string(), topic);
+    Ok(Some(m))
+}
+
 /// The `surgemark.session` metadata record: what the session's metadata knows (task, surgeon, skill, and
 /// `simulated = "true"` for the simulator's sessions), so the file alone says what it is.
 fn session_metadata(meta: &crate::session::SessionMeta) -> BTreeMap<String, String> {
@@ -939,6 +1019,60 @@ fn session_metadata(meta: &crate::session::SessionMeta) -> BTreeMap<String, Stri
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A JIGSAWS-like session of `n` rows with a `left` video stream of frames at `times`.
+    fn with_video(n: usize, times: &[i64], name: &str) -> Session {
+        use crate::session::images::{FrameLoc, FrameRef, ImageSource, ImageStream};
+        let rows = vec![[0.5; crate::session::jigsaws::COLUMNS]; n];
+        let mut s = crate::session::jigsaws::session_from_rows(
+            "T_B001",
+            &rows,
+            crate::session::jigsaws::Sides::RightIsSecond,
+        );
+        s.images.push(ImageStream {
+            name: name.into(),
+            schema: "video".into(),
+            source: ImageSource::Video {
+                path: "/videos/T_B001_capture1.avi".into(),
+            },
+            frames: times
+                .iter()
+                .enumerate()
+                .map(|(k, &t)| FrameRef {
+                    time_ns: t,
+                    loc: FrameLoc::VideoFrame(k as u64),
+                })
+                .collect(),
+        });
+        s
+    }
+
+    #[test]
+    fn video_record_names_the_files_and_the_topic_of_the_frame_times() {
+        let times = crate::session::jigsaws::frame_times(5);
+        let m = video_metadata(&with_video(5, &times, "left"))
+            .unwrap()
+            .unwrap();
+        assert_eq!(m.len(), 2);
+        assert_eq!(m["left"], "/videos/T_B001_capture1.avi");
+        assert_eq!(m[VIDEO_TOPIC_KEY], "/MTML/measured_cp");
+        // No video stream: no record.
+        let mut none = with_video(5, &times, "left");
+        none.images.clear();
+        assert_eq!(video_metadata(&none).unwrap(), None);
+        // Frame times that are no stream's timestamps cannot be recorded.
+        let e = video_metadata(&with_video(5, &times[..4], "left"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "cannot record video stream left: its 4 frame times are not the timestamps of any stream"
+        );
+        let e = video_metadata(&with_video(5, &times, VIDEO_TOPIC_KEY))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("named kinematics_topic"), "{e}");
+    }
 
     #[test]
     fn field_names_are_valid_ros_names() {
