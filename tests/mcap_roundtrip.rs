@@ -372,3 +372,131 @@ fn session_metadata_round_trips_through_summary_and_linear_scan() {
     let r = load_session(&bare).unwrap();
     assert_eq!((r.meta.task.clone(), r.meta.simulated), (None, false));
 }
+
+/// A session with an image stream held in memory (CDR `sensor_msgs/msg/CompressedImage`, as the simulator
+/// makes them): three PNG frames (lossless) and two JPEG frames of a pattern, next to a pose stream.
+fn session_with_images() -> (Session, Vec<image::RgbImage>) {
+    use std::sync::Arc;
+    use surgemark::session::images::{
+        FrameLoc, FrameRef, ImageKind, ImageSource, ImageStream, MessageEncoding,
+    };
+    use surgemark::session::mcap::write::compressed_image_message;
+    let t0 = 1_700_000_000_000_000_000i64;
+    let mut s = Session::default();
+    s.streams.push(stream(
+        "/PSM1/measured_cp",
+        &names(&[
+            "pose.position.x",
+            "pose.position.y",
+            "pose.position.z",
+            "pose.orientation.x",
+            "pose.orientation.y",
+            "pose.orientation.z",
+            "pose.orientation.w",
+        ]),
+        60,
+        t0,
+        10_000_000,
+        3,
+    ));
+    let mut pictures = Vec::new();
+    let mut frames = Vec::new();
+    for i in 0..5u32 {
+        let img = image::RgbImage::from_fn(24, 16, |x, y| {
+            image::Rgb([
+                (9 * x + 50 * i) as u8,
+                (13 * y) as u8,
+                (x * y + 7 * i) as u8,
+            ])
+        });
+        let (format, fmt) = if i < 3 {
+            ("png", image::ImageFormat::Png)
+        } else {
+            ("jpeg", image::ImageFormat::Jpeg)
+        };
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut bytes, fmt).unwrap();
+        let t = t0 + i as i64 * 100_000_000 + 5;
+        let msg = compressed_image_message(t, "cam_optical", format, bytes.get_ref());
+        frames.push(FrameRef {
+            time_ns: t,
+            loc: FrameLoc::Inline(Arc::from(msg)),
+        });
+        pictures.push(img);
+    }
+    s.images.push(ImageStream {
+        name: "/cam/image_raw/compressed".into(),
+        schema: "sensor_msgs/msg/CompressedImage".into(),
+        source: ImageSource::Mcap {
+            path: Default::default(),
+            kind: ImageKind::RosCompressed,
+            encoding: MessageEncoding::Cdr,
+        },
+        frames,
+    });
+    (s, pictures)
+}
+
+#[test]
+fn image_streams_in_memory_round_trip() {
+    use surgemark::video::{FrameSource, decode_frame, origin_ns};
+    let (session, pictures) = session_with_images();
+    let dir = tempfile::tempdir().unwrap();
+    for (compression, chunked) in [
+        (Compression::Zstd, true),
+        (Compression::Lz4, true),
+        (Compression::None, false),
+    ] {
+        let path = dir
+            .path()
+            .join(format!("img_{compression:?}_{chunked}.mcap"));
+        let opts = WriteOptions {
+            compression,
+            chunked,
+            ..WriteOptions::default()
+        };
+        write_session(&session, &path, opts).unwrap();
+        let read = load_session(&path).unwrap();
+        assert!(read.meta.warnings.is_empty(), "{:?}", read.meta.warnings);
+        assert_same(&session, &read);
+        assert_eq!(read.images.len(), 1);
+        let (a, b) = (&session.images[0], &read.images[0]);
+        assert_eq!(
+            (b.name.as_str(), b.schema.as_str()),
+            (a.name.as_str(), a.schema.as_str())
+        );
+        let times = |s: &surgemark::session::images::ImageStream| {
+            s.frames.iter().map(|f| f.time_ns).collect::<Vec<_>>()
+        };
+        assert_eq!(times(a), times(b));
+        let origin = origin_ns(&read);
+        let mut file = FrameSource::new(&path);
+        let mut mem = FrameSource::new(&path);
+        for (j, want) in pictures.iter().enumerate() {
+            let got = decode_frame(b, j, &mut file, origin).unwrap();
+            // The same bytes as in memory, so the same pixels; PNG frames are the pattern exactly.
+            assert_eq!(
+                got,
+                decode_frame(a, j, &mut mem, origin).unwrap(),
+                "frame {j}"
+            );
+            if j < 3 {
+                assert_eq!(&got, want, "frame {j}");
+            } else {
+                assert_eq!(got.dimensions(), want.dimensions());
+            }
+        }
+    }
+    // An image stream in memory that is not a CDR CompressedImage is refused, naming it.
+    let mut bad = session.clone();
+    if let surgemark::session::images::ImageSource::Mcap { kind, .. } = &mut bad.images[0].source {
+        *kind = surgemark::session::images::ImageKind::RosRaw;
+    }
+    let e = write_session(&bad, &dir.path().join("bad.mcap"), WriteOptions::default()).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("image stream /cam/image_raw/compressed"),
+        "{e}"
+    );
+    assert!(!dir.path().join("bad.mcap").exists());
+}

@@ -22,7 +22,8 @@ fn force_data(seed: u64, n_train: usize) -> (Vec<ArmSeries>, Vec<ArmSeries>) {
                 continue;
             }
         }
-        let sim = simulate::simulate(&p.spec);
+        // Kinematics and ground truth only: the endoscope frames are never looked at here.
+        let sim = simulate::simulate_kinematics(&p.spec);
         let mut session = sim.session;
         session.groups = surgemark::session::groups::find_groups(&session.streams);
         let s = series_from_session(&session, Some(&sim.annotation)).expect("series");

@@ -291,7 +291,8 @@ fn simulated_suturing_experts_dtw_and_ablation() {
         .iter()
         .filter(|p| p.spec.task == Task::Suturing && p.split == Split::Train)
     {
-        let mut sim = simulate::simulate(&p.spec);
+        // Kinematics and ground truth only: the endoscope frames are never looked at here.
+        let mut sim = simulate::simulate_kinematics(&p.spec);
         sim.session.groups = surgemark::session::groups::find_groups(&sim.session.streams);
         trials.push(
             GenTrial::from_session(&sim.session, &sim.annotation, &default_groups())

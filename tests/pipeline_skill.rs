@@ -25,7 +25,8 @@ fn knot_tying(seed: u64) -> Set {
     let mut eval = Vec::new();
     let mut channels = Vec::new();
     for p in plan.iter().filter(|p| p.spec.task == Task::KnotTying) {
-        let mut sim = simulate::simulate(&p.spec);
+        // Kinematics and ground truth only: the endoscope frames are never looked at here.
+        let mut sim = simulate::simulate_kinematics(&p.spec);
         sim.session.groups = surgemark::session::groups::find_groups(&sim.session.streams);
         if p.split == Split::Train {
             experts.push(

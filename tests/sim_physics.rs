@@ -8,8 +8,10 @@ use surgemark::annotate::{SURGEME_TRACK, Segment, TrackKind};
 use surgemark::session::simulate::{self, Simulated, Task, TrialSpec, force_track, protocol};
 use surgemark::session::{Arm, Session, Skill, Stream};
 
+/// Kinematics and ground truth only (the endoscope frames have no physics to check; tests/sim_camera.rs
+/// shows they leave the streams unchanged).
 fn sim(seed: u64, task: Task, surgeon: &str, n: u32) -> Simulated {
-    simulate::simulate(&TrialSpec {
+    simulate::simulate_kinematics(&TrialSpec {
         id: format!("{}_{surgeon}_{n:03}", task.name()),
         task,
         surgeon: protocol::surgeon(seed, surgeon),

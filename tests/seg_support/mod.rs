@@ -11,7 +11,8 @@ pub fn trials(seed: u64, task: Task) -> (Vec<SegTrial>, Vec<SegTrial>, LabelSet)
     let plan = protocol::plan(protocol::Protocol::Paper, seed);
     let mut sims = Vec::new();
     for p in plan.iter().filter(|p| p.spec.task == task) {
-        let sim = simulate::simulate(&p.spec);
+        // Kinematics and ground truth only: the endoscope frames are never looked at here.
+        let sim = simulate::simulate_kinematics(&p.spec);
         sims.push((p.split, p.spec.surgeon.id.clone(), sim));
     }
     let labels = LabelSet::from_tracks(sims.iter().map(|s| &s.2.annotation.tracks[0]));

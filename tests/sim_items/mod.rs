@@ -12,7 +12,8 @@ pub fn items(seed: u64, tasks: &[Task]) -> Vec<TrainItem> {
         .into_iter()
         .filter(|p| tasks.contains(&p.spec.task))
         .map(|p| {
-            let sim = simulate::simulate(&p.spec);
+            // Kinematics and ground truth only: the endoscope frames are never looked at here.
+            let sim = simulate::simulate_kinematics(&p.spec);
             let mut session = sim.session;
             session.groups = surgemark::session::groups::find_groups(&session.streams);
             session.meta.content_hash = format!("test-{}", session.meta.id);

@@ -24,10 +24,16 @@
 //!
 //! Every message carries `header.stamp` = its timestamp and log time = publish time = its timestamp, so a
 //! written session reads back with the same timestamps and bit-identical f64 values (NaN included).
+//!
+//! Image streams (`Session::images`) held in memory (every frame `FrameLoc::Inline`, the serialised
+//! `sensor_msgs/msg/CompressedImage` in CDR, as the simulator makes them) are written as they are, one message
+//! per frame on a channel named after the stream, log time = publish time = the frame's time. Image streams
+//! whose frames are in another file (a loaded recording, a video) are not copied.
 //! Messages of all streams are written in time order, as a recorder would. The file is written to a temporary
 //! file next to `path` and renamed into place when complete.
 
 use super::read::{CHANNEL_NAMES_KEY, SESSION_METADATA};
+use crate::session::images::{FrameLoc, ImageKind, ImageSource, ImageStream, MessageEncoding};
 use crate::session::{Arm, Session, Stream};
 use anyhow::{Context, bail};
 use std::cmp::Reverse;
@@ -210,6 +216,22 @@ float64[] velocity
 float64[] effort
 ";
 
+const COMPRESSED_IMAGE_MSG: &str = "# This message contains a compressed image.
+
+std_msgs/Header header # Header timestamp should be acquisition time of image
+                             # Header frame_id should be optical frame of camera
+                             # origin of frame should be optical center of cameara
+                             # +x should point to the right in the image
+                             # +y should point down in the image
+                             # +z should point into to plane of the image
+
+string format                # Specifies the format of the data
+                             #   Acceptable values:
+                             #     jpeg, png, tiff
+
+uint8[] data                 # Compressed image buffer
+";
+
 fn with_deps(root: &str, deps: &[(&str, &str)]) -> String {
     let mut s = root.to_string();
     for (name, text) in deps {
@@ -284,6 +306,28 @@ pub fn wrench_stamped_schema() -> String {
 /// The schema text rosbag2 writes for `sensor_msgs/msg/JointState`.
 pub fn joint_state_schema() -> String {
     with_deps(JOINT_STATE_MSG, &HEADER_DEPS)
+}
+
+/// The schema text rosbag2 writes for `sensor_msgs/msg/CompressedImage` (ros2/common_interfaces, humble, as
+/// in tests/fixtures/images).
+pub fn compressed_image_schema() -> String {
+    with_deps(COMPRESSED_IMAGE_MSG, &HEADER_DEPS)
+}
+
+/// A `sensor_msgs/msg/CompressedImage` serialised as CDR (little endian): header (stamp = `stamp_ns`,
+/// `frame_id`), `format` (e.g. `jpeg`) and the compressed bytes.
+pub fn compressed_image_message(
+    stamp_ns: i64,
+    frame_id: &str,
+    format: &str,
+    data: &[u8],
+) -> Vec<u8> {
+    let mut c = Cdr::new(data.len() + 64 + frame_id.len() + format.len());
+    c.header(stamp_ns, frame_id);
+    c.string(format);
+    c.u32(data.len() as u32);
+    c.buf.extend_from_slice(data);
+    c.buf
 }
 
 /// Little-endian CDR writer; alignment counts from after the 4-byte encapsulation header.
@@ -699,7 +743,7 @@ fn check_stream(stream: &Stream) -> anyhow::Result<()> {
             );
         }
     }
-    let max = (i32::MAX as i64 + 1) * 1_000_000_000 - 1;
+    let max = MAX_TIME_NS;
     if let Some((i, &t)) = stream
         .timestamps
         .iter()
@@ -713,6 +757,63 @@ fn check_stream(stream: &Stream) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The highest time MCAP and ROS 2 time can both hold (ns).
+const MAX_TIME_NS: i64 = (i32::MAX as i64 + 1) * 1_000_000_000 - 1;
+
+/// The image streams to write: those whose frames are all in memory. Their frames must be CDR
+/// `sensor_msgs/msg/CompressedImage` messages at times MCAP can hold.
+fn inline_images(session: &Session) -> anyhow::Result<Vec<&ImageStream>> {
+    let mut out = Vec::new();
+    for im in &session.images {
+        if im.frames.is_empty()
+            || !im
+                .frames
+                .iter()
+                .all(|f| matches!(f.loc, FrameLoc::Inline(_)))
+        {
+            continue;
+        }
+        match &im.source {
+            ImageSource::Mcap {
+                kind: ImageKind::RosCompressed,
+                encoding: MessageEncoding::Cdr,
+                ..
+            } => {}
+            other => bail!(
+                "image stream {}: frames in memory are written as CDR sensor_msgs/msg/CompressedImage only, \
+                 this stream is {other:?}",
+                im.name
+            ),
+        }
+        if let Some((i, f)) = im
+            .frames
+            .iter()
+            .enumerate()
+            .find(|(_, f)| !(0..=MAX_TIME_NS).contains(&f.time_ns))
+        {
+            bail!(
+                "image stream {}: frame {i} has time {} ns, outside what MCAP and ROS 2 time can hold \
+                 (0 ..= {MAX_TIME_NS} ns)",
+                im.name,
+                f.time_ns
+            );
+        }
+        if let Some(i) = im
+            .frames
+            .windows(2)
+            .position(|w| w[1].time_ns < w[0].time_ns)
+        {
+            bail!(
+                "image stream {}: frame {} is earlier than frame {i} (frames must be in time order)",
+                im.name,
+                i + 1
+            );
+        }
+        out.push(im);
+    }
+    Ok(out)
 }
 
 fn encode(stream: &Stream, layout: &Layout, row: usize, frame: &str, cdr: &mut Cdr) {
@@ -763,6 +864,7 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
     for s in &session.streams {
         check_stream(s)?;
     }
+    let images = inline_images(session)?;
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -828,6 +930,31 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
             .with_context(|| format!("cannot add channel {}", stream.topic))?;
         channel_ids.push(id);
     }
+    let mut image_channels = Vec::with_capacity(images.len());
+    if !images.is_empty() {
+        let schema = compressed_image_schema();
+        let key = format!("sensor_msgs/msg/CompressedImage\n{schema}");
+        let schema_id = match schema_ids.get(&key) {
+            Some(&id) => id,
+            None => {
+                let id = writer
+                    .add_schema(
+                        "sensor_msgs/msg/CompressedImage",
+                        "ros2msg",
+                        schema.as_bytes(),
+                    )
+                    .context("cannot add schema sensor_msgs/msg/CompressedImage")?;
+                schema_ids.insert(key, id);
+                id
+            }
+        };
+        for im in &images {
+            let id = writer
+                .add_channel(schema_id, &im.name, "cdr", &BTreeMap::new())
+                .with_context(|| format!("cannot add channel {}", im.name))?;
+            image_channels.push(id);
+        }
+    }
     let frames: Vec<String> = session
         .streams
         .iter()
@@ -837,31 +964,59 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
                 .unwrap_or_default()
         })
         .collect();
-    // Messages of all streams in time order (ties by stream order), as a recorder writes them.
+    // Messages of all streams in time order (ties by stream order, data streams before image streams), as a
+    // recorder writes them. Source `si` < the number of data streams is a data stream, the rest image streams.
+    let n_data = session.streams.len();
     let mut heap: BinaryHeap<Reverse<(i64, usize, usize)>> = session
         .streams
         .iter()
         .enumerate()
         .filter(|(_, s)| !s.timestamps.is_empty())
         .map(|(i, s)| Reverse((s.timestamps[0], i, 0)))
+        .chain(
+            images
+                .iter()
+                .enumerate()
+                .map(|(i, im)| Reverse((im.frames[0].time_ns, n_data + i, 0))),
+        )
         .collect();
     let mut cdr = Cdr::new(512);
-    let mut seq = vec![0u32; session.streams.len()];
+    let mut seq = vec![0u32; n_data + images.len()];
     while let Some(Reverse((t, si, row))) = heap.pop() {
-        let stream = &session.streams[si];
-        encode(stream, &layouts[si], row, &frames[si], &mut cdr);
+        let (channel_id, data, next) = if si < n_data {
+            let stream = &session.streams[si];
+            encode(stream, &layouts[si], row, &frames[si], &mut cdr);
+            (
+                channel_ids[si],
+                cdr.buf.as_slice(),
+                stream.timestamps.get(row + 1).copied(),
+            )
+        } else {
+            let im = images[si - n_data];
+            let FrameLoc::Inline(msg) = &im.frames[row].loc else {
+                bail!(
+                    "image stream {}: frame {row} is not held in memory",
+                    im.name
+                );
+            };
+            (
+                image_channels[si - n_data],
+                &msg[..],
+                im.frames.get(row + 1).map(|f| f.time_ns),
+            )
+        };
         let header = mcap::records::MessageHeader {
-            channel_id: channel_ids[si],
+            channel_id,
             sequence: seq[si],
             log_time: t as u64,
             publish_time: t as u64,
         };
         seq[si] = seq[si].wrapping_add(1);
         writer
-            .write_to_known_channel(&header, &cdr.buf)
+            .write_to_known_channel(&header, data)
             .with_context(|| format!("cannot write to {}", path.display()))?;
-        if row + 1 < stream.timestamps.len() {
-            heap.push(Reverse((stream.timestamps[row + 1], si, row + 1)));
+        if let Some(t_next) = next {
+            heap.push(Reverse((t_next, si, row + 1)));
         }
     }
     let meta = session_metadata(&session.meta);
@@ -961,6 +1116,7 @@ mod tests {
             ("geometry_msgs/msg/TwistStamped", twist_stamped_schema()),
             ("geometry_msgs/msg/WrenchStamped", wrench_stamped_schema()),
             ("sensor_msgs/msg/JointState", joint_state_schema()),
+            ("sensor_msgs/msg/CompressedImage", compressed_image_schema()),
         ] {
             parse_schema(name, &text).unwrap_or_else(|e| panic!("{name}: {e}"));
         }

@@ -15,7 +15,7 @@
 //! - variance components of a per-trial value (levels > surgeons > trials, unweighted; see [`components`]).
 
 use super::protocol;
-use super::{Simulated, Task, TrialSpec, simulate};
+use super::{Simulated, Task, TrialSpec, simulate_kinematics};
 use crate::annotate::SURGEME_TRACK;
 use crate::session::{Session, Skill};
 use nalgebra::Vector3;
@@ -174,7 +174,8 @@ pub fn simulate_design(task: Task, seeds: &[u64], trials: u32) -> Vec<TrialRecor
     specs
         .par_iter()
         .filter_map(|spec| {
-            let mut r = trial_record(&simulate(spec))?;
+            // The statistics are of motion and labels: the endoscope frames are not needed.
+            let mut r = trial_record(&simulate_kinematics(spec))?;
             r.surgeon = format!("{}/{}", spec.seed, r.surgeon);
             Some(r)
         })

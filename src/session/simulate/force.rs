@@ -61,6 +61,8 @@ pub enum Load {
 /// One planned force session before sampling.
 pub struct ForcePlan {
     pub arms: [ArmPlan; 2],
+    /// What the camera draws besides the tools: the wound, where the needle lies.
+    pub props: super::camera::Props,
     pub loads: [Vec<Load>; 2],
     pub end: f64,
 }
@@ -107,8 +109,16 @@ pub fn plan_session(rng: &mut ChaCha8Rng, surgeon: &Surgeon) -> ForcePlan {
     let r = p.uniform(0.012, 0.014);
     let y0 = p.uniform(-0.012, -0.006);
     let mut needle = Vector3::new(p.uniform(0.012, 0.025), y0 - p.uniform(0.0, 0.01), 0.0);
+    // For the camera: the wound along y through x = 0 (the stitches' needle circles are centred within 2 mm
+    // of it, 7–10 mm apart) and the needle (grasped about 2.35 rad back from its tip).
+    p.props.needle = Some((r, 2.35));
+    p.props.marks.push(super::camera::Mark::Incision {
+        from: Vector3::new(0.0, y0 - 0.008, 0.0),
+        to: Vector3::new(0.0, y0 + (stitches as f64 - 1.0) * 0.01 + 0.008, 0.0),
+    });
     for k in 0..stitches {
         let y = y0 + k as f64 * p.uniform(0.007, 0.01);
+        p.needle_down(needle);
         stitch(&mut p, &mut loads, r, y, needle, q);
         // The needle is put down beside the wound for the next stitch.
         needle = Vector3::new(
@@ -122,6 +132,7 @@ pub fn plan_session(rng: &mut ChaCha8Rng, surgeon: &Surgeon) -> ForcePlan {
     p.finish(end);
     ForcePlan {
         arms: p.arms,
+        props: p.props,
         loads,
         end,
     }

@@ -11,8 +11,13 @@
 //! The masters are the slaves seen through the motion scale (3:1), a fixed frame rotation and a 30 ms
 //! teleoperation lag, plus the operator's physiological tremor, which reaches the patient side only scaled and
 //! filtered. [`protocol`] writes whole datasets (MCAP + ground-truth annotation files + manifest).
+//!
+//! Every session also gets a simulated endoscope ([`camera`]): JPEG frames at 10 Hz on
+//! `/endoscope/left/image_raw/compressed`, drawn from the recorded PSM poses and jaws through a fixed virtual
+//! pinhole camera, each captioned `SIMULATED`.
 
 pub mod calibration;
+pub mod camera;
 pub mod force;
 pub mod motion;
 pub mod plan;
@@ -32,8 +37,9 @@ use sha2::{Digest, Sha256};
 use std::f64::consts::TAU;
 use surgeon::Surgeon;
 
-/// Version of the simulator's output: bump when the same seed gives different data.
-pub const SIMULATOR_VERSION: &str = "2";
+/// Version of the simulator's output: bump when the same seed gives different data. Version 3 added the
+/// endoscope camera stream; its kinematics and ground truth are those of version 2, bit for bit.
+pub const SIMULATOR_VERSION: &str = "3";
 
 /// Annotator name of the ground truth the simulator writes: files are `<id>.simulator.annotation.json`.
 pub const GROUND_TRUTH_ANNOTATOR: &str = "simulator";
@@ -144,12 +150,61 @@ pub struct Simulated {
     pub annotation: Annotation,
 }
 
-/// Simulate one trial.
+/// Simulate one trial, with its endoscope image stream.
 pub fn simulate(spec: &TrialSpec) -> Simulated {
     match spec.task {
-        Task::ReconstructiveSuturing => force_session(spec),
-        _ => kinematic_trial(spec),
+        Task::ReconstructiveSuturing => force_session(spec, true),
+        _ => kinematic_trial(spec, true),
     }
+}
+
+/// The same trial without the endoscope image stream: the same streams and ground truth as [`simulate`], bit
+/// for bit, at a fraction of the cost (for statistics and learning that never look at the pictures).
+pub fn simulate_kinematics(spec: &TrialSpec) -> Simulated {
+    match spec.task {
+        Task::ReconstructiveSuturing => force_session(spec, false),
+        _ => kinematic_trial(spec, false),
+    }
+}
+
+/// Add the simulated endoscope to a session: PSM1's and PSM2's recorded poses (and jaws, when the session has
+/// `jaw/measured_js` streams; else the planned jaws) drawn with the task's `props`.
+fn add_endoscope(
+    session: &mut Session,
+    motions: [&ToolMotion; 2],
+    props: &camera::Props,
+    start_ns: i64,
+) {
+    let mut warnings = Vec::new();
+    let stream = {
+        let pose = |arm: Arm| session.stream(&format!("/{arm}/measured_cp"));
+        let jaw = |arm: Arm| session.stream(&format!("/{arm}/jaw/measured_js"));
+        let (Some(p1), Some(p2)) = (pose(Arm::PSM1), pose(Arm::PSM2)) else {
+            session.meta.warnings.push(
+                "simulated endoscope: no PSM1 and PSM2 poses to draw; no image stream".into(),
+            );
+            return;
+        };
+        camera::endoscope_stream(
+            [
+                camera::ToolInput {
+                    pose: p1,
+                    jaw: jaw(Arm::PSM1),
+                    motion: motions[0],
+                },
+                camera::ToolInput {
+                    pose: p2,
+                    jaw: jaw(Arm::PSM2),
+                    motion: motions[1],
+                },
+            ],
+            props,
+            start_ns,
+            &mut warnings,
+        )
+    };
+    session.meta.warnings.extend(warnings);
+    session.images.push(stream);
 }
 
 /// Teleoperation: slave displacement = master displacement / MOTION_SCALE.
@@ -335,7 +390,7 @@ fn grid_segments(labels: &[Label], ts_s: &[f64], ts_ns: &[i64], period_ns: i64) 
     out
 }
 
-fn kinematic_trial(spec: &TrialSpec) -> Simulated {
+fn kinematic_trial(spec: &TrialSpec, with_camera: bool) -> Simulated {
     let style = &spec.surgeon.style;
     let mut rng = rng_for(spec.seed, &format!("trial/{}", spec.id));
     let bench = tasks::Bench::draw(&mut rng, style.workspace_offset);
@@ -352,7 +407,9 @@ fn kinematic_trial(spec: &TrialSpec) -> Simulated {
     };
     p.finish(end);
     let labels = std::mem::take(&mut p.labels);
+    let props = std::mem::take(&mut p.props);
     let [right, left] = p.arms.clone();
+    let planned = [right.motion.clone(), left.motion.clone()];
 
     let rate = spec.task.rate_hz();
     let n = (end * rate).floor() as usize + 1;
@@ -414,6 +471,14 @@ fn kinematic_trial(spec: &TrialSpec) -> Simulated {
     let [mtmr, mtml]: [Vec<Stream>; 2] = mtm.try_into().expect("two arms were sampled");
     session.streams = [mtml, mtmr, psm1, psm2].concat();
     session.groups = crate::session::groups::find_groups(&session.streams);
+    if with_camera {
+        add_endoscope(
+            &mut session,
+            [&planned[0], &planned[1]],
+            &props,
+            spec.start_ns,
+        );
+    }
 
     let period_ns = (1e9 / rate).round() as i64;
     let mut track = Track::new(SURGEME_TRACK, TrackKind::Surgeme, "jigsaws");
@@ -479,7 +544,7 @@ fn master_data(
     d
 }
 
-fn force_session(spec: &TrialSpec) -> Simulated {
+fn force_session(spec: &TrialSpec, with_camera: bool) -> Simulated {
     let mut rng = rng_for(spec.seed, &format!("trial/{}", spec.id));
     let plan = force::plan_session(&mut rng, &spec.surgeon);
     let tissue = force::Tissue::draw(&mut rng);
@@ -558,6 +623,14 @@ fn force_session(spec: &TrialSpec) -> Simulated {
     }
     session.streams.extend(force_streams);
     session.groups = crate::session::groups::find_groups(&session.streams);
+    if with_camera {
+        add_endoscope(
+            &mut session,
+            [&plan.arms[0].motion, &plan.arms[1].motion],
+            &plan.props,
+            spec.start_ns,
+        );
+    }
     Simulated {
         session,
         annotation,

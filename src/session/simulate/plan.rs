@@ -7,6 +7,7 @@
 //! until the remaining error is within the tolerance the gesture needs. Experts mostly land within tolerance
 //! with the primary; novices need one to three corrections, which lengthens and fragments the movement.
 
+use super::camera::Props;
 use super::motion::{Jaw, Sub, SubKind, ToolMotion, min_jerk};
 use super::surgeon::Style;
 use super::{normal, uniform};
@@ -88,6 +89,9 @@ pub struct Planner<'a> {
     /// [`Planner::label`] resets it to 1): how long a gesture takes in one task relative to its primitive,
     /// calibrated on the real release (docs/simulator-calibration.md).
     pub pace: f64,
+    /// What the simulated endoscope draws besides the tools (pad marks, where the needle lies), recorded by the
+    /// task scripts. Recording draws no random numbers, so the motion is the same with or without it.
+    pub props: Props,
 }
 
 impl<'a> Planner<'a> {
@@ -102,7 +106,32 @@ impl<'a> Planner<'a> {
             labels: Vec::new(),
             gap_after: None,
             pace: 1.0,
+            props: Props::default(),
         }
+    }
+
+    /// The needle is put down (or falls) at `at` on the pad: it lies there from the moment the last tool that
+    /// held it let go (the start when none has held it yet) until a tool grasps it again.
+    pub fn needle_down(&mut self, at: Vector3<f64>) {
+        let since = self.last_let_go(NEEDLE_WIDTH);
+        self.props.needle_rests.push((since, at));
+    }
+
+    /// The suture's long strand is dropped at `at` on the pad (knot tying), from when the last tool holding
+    /// suture let go.
+    pub fn strand_down(&mut self, at: Vector3<f64>) {
+        let since = self.last_let_go(SUTURE_WIDTH);
+        self.props.strand_rests.push((since, at));
+    }
+
+    /// When a tool last let go of an object of `width` (0 when none has).
+    fn last_let_go(&self, width: f64) -> f64 {
+        self.arms
+            .iter()
+            .flat_map(|a| a.motion.jaw.holds.iter())
+            .filter(|h| h.2 == width)
+            .map(|h| h.1)
+            .fold(0.0, f64::max)
     }
 
     pub fn uniform(&mut self, a: f64, b: f64) -> f64 {

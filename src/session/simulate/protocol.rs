@@ -9,9 +9,9 @@
 //! - paper 001: 30 reconstructive-suturing sessions for training and 2 for testing, by expert operators
 //!   (R1–R3 train, R4 and R5 test).
 //!
-//! `sample` is the small set committed under `sample_sessions/` (≤ 25 MB, written without message indexes by
-//! `surgemark simulate`): per task 5 expert trials (train) and one intermediate and one novice trial
-//! (evaluation), and 3 force sessions (2 train, 1 evaluation).
+//! `sample` is the small set committed under `sample_sessions/` (31 MB with the endoscope frames, written
+//! without message indexes by `surgemark simulate`): per task 5 expert trials (train) and one intermediate and
+//! one novice trial (evaluation), and 3 force sessions (2 train, 1 evaluation).
 
 use super::surgeon::Surgeon;
 use super::{GROUND_TRUTH_ANNOTATOR, SIMULATOR_VERSION, Task, TrialSpec, rng_for, simulate};

@@ -17,6 +17,7 @@
 //!
 //! Geometry is in metres in a patient-side frame with the pad surface at z = 0.
 
+use super::camera::{Mark, Suture};
 use super::plan::{LEFT, NEEDLE_WIDTH, Planner, RIGHT, SUTURE_WIDTH};
 use super::uniform;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -352,6 +353,13 @@ pub fn suturing(p: &mut Planner, b: &Bench) -> f64 {
     pre_roll(p);
 
     let needle = Vector3::new(p.uniform(0.018, 0.032), y0 + p.uniform(-0.01, 0.02), 0.0015);
+    // For the camera: the incision the throws cross, and the needle on the pad.
+    p.props.needle = Some((r, grasp_back));
+    p.props.marks.push(Mark::Incision {
+        from: Vector3::new(x_inc, y0 - 0.006, 0.0),
+        to: Vector3::new(x_inc, y0 + 4.0 * spacing + 0.006, 0.0),
+    });
+    p.needle_down(needle);
     let lead: f64 = p.uniform(0.0, 1.0);
     let centre_r = throws[0].center + Vector3::new(0.010, -0.002, 0.012);
     let centre_l = throws[0].center + Vector3::new(-0.014, 0.004, 0.008);
@@ -406,6 +414,7 @@ pub fn suturing(p: &mut Planner, b: &Bench) -> f64 {
                     meet.y + p.uniform(-0.006, 0.006),
                     0.0015,
                 );
+                p.needle_down(fallen);
                 g1(p, b, fallen, None);
                 g8(p, b);
             }
@@ -414,6 +423,9 @@ pub fn suturing(p: &mut Planner, b: &Bench) -> f64 {
     g11(p, b);
     post_roll(p)
 }
+
+/// Radius of a needle-passing ring (m), as the camera draws it.
+const RING_RADIUS: f64 = 0.004;
 
 /// Needle passing: the needle passes through four rings from right to left; each pass is G2 G3 G6 G4.
 pub fn needle_passing(p: &mut Planner, b: &Bench) -> f64 {
@@ -434,6 +446,13 @@ pub fn needle_passing(p: &mut Planner, b: &Bench) -> f64 {
     maybe_gap(p, 19);
     pre_roll(p);
     let needle = Vector3::new(p.uniform(0.03, 0.045), p.uniform(-0.025, -0.01), 0.0015);
+    // For the camera: the rings and the needle on the pad.
+    p.props.needle = Some((r, grasp_back));
+    p.props.marks.extend(rings.iter().map(|&center| Mark::Ring {
+        center,
+        radius: RING_RADIUS,
+    }));
+    p.needle_down(needle);
     g1(p, b, needle, None);
     let start = rings[0] + Vector3::new(r + 0.01, -0.012, 0.004);
     let lead: f64 = p.uniform(0.0, 1.0);
@@ -483,6 +502,7 @@ pub fn needle_passing(p: &mut Planner, b: &Bench) -> f64 {
                     meet.y + p.uniform(-0.006, 0.006),
                     0.0015,
                 );
+                p.needle_down(fallen);
                 g1(p, b, fallen, None);
                 g8(p, b);
             }
@@ -499,6 +519,11 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
     let anchor = Vector3::new(p.uniform(-0.004, 0.004), p.uniform(-0.004, 0.004), 0.004);
     let strand = anchor + Vector3::new(p.uniform(0.015, 0.025), p.uniform(-0.012, 0.0), -0.0025);
     let tail = anchor + Vector3::new(-p.uniform(0.008, 0.014), p.uniform(-0.008, 0.0), -0.0025);
+    p.props.suture = Some(Suture {
+        anchor,
+        strand,
+        tail,
+    });
     let err = p.style.error_rate;
     maybe_gap(p, 6);
     pre_roll(p);
@@ -635,6 +660,7 @@ pub fn knot_tying(p: &mut Planner, b: &Bench) -> f64 {
                     a = a.max(dropped);
                     let pl = p.arms[LEFT].p;
                     strand_at = Some(Vector3::new(pl.x, pl.y, 0.0015));
+                    p.strand_down(Vector3::new(pl.x, pl.y, 0.0015));
                     need_g12 = true;
                 }
             }
