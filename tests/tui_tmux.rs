@@ -422,3 +422,60 @@ fn the_video_pane_follows_the_cursor_and_playback() {
     t.keys("main", &["q"]);
     t.wait_for("main", "EXITED:0", TIMEOUT);
 }
+
+/// The video pane on a sample session (its simulated endoscope view, /endoscope/left/image_raw/compressed, 10 Hz
+/// JPEG): V opens it with the first frame in half-blocks, End shows the last frame, C lists the camera in the
+/// cameras picker, playback moves the frame on, and q quits cleanly.
+#[test]
+fn the_video_pane_shows_a_sample_sessions_simulated_endoscope() {
+    if !tmux_available() {
+        eprintln!(
+            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("suturing_E1_001.mcap");
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_sessions/suturing/suturing_E1_001.mcap"),
+        &file,
+    )
+    .unwrap();
+    let t = Tmux::new("simcam");
+    t.start("main", dir.path());
+    t.type_text(
+        "main",
+        &open_command(&file, "e2e", &dir.path().join("pid"), ""),
+    );
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", LOADED, TIMEOUT);
+    t.keys("main", &["V"]);
+    let screen = t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
+    assert!(screen.contains("/endoscope/left"), "{screen}");
+    let blocks = screen.matches(['▀', '▄']).count();
+    assert!(blocks > 300, "{blocks} half-blocks:\n{screen}");
+    // The last of its 841 frames (10 Hz over 84.07 s).
+    t.keys("main", &["End"]);
+    t.wait_for("main", "· #840 · 84.00 s", TIMEOUT);
+    // The cameras picker lists the stream with its frames and rate; Esc closes it.
+    t.keys("main", &["C"]);
+    t.wait_for(
+        "main",
+        "/endoscope/left/image_raw/compressed 841 frames · 10.0 Hz",
+        TIMEOUT,
+    );
+    t.keys("main", &["Escape"]);
+    t.keys("main", &["Home"]);
+    t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
+    t.keys("main", &["p"]);
+    let s = t.wait_for_any(
+        "main",
+        &["· #2 ", "· #3 ", "· #4 ", "· #5 ", "· #6 "],
+        TIMEOUT,
+    );
+    assert!(s.contains("PLAYBACK"), "{s}");
+    t.keys("main", &["Escape"]);
+    t.wait_for("main", ESCAPED, TIMEOUT);
+    t.keys("main", &["q"]);
+    t.wait_for("main", "EXITED:0", TIMEOUT);
+}

@@ -171,10 +171,10 @@ fn a_tall_terminal_puts_the_pane_above_and_streams_are_chosen_like_channels() {
     );
     let first = serve(&mut app, fx);
     assert_eq!(first[0].stream.name, "/raw/rgb8");
-    // C: the next stream, then around.
+    // g c: the next stream, then around.
     let mut seen = vec!["/raw/rgb8".to_string()];
     for _ in 0..7 {
-        let fx = press(&mut app, "C");
+        let fx = press(&mut app, "g c");
         let r = serve(&mut app, fx);
         seen.push(r[0].stream.name.clone());
     }
@@ -193,6 +193,33 @@ fn a_tall_terminal_puts_the_pane_above_and_streams_are_chosen_like_channels() {
     );
     let screen = text(&draw(&app));
     assert!(screen.contains("1/7 /raw/rgb8 · #0"), "{screen}");
+    // C: the cameras picker, like the channel picker — every stream with its frames, rate and type, the
+    // shown one selected; a search and Enter show another, Esc keeps the one shown.
+    press(&mut app, "C");
+    let screen = text(&draw(&app));
+    assert!(screen.contains("cameras (Enter shows it"), "{screen}");
+    for name in ["/raw/rgb8", "/raw/bgra8", "/raw/mono16_be"] {
+        assert!(screen.contains(name), "{name}:\n{screen}");
+    }
+    assert!(
+        screen.contains("3 frames · 10.0 Hz · sensor_msgs/msg/Image"),
+        "{screen}"
+    );
+    press(&mut app, "<Esc>");
+    assert!(app.popup.is_none());
+    assert_eq!(app.video.stream, 0);
+    press(&mut app, "C");
+    tui_support::type_text(&mut app, "mono16_be");
+    let fx = press(&mut app, "<Enter>");
+    let r = serve(&mut app, fx);
+    assert_eq!(r[0].stream.name, "/raw/mono16_be");
+    assert!(text(&draw(&app)).contains("7/7 /raw/mono16_be · #0"));
+    press(&mut app, "C");
+    tui_support::type_text(&mut app, "no such camera");
+    press(&mut app, "<Enter>");
+    assert!(tui_support::message(&app).contains("no image stream matches"));
+    assert_eq!(app.video.stream, 6);
+    press(&mut app, "g c");
     // V closes it: the plots get the whole screen back.
     press(&mut app, "V");
     assert!(!app.video_shown());
@@ -229,7 +256,7 @@ fn bad_frames_are_a_message_in_the_pane_and_everything_else_works() {
         ("/bad/unknown_encoding", "unknown image encoding"),
         ("/bad/unknown_format", "unknown compressed format"),
     ] {
-        let fx = press(&mut app, "C");
+        let fx = press(&mut app, "g c");
         let r = serve(&mut app, fx);
         assert_eq!(r[0].stream.name, stream);
         let e = app.video.error.clone().unwrap_or_default();

@@ -128,7 +128,8 @@ actions! {
     ToggleOverlay = "toggle_overlay", "GMR", "Cycle the GMR reproduction overlay: DTW-GMR, no-DTW GMR, off";
     // Video (issue #16).
     ToggleVideo = "toggle_video", "video", "Show or hide the video pane: the camera frame at the cursor, beside or above the plots";
-    VideoNextStream = "video_next_stream", "camera", "Show the next image stream (camera) in the video pane";
+    VideoNextStream = "video_next_stream", "next camera", "Show the next image stream (camera) in the video pane";
+    OpenVideoPicker = "open_video_picker", "cameras", "Pick the image stream (camera) the video pane shows";
     // Lists (pickers, session list, help).
     ListUp = "list_up", "up", "Move the selection up";
     ListDown = "list_down", "down", "Move the selection down";

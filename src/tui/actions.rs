@@ -878,7 +878,8 @@ impl App {
             | Action::ToggleAutoRetrain
             | Action::ToggleReview
             | Action::ToggleVideo
-            | Action::VideoNextStream => {}
+            | Action::VideoNextStream
+            | Action::OpenVideoPicker => {}
             Action::Quit
             | Action::ToggleHelp
             | Action::SaveNow

@@ -412,6 +412,8 @@ pub enum PickerPurpose {
     Channels {
         sets: Vec<(String, Vec<ChannelRef>)>,
     },
+    /// The image streams of the session, in `Doc::images` order.
+    VideoStreams,
 }
 
 #[derive(Debug)]
@@ -861,6 +863,7 @@ impl App {
             | Action::ToggleReview => self.ml_action(action, fx),
             Action::ToggleVideo => self.toggle_video(),
             Action::VideoNextStream => self.next_video_stream(),
+            Action::OpenVideoPicker => self.open_video_picker(),
             a => {
                 if self.doc().is_none() {
                     let loading = self
@@ -1120,6 +1123,10 @@ impl App {
                     d.view.focus = d.view.plots.len() - 1;
                 }
             }
+            PickerPurpose::VideoStreams => match picker.selected_item() {
+                Some(i) => self.show_video_stream(i),
+                None => self.error(format!("no image stream matches {:?}", picker.query)),
+            },
             PickerPurpose::Label {
                 target,
                 labels,

@@ -140,6 +140,14 @@ impl Picker {
         }
     }
 
+    /// Put the selection on `item` (with the empty query every item is listed in order); no effect when
+    /// it is not listed.
+    pub fn select_item(&mut self, item: usize) {
+        if let Some(i) = self.matches.iter().position(|m| m.item == item) {
+            self.selected = i;
+        }
+    }
+
     /// The item under the selection.
     pub fn selected_item(&self) -> Option<usize> {
         self.matches.get(self.selected).map(|m| m.item)

@@ -3,8 +3,9 @@
 //! already turned into terminal graphics for the pane's size (`PaneImage`), so drawing it is cheap
 //! and the UI thread never decodes.
 
-use crate::session::images::ImageStream;
-use crate::tui::app::{App, Effect};
+use crate::session::images::{ImageSource, ImageStream};
+use crate::tui::app::{App, Effect, PickerPurpose, Popup};
+use crate::tui::picker::{PickItem, Picker};
 use crate::video::player::{FrameReply, FrameRequest};
 use ratatui::layout::Rect;
 use std::sync::Arc;
@@ -125,7 +126,7 @@ impl App {
         } else if let Some(s) = self.video_stream() {
             let name = s.name.clone();
             self.info(format!(
-                "video: {name} ({} of {n}; C shows the next)",
+                "video: {name} ({} of {n}; C picks the camera)",
                 self.video.stream.min(n - 1) + 1
             ));
         }
@@ -137,14 +138,58 @@ impl App {
             self.error("this session has no image stream or video");
             return;
         }
-        self.video.stream = (self.video.stream.min(n - 1) + 1) % n;
+        self.show_video_stream((self.video.stream.min(n - 1) + 1) % n);
+    }
+
+    /// Show image stream `i` of the session in the (opened) pane.
+    pub(crate) fn show_video_stream(&mut self, i: usize) {
+        let n = self.doc().map_or(0, |d| d.images.len());
+        if i >= n {
+            return;
+        }
+        self.video.stream = i;
         self.video.open = true;
         self.video.requested = None;
         let name = self
             .video_stream()
             .map(|s| s.name.clone())
             .unwrap_or_default();
-        self.info(format!("video: {name} ({} of {n})", self.video.stream + 1));
+        self.info(format!("video: {name} ({} of {n})", i + 1));
+    }
+
+    /// The picker of image streams (cameras): name, then frames, rate and message type or video file.
+    pub(crate) fn open_video_picker(&mut self) {
+        let Some(d) = self.doc() else { return };
+        if d.images.is_empty() {
+            self.error("this session has no image stream or video");
+            return;
+        }
+        let items = d
+            .images
+            .iter()
+            .map(|s| {
+                let what = match &s.source {
+                    ImageSource::Mcap { .. } => s.schema.clone(),
+                    ImageSource::Video { path } => format!(
+                        "video {}",
+                        path.file_name().map_or_else(
+                            || path.display().to_string(),
+                            |f| f.to_string_lossy().into_owned()
+                        )
+                    ),
+                };
+                PickItem::new(
+                    s.name.clone(),
+                    format!("{} frames · {:.1} Hz · {what}", s.frames.len(), s.rate_hz()),
+                )
+            })
+            .collect();
+        let mut picker = Picker::new("cameras (Enter shows it in the video pane)", items, false);
+        picker.select_item(self.video.stream);
+        self.popup = Some(Popup::Picker {
+            picker: Box::new(picker),
+            purpose: PickerPurpose::VideoStreams,
+        });
     }
 
     /// After every update: ask the player for the frame at the cursor when it is not the one asked

@@ -42,7 +42,9 @@ pub enum ImageError {
     },
     #[error("the {format} data cannot be decoded: {message}")]
     Codec { format: String, message: String },
-    #[error("{format} video frames are decoded by ffmpeg, which this stream does not use yet")]
+    #[error(
+        "{format} video frames are decoded together from their keyframe (video::FrameSource::compressed_video), not one by one"
+    )]
     Video { format: String },
 }
 

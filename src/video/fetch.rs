@@ -3,9 +3,10 @@
 //! after the last one served (playback) is read on from a running `ffmpeg` ([`ffmpeg::Sequential`]), any other
 //! frame is sought ([`ffmpeg::frame`]).
 
-use super::decode::{self, ImageError};
+use super::annexb::{self, Codec};
+use super::decode::{self, ImageError, Picture};
 use super::ffmpeg;
-use crate::session::images::{FrameLoc, ImageSource, ImageStream};
+use crate::session::images::{FrameLoc, ImageKind, ImageSource, ImageStream, MessageEncoding};
 use image::RgbImage;
 use std::borrow::Cow;
 use std::path::{Path, PathBuf};
@@ -28,6 +29,24 @@ pub struct FrameError {
 /// one seek.
 pub const READ_AHEAD_FRAMES: u64 = 15;
 
+/// Compressed-video frames (`foxglove.CompressedVideo`) decoded after the one asked for, kept for playback:
+/// one ffmpeg run serves a second of 30 Hz video.
+pub const VIDEO_AHEAD_FRAMES: usize = 30;
+
+/// How far back a compressed-video frame's keyframe is looked for (a minute at 30 Hz; encoders put one every
+/// few seconds).
+pub const MAX_KEYFRAME_DISTANCE: usize = 1800;
+
+/// At most this many bytes of decoded compressed-video frames are kept (at least the frame asked for).
+const VIDEO_CACHE_BYTES: usize = 64 << 20;
+
+/// Decoded frames `first..first + frames.len()` of a compressed-video stream.
+struct VideoRun {
+    stream: String,
+    first: usize,
+    frames: Vec<RgbImage>,
+}
+
 /// Reads frame bytes of the streams of one file.
 pub struct FrameSource {
     path: PathBuf,
@@ -38,6 +57,10 @@ pub struct FrameSource {
     last_video: Option<(PathBuf, u64)>,
     /// The running reader of playback, if any.
     sequential: Option<ffmpeg::Sequential>,
+    /// The last compressed-video frames decoded.
+    video_run: Option<VideoRun>,
+    /// How many ffmpeg runs decoded compressed video.
+    video_decodes: u64,
 }
 
 impl std::fmt::Debug for FrameSource {
@@ -57,7 +80,125 @@ impl FrameSource {
             chunk: None,
             last_video: None,
             sequential: None,
+            video_run: None,
+            video_decodes: 0,
         }
+    }
+
+    /// How many times ffmpeg was run to decode compressed-video frames (playback should need one run per
+    /// [`VIDEO_AHEAD_FRAMES`] frames).
+    pub fn video_decodes(&self) -> u64 {
+        self.video_decodes
+    }
+
+    /// The codec and Annex B data of frame `i` of a compressed-video stream.
+    fn video_unit(
+        &mut self,
+        stream: &ImageStream,
+        i: usize,
+        kind: ImageKind,
+        encoding: MessageEncoding,
+    ) -> Result<(Codec, Vec<u8>), String> {
+        let loc = &stream.frames[i].loc;
+        let msg = self.message(loc)?;
+        let p = decode::parse(&msg, kind, encoding).map_err(|e| format!("frame {i}: {e}"))?;
+        let Picture::Video { format, data } = p else {
+            return Err(format!("frame {i} is not a video frame"));
+        };
+        let codec = Codec::of_format(&format).ok_or_else(|| {
+            format!("frame {i}: unknown video format {format:?} (h264 or h265; vp9 and av1 are not read)")
+        })?;
+        if !annexb::has_nal_units(&data) {
+            return Err(format!(
+                "frame {i}: the {format} data has no NAL unit start code (not an Annex B byte stream)"
+            ));
+        }
+        Ok((codec, data.into_owned()))
+    }
+
+    /// Frame `k` of a compressed-video stream (H.264 / H.265, `foxglove.CompressedVideo`): the access units
+    /// from the last keyframe carrying its parameter sets (see [`annexb::starts_run`]) through frame `k` and
+    /// up to [`VIDEO_AHEAD_FRAMES`] after it are decoded by one ffmpeg run, and the frames from `k` on kept, so
+    /// playback mostly reads from memory.
+    pub fn compressed_video(
+        &mut self,
+        stream: &ImageStream,
+        k: usize,
+        kind: ImageKind,
+        encoding: MessageEncoding,
+    ) -> Result<RgbImage, String> {
+        if let Some(r) = &self.video_run
+            && r.stream == stream.name
+            && k >= r.first
+            && k < r.first + r.frames.len()
+        {
+            return Ok(r.frames[k - r.first].clone());
+        }
+        let (codec, target) = self.video_unit(stream, k, kind, encoding)?;
+        let mut units = vec![target];
+        let mut start = k;
+        while !units.last().is_some_and(|u| annexb::starts_run(codec, u)) {
+            if start == 0 {
+                return Err(format!(
+                    "no keyframe with its parameter sets at or before frame {k} (the recording starts inside a \
+                     group of pictures): frames before the stream's first keyframe cannot be decoded"
+                ));
+            }
+            if k - start >= MAX_KEYFRAME_DISTANCE {
+                return Err(format!(
+                    "no keyframe with its parameter sets in the {MAX_KEYFRAME_DISTANCE} frames before frame {k}"
+                ));
+            }
+            start -= 1;
+            let (c, u) = self.video_unit(stream, start, kind, encoding)?;
+            if c != codec {
+                return Err(format!(
+                    "the stream changes codec between frames {start} and {}",
+                    start + 1
+                ));
+            }
+            units.push(u);
+        }
+        units.reverse();
+        let through_k = units.len();
+        let end = (k + VIDEO_AHEAD_FRAMES).min(stream.frames.len() - 1);
+        for i in k + 1..=end {
+            match self.video_unit(stream, i, kind, encoding) {
+                Ok((c, u)) if c == codec => units.push(u),
+                _ => break,
+            }
+        }
+        let runs = &mut self.video_decodes;
+        let mut decode = |units: &[Vec<u8>]| {
+            let fed = units.len();
+            *runs += 1;
+            let (frames, n) =
+                ffmpeg::decode_stream(codec.demuxer(), units.concat(), k - start, fed)?;
+            if n != fed {
+                return Err(format!(
+                    "ffmpeg decoded {n} pictures from the {fed} frames {start}–{} (one of them cannot be decoded)",
+                    start + fed - 1
+                ));
+            }
+            Ok(frames)
+        };
+        // A frame after `k` that does not decode must not cost frame `k`: then only the run through `k`.
+        let mut frames = match decode(&units) {
+            Ok(f) => f,
+            Err(_) if units.len() > through_k => decode(&units[..through_k])?,
+            Err(e) => return Err(e),
+        };
+        let Some(first) = frames.first() else {
+            return Err(format!("ffmpeg gave no frame {k}"));
+        };
+        let img = first.clone();
+        frames.truncate((VIDEO_CACHE_BYTES / img.as_raw().len().max(1)).max(1));
+        self.video_run = Some(VideoRun {
+            stream: stream.name.clone(),
+            first: k,
+            frames,
+        });
+        Ok(img)
     }
 
     /// Frame `k` of the video at `path`: read on from the running reader when `k` is just after the last
@@ -173,6 +314,9 @@ pub fn decode_frame(
         .get(index)
         .ok_or_else(|| err(format!("the stream has {} frames", stream.frames.len())))?;
     match &stream.source {
+        ImageSource::Mcap { kind, encoding, .. } if kind.is_video() => src
+            .compressed_video(stream, index, *kind, *encoding)
+            .map_err(err),
         ImageSource::Mcap { kind, encoding, .. } => {
             let data = src.message(&frame.loc).map_err(err)?;
             let p = decode::parse(&data, *kind, *encoding)

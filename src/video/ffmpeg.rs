@@ -379,6 +379,140 @@ impl Sequential {
     }
 }
 
+/// Decode a raw video byte stream (`demuxer`: `h264` or `hevc`, Annex B) written to ffmpeg's stdin, one
+/// picture per frame in the order given (no frame dropped or repeated: `-vsync passthrough`). Returns frames
+/// `skip..skip + keep` of the output and the number of frames ffmpeg gave in all, which a caller compares with
+/// the number of frames it fed to tell a frame that did not decode from the next one.
+pub fn decode_stream(
+    demuxer: &str,
+    data: Vec<u8>,
+    skip: usize,
+    keep: usize,
+) -> Result<(Vec<RgbImage>, usize), String> {
+    let mut child = Command::new(program("ffmpeg"))
+        .args(["-v", "error", "-f", demuxer, "-i", "pipe:0"])
+        .args([
+            "-vsync",
+            "passthrough",
+            "-f",
+            "image2pipe",
+            "-c:v",
+            "ppm",
+            "pipe:1",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(cannot_run)?;
+    let (Some(mut stdin), Some(stdout), Some(mut err)) =
+        (child.stdin.take(), child.stdout.take(), child.stderr.take())
+    else {
+        let _ = child.kill();
+        let _ = child.wait();
+        return Err("ffmpeg was started without its pipes".into());
+    };
+    // Writing and reading at once: ffmpeg blocks on a full output pipe while it still has input to read.
+    let writer = std::thread::Builder::new()
+        .name("ffmpeg-stdin".into())
+        .spawn(move || {
+            use std::io::Write as _;
+            // A write error means ffmpeg stopped reading (it failed); its stderr says why.
+            let _ = stdin.write_all(&data);
+        });
+    let messages = std::thread::Builder::new()
+        .name("ffmpeg-stderr".into())
+        .spawn(move || {
+            let mut all = Vec::new();
+            let _ = err.read_to_end(&mut all);
+            let over = all.len().saturating_sub(STDERR_KEEP);
+            String::from_utf8_lossy(&all[over..]).trim().to_string()
+        });
+    let (Ok(writer), Ok(messages)) = (writer, messages) else {
+        let _ = child.kill();
+        let _ = child.wait();
+        return Err("cannot start the threads that feed ffmpeg".into());
+    };
+    let mut out = std::io::BufReader::new(stdout);
+    let (mut frames, mut n, mut bad) = (Vec::new(), 0usize, None);
+    loop {
+        match read_ppm(&mut out) {
+            Ok(Some(img)) => {
+                if n >= skip && frames.len() < keep {
+                    frames.push(img);
+                }
+                n += 1;
+            }
+            Ok(None) => break,
+            Err(e) => {
+                bad = Some(e);
+                let _ = child.kill();
+                break;
+            }
+        }
+    }
+    let status = child.wait();
+    let _ = writer.join();
+    let said = messages.join().unwrap_or_default();
+    if let Some(e) = bad {
+        return Err(format!("cannot read ffmpeg's output: {e}"));
+    }
+    if n == 0 {
+        let why = match (&status, said.is_empty()) {
+            (_, false) => said,
+            (Ok(s), true) => format!("it exited with {s} and no message"),
+            (Err(e), true) => e.to_string(),
+        };
+        return Err(format!(
+            "ffmpeg decoded no frame of the {demuxer} data: {why}"
+        ));
+    }
+    Ok((frames, n))
+}
+
+/// One binary PPM (`P6`, 8-bit) from ffmpeg's `ppm` encoder; `None` at the end of the stream.
+fn read_ppm(r: &mut impl std::io::BufRead) -> Result<Option<RgbImage>, String> {
+    // Header: "P6" whitespace width whitespace height whitespace maxval, then one whitespace byte.
+    let mut fields: Vec<String> = Vec::with_capacity(4);
+    let mut cur = String::new();
+    let mut byte = [0u8; 1];
+    while fields.len() < 4 {
+        match r.read(&mut byte) {
+            Ok(0) if fields.is_empty() && cur.is_empty() => return Ok(None),
+            Ok(0) => return Err("a frame header is cut off".into()),
+            Ok(_) => {}
+            Err(e) => return Err(e.to_string()),
+        }
+        if byte[0].is_ascii_whitespace() {
+            if !cur.is_empty() {
+                fields.push(std::mem::take(&mut cur));
+            }
+        } else if cur.len() < 16 {
+            cur.push(byte[0] as char);
+        } else {
+            return Err("a frame header field is too long".into());
+        }
+    }
+    let num = |s: &str| {
+        s.parse::<u32>()
+            .map_err(|_| format!("bad frame header field {s:?}"))
+    };
+    if fields[0] != "P6" {
+        return Err(format!("a frame is {:?}, not a binary PPM", fields[0]));
+    }
+    let (w, h, max) = (num(&fields[1])?, num(&fields[2])?, num(&fields[3])?);
+    if w == 0 || h == 0 || w > super::decode::MAX_SIDE || h > super::decode::MAX_SIDE || max != 255
+    {
+        return Err(format!("a frame is {w}×{h} with maximum {max}"));
+    }
+    let mut px = vec![0u8; w as usize * h as usize * 3];
+    r.read_exact(&mut px)
+        .map_err(|e| format!("a {w}×{h} frame is cut off: {e}"))?;
+    RgbImage::from_raw(w, h, px)
+        .ok_or_else(|| "a frame has the wrong size".into())
+        .map(Some)
+}
+
 impl Drop for Sequential {
     fn drop(&mut self) {
         // Killing a child that has already exited fails harmlessly; `wait` reaps it either way.
@@ -425,6 +559,32 @@ mod tests {
             "{",
         ] {
             assert_eq!(parse_probe(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn ppm_frames_are_read_one_after_another() {
+        let mut data = b"P6\n2 1\n255\n".to_vec();
+        data.extend_from_slice(&[1, 2, 3, 4, 5, 6]);
+        data.extend_from_slice(b"P6 1 1 255\n");
+        data.extend_from_slice(&[7, 8, 9]);
+        let mut r = std::io::Cursor::new(data);
+        let a = read_ppm(&mut r).unwrap().unwrap();
+        assert_eq!(
+            (a.width(), a.height(), a.as_raw().as_slice()),
+            (2, 1, &[1, 2, 3, 4, 5, 6][..])
+        );
+        let b = read_ppm(&mut r).unwrap().unwrap();
+        assert_eq!(b.as_raw().as_slice(), &[7, 8, 9]);
+        assert_eq!(read_ppm(&mut r).unwrap(), None);
+        for bad in [
+            &b"P5\n1 1\n255\n\0"[..],
+            b"P6\n1 1\n65535\n",
+            b"P6\n0 1\n255\n",
+            b"P6\n1 1\n255\n\x01",
+            b"P6 1",
+        ] {
+            assert!(read_ppm(&mut std::io::Cursor::new(bad)).is_err(), "{bad:?}");
         }
     }
 

@@ -3,6 +3,7 @@
 //! player that decodes the frame nearest a time without ever blocking its caller. No UI here: the
 //! TUI's video pane and `surgemark export frame` both use it.
 
+pub mod annexb;
 pub mod decode;
 pub mod fetch;
 pub mod ffmpeg;

@@ -1085,9 +1085,7 @@ fn video_metadata(session: &Session) -> anyhow::Result<Option<BTreeMap<String, S
         .images
         .iter()
         .filter_map(|im| match &im.source {
-            ImageSource::Video { path } if !im.frames.is_empty() => {
-                Some((im, path))
-            }
+            ImageSource::Video { path } if !im.frames.is_empty() => Some((im, path)),
             _ => None,
         })
         .collect();

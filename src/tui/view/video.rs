@@ -28,12 +28,19 @@ impl Widget for VideoPane<'_> {
         } else {
             String::new()
         };
+        // The frame and time always show: a long stream name gives way (elided in its middle).
+        let room = |rest: &str| (area.width as usize).saturating_sub(2 + rest.chars().count());
         let title = match (stream, shown) {
             (Some(s), Some((k, _))) => {
                 let at = s.frames.get(k.index).map_or(0.0, |f| d.rel_s(f.time_ns));
-                format!(" {which}{} · #{} · {at:.2} s ", s.name, k.index)
+                let rest = format!(" · #{} · {at:.2} s ", k.index);
+                let name = elide_middle(&s.name, room(&format!(" {which}{rest}")));
+                format!(" {which}{name}{rest}")
             }
-            (Some(s), None) => format!(" {which}{} ", s.name),
+            (Some(s), None) => {
+                let name = elide_middle(&s.name, room(&format!(" {which} ")));
+                format!(" {which}{name} ")
+            }
             (None, _) => " video ".to_string(),
         };
         let block = Block::default()
@@ -78,5 +85,39 @@ impl Widget for VideoPane<'_> {
                 buf,
             ),
         }
+    }
+}
+
+/// `s` in at most `max` characters: its start and end around a "…" when it is longer.
+fn elide_middle(s: &str, max: usize) -> String {
+    let n = s.chars().count();
+    if n <= max {
+        return s.to_string();
+    }
+    if max < 3 {
+        return s.chars().take(max).collect();
+    }
+    let tail = (max - 1) / 2;
+    let head = max - 1 - tail;
+    let start: String = s.chars().take(head).collect();
+    let end: String = s.chars().skip(n - tail).collect();
+    format!("{start}…{end}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::elide_middle;
+
+    #[test]
+    fn long_names_keep_their_start_and_end() {
+        assert_eq!(
+            elide_middle("/endoscope/left/image_raw/compressed", 99),
+            "/endoscope/left/image_raw/compressed"
+        );
+        let e = elide_middle("/endoscope/left/image_raw/compressed", 21);
+        assert_eq!(e, "/endoscope…compressed");
+        assert_eq!(e.chars().count(), 21);
+        assert_eq!(elide_middle("abcdef", 2), "ab");
+        assert_eq!(elide_middle("abcdef", 0), "");
     }
 }
