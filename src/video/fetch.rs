@@ -101,16 +101,16 @@ impl FrameSource {
     ) -> Result<(Codec, Vec<u8>), String> {
         let loc = &stream.frames[i].loc;
         let msg = self.message(loc)?;
-        let p = decode::parse(&msg, kind, encoding).map_err(|e| format!("frame {i}: {e}"))?;
+        let p = decode::parse(&msg, kind, encoding).map_err(|e| e.to_string())?;
         let Picture::Video { format, data } = p else {
-            return Err(format!("frame {i} is not a video frame"));
+            return Err("not a video frame".into());
         };
         let codec = Codec::of_format(&format).ok_or_else(|| {
-            format!("frame {i}: unknown video format {format:?} (h264 or h265; vp9 and av1 are not read)")
+            format!("unknown video format {format:?} (h264 or h265; vp9 and av1 are not read)")
         })?;
         if !annexb::has_nal_units(&data) {
             return Err(format!(
-                "frame {i}: the {format} data has no NAL unit start code (not an Annex B byte stream)"
+                "the {format} data has no NAL unit start code (not an Annex B byte stream)"
             ));
         }
         Ok((codec, data.into_owned()))
@@ -150,7 +150,11 @@ impl FrameSource {
                 ));
             }
             start -= 1;
-            let (c, u) = self.video_unit(stream, start, kind, encoding)?;
+            let (c, u) = self
+                .video_unit(stream, start, kind, encoding)
+                .map_err(|e| {
+                    format!("frame {start}, on the way back to frame {k}'s keyframe: {e}")
+                })?;
             if c != codec {
                 return Err(format!(
                     "the stream changes codec between frames {start} and {}",
