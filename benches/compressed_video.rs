@@ -111,7 +111,7 @@ fn message(k: usize, unit: &[u8]) -> Vec<u8> {
     m.extend_from_slice(&(k as u32 / 30).to_le_bytes());
     m.extend_from_slice(&((k as u32 % 30) * 33_333_333).to_le_bytes());
     let string = |m: &mut Vec<u8>, s: &str| {
-        while (m.len() - 4) % 4 != 0 {
+        while !(m.len() - 4).is_multiple_of(4) {
             m.push(0);
         }
         m.extend_from_slice(&(s.len() as u32 + 1).to_le_bytes());
@@ -119,7 +119,7 @@ fn message(k: usize, unit: &[u8]) -> Vec<u8> {
         m.push(0);
     };
     string(&mut m, "camera");
-    while (m.len() - 4) % 4 != 0 {
+    while !(m.len() - 4).is_multiple_of(4) {
         m.push(0);
     }
     m.extend_from_slice(&(unit.len() as u32).to_le_bytes());

@@ -57,7 +57,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("segment_fold");
     g.sample_size(10);
     for (name, params, time) in [
-        ("quick", SegmentationParams::default(), 10),
+        ("quick", SegmentationParams::quick(), 10),
         ("hybrid", SegmentationParams::hybrid(), 400),
     ] {
         g.measurement_time(Duration::from_secs(time));

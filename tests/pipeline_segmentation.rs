@@ -41,13 +41,13 @@ fn grammar_hmm_segments_simulated_suturing() {
         let (train, test, labels) = trials(seed, Task::Suturing);
         assert_eq!(train.len(), 5);
         assert_eq!(test.len(), 15);
-        let model = SegmentationParams::default()
+        let model = SegmentationParams::quick()
             .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
             .expect("fit");
         assert_eq!(model.factor, 3, "30 Hz → 10 Hz");
         assert_eq!(
             model.weight_scores.len(),
-            SegmentationParams::default().emission_weights.len()
+            SegmentationParams::quick().emission_weights.len()
         );
         let (acc, edit, f1) = scores(&model, &test);
         eprintln!(
@@ -140,9 +140,10 @@ fn hybrid_segmenter_segments_simulated_suturing() {
         .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
         .expect("fit");
     let fm = model.frame_model.as_ref().expect("a frame classifier");
+    // 14 features + the tip distance and the two tip speeds, at each offset.
     assert_eq!(
         fm.mlp.n_features(),
-        14 * fm.offsets.len() + usize::from(fm.position)
+        (14 + 3) * fm.offsets.len() + usize::from(fm.position)
     );
     assert_eq!(fm.log_prior.len(), labels.len());
     let total: f64 = fm.log_prior.iter().map(|l| l.exp()).sum();
@@ -205,7 +206,7 @@ fn a_large_gaussian_ratio_makes_the_hybrid_decode_like_the_quick_model() {
     let r = 1e6;
     let quick = SegmentationParams {
         emission_weights: vec![w],
-        ..SegmentationParams::default()
+        ..SegmentationParams::quick()
     }
     .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
     .expect("quick fit");
@@ -300,6 +301,10 @@ fn per_trial_standardisation_ignores_a_trials_offset_and_scale() {
     // The classifier alone: the Gaussian sub-states see the globally standardised frames.
     hp.gaussian_ratios = vec![0.0];
     hp.trial_normalisations = Vec::new();
+    // Without the derived tip speeds: a speed |v + b| is not affine in v, so the change below
+    // (every feature, velocities included, moved by the same b) would move them.
+    hp.distances = Vec::new();
+    hp.norms = Vec::new();
     if let Some(fc) = hp.frame_classifier.as_mut() {
         fc.mlp.max_epochs = 2;
         fc.per_trial = true;
@@ -425,4 +430,29 @@ fn the_inner_cv_chooses_the_trial_normalisation_and_the_final_model_uses_it() {
                 != m.segment(&t.features).expect("segment")),
         "the candidates decode the test trials alike"
     );
+}
+
+/// The quick and hybrid models' derived features (tip distance, tip speeds) need the 14 segmentation
+/// features; narrower trials are an error naming the column, not a silent zero.
+#[test]
+fn derived_features_need_the_columns_they_read() {
+    let (mut train, _, labels) = trials(1, Task::Suturing);
+    for t in &mut train {
+        let n = t.features.rows();
+        let data: Vec<f64> = (0..n)
+            .flat_map(|i| t.features.row(i)[..9].to_vec())
+            .collect();
+        t.features = surgemark::core::linalg::Matrix::new(n, 9, data).unwrap();
+    }
+    let e = SegmentationParams::quick()
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect_err("9 columns cannot hold PSM2's position");
+    assert_eq!(
+        e.to_string(),
+        "distances: the 3-vector at column 7 does not fit in the 9 feature columns (it needs columns 7..10)"
+    );
+    // The generic default reads no derived column and fits.
+    SegmentationParams::default()
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("9 columns fit the default");
 }

@@ -164,6 +164,25 @@ fn open_command(session: &Path, annotator: &str, pidfile: &Path, extra: &str) ->
     )
 }
 
+/// Start tmux session `name`, open `file` in the TUI as `annotator` in its pane "main", and wait until it has
+/// loaded (the time axis is drawn).
+fn open_loaded(name: &str, dir: &Path, file: &Path, annotator: &str) -> Tmux {
+    let t = Tmux::new(name);
+    t.start("main", dir);
+    t.type_text("main", &open_command(file, annotator, &dir.join("pid"), ""));
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", LOADED, TIMEOUT);
+    t
+}
+
+/// `rel` (a path in the repository) copied into `dir`.
+fn copy_in(dir: &Path, rel: &str) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join(rel);
+    let file = dir.join(src.file_name().expect("a file name"));
+    std::fs::copy(&src, &file).unwrap();
+    file
+}
+
 fn segments(path: &Path) -> Vec<(i64, i64, String)> {
     let l = store::load(
         path,
@@ -192,15 +211,7 @@ fn mark_segments_in_template_mode_quit_and_find_them_saved() {
     }
     let dir = tempfile::tempdir().unwrap();
     let file = write_trial(dir.path(), "Suturing_E2E");
-    let t = Tmux::new("mark");
-    t.start("main", dir.path());
-    t.type_text(
-        "main",
-        &open_command(&file, "e2e", &dir.path().join("pid"), ""),
-    );
-    t.keys("main", &["Enter"]);
-    // The time axis is drawn once the session has loaded.
-    t.wait_for("main", LOADED, TIMEOUT);
+    let t = open_loaded("mark", dir.path(), &file, "e2e");
 
     // Template mode: a mark at the start, then one every ten columns: G2 G3 G6 G4.
     t.keys("main", &["t"]);
@@ -348,14 +359,7 @@ fn escape_and_a_key_sequence_in_one_read_are_two_keys() {
     }
     let dir = tempfile::tempdir().unwrap();
     let file = write_trial(dir.path(), "Suturing_Esc");
-    let t = Tmux::new("esc");
-    t.start("main", dir.path());
-    t.type_text(
-        "main",
-        &open_command(&file, "esc", &dir.path().join("pid"), ""),
-    );
-    t.keys("main", &["Enter"]);
-    t.wait_for("main", LOADED, TIMEOUT);
+    let t = open_loaded("esc", dir.path(), &file, "esc");
     // Escape then End (`\x1b[4~` under tmux) in one write, three times: crossterm alone reads each as Escape,
     // `[` (begin mark), `4`, `~`; the input thread must give Escape and End.
     for _ in 0..3 {
@@ -386,20 +390,8 @@ fn the_video_pane_follows_the_cursor_and_playback() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("long_jpeg.mcap");
-    std::fs::copy(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/images/long_jpeg.mcap"),
-        &file,
-    )
-    .unwrap();
-    let t = Tmux::new("video");
-    t.start("main", dir.path());
-    t.type_text(
-        "main",
-        &open_command(&file, "e2e", &dir.path().join("pid"), ""),
-    );
-    t.keys("main", &["Enter"]);
-    t.wait_for("main", LOADED, TIMEOUT);
+    let file = copy_in(dir.path(), "tests/fixtures/images/long_jpeg.mcap");
+    let t = open_loaded("video", dir.path(), &file, "e2e");
     t.keys("main", &["V"]);
     let screen = t.wait_for("main", "/endoscope/left/compressed · #0 · 0.00 s", TIMEOUT);
     let blocks = screen.matches(['▀', '▄']).count();
@@ -435,20 +427,8 @@ fn the_video_pane_shows_a_sample_sessions_simulated_endoscope() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("suturing_E1_001.mcap");
-    std::fs::copy(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_sessions/suturing/suturing_E1_001.mcap"),
-        &file,
-    )
-    .unwrap();
-    let t = Tmux::new("simcam");
-    t.start("main", dir.path());
-    t.type_text(
-        "main",
-        &open_command(&file, "e2e", &dir.path().join("pid"), ""),
-    );
-    t.keys("main", &["Enter"]);
-    t.wait_for("main", LOADED, TIMEOUT);
+    let file = copy_in(dir.path(), "sample_sessions/suturing/suturing_E1_001.mcap");
+    let t = open_loaded("simcam", dir.path(), &file, "e2e");
     t.keys("main", &["V"]);
     let screen = t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
     assert!(screen.contains("/endoscope/left"), "{screen}");

@@ -61,7 +61,7 @@ impl SegmenterKind {
     fn params(self) -> RetrainParams {
         RetrainParams {
             segmentation: match self {
-                SegmenterKind::Quick => SegmentationParams::default(),
+                SegmenterKind::Quick => SegmentationParams::quick(),
                 SegmenterKind::Hybrid => SegmentationParams::hybrid(),
             },
             ..RetrainParams::default()
@@ -164,7 +164,7 @@ fn parse_segmenters(list: &str) -> anyhow::Result<Vec<(String, SegmentationParam
     for item in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         match item {
             "quick" | "grammar_hmm" => {
-                out.push(("grammar_hmm".to_string(), SegmentationParams::default()))
+                out.push(("grammar_hmm".to_string(), SegmentationParams::quick()))
             }
             "hybrid" => out.push(("hybrid".to_string(), SegmentationParams::hybrid())),
             path => {

@@ -99,6 +99,20 @@ pub struct SegmentationParams {
     /// after any of them, so one classifier serves all). Empty: `per_trial` alone.
     #[serde(default)]
     pub trial_normalisations: Vec<TrialNormalisation>,
+    /// Shortest segment lengths (seconds) tried by the inner cross-validation, jointly with the
+    /// other choices: after decoding, every segment shorter than the chosen length is given to the
+    /// neighbour whose label explains its frames better ([`merge_short_segments`]). Empty means [0]
+    /// (no post-filter).
+    #[serde(default)]
+    pub min_segment_s: Vec<f64>,
+    /// Derived features appended to every trial's raw features before anything else (Gaussian
+    /// sub-states and classifier alike), as [`append_derived`]: distances between 3-vectors — with
+    /// `segmentation_groups()` (0, 7) is the distance between the two tool tips in metres — and
+    /// lengths of 3-vectors ((3, 10): the two tips' speeds). Empty: none.
+    #[serde(default)]
+    pub distances: Vec<(usize, usize)>,
+    #[serde(default)]
+    pub norms: Vec<usize>,
 }
 
 /// How a trial's features are normalised by the trial's own statistics.
@@ -132,6 +146,15 @@ pub struct FrameClassifierParams {
     /// that leave-one-user-out has to generalise across (docs/segmentation.md has the measurement).
     #[serde(default)]
     pub per_trial: bool,
+    /// Derived inputs appended to every frame before the per-trial standardisation and the window:
+    /// the Euclidean distance between the 3-vectors at columns (a, a+3) and (b, b+3) — with
+    /// `segmentation_groups()` (0, 7) is the distance between the two tool tips — and the length of
+    /// the 3-vector at each column of `norms` ((3, 10): the two tips' speeds). Computed on the
+    /// training fold's standardised features. Empty: none (models saved before they existed).
+    #[serde(default)]
+    pub distances: Vec<(usize, usize)>,
+    #[serde(default)]
+    pub norms: Vec<usize>,
     pub mlp: MlpParams,
 }
 
@@ -148,6 +171,8 @@ impl Default for FrameClassifierParams {
             smooth: 3,
             position: true,
             per_trial: true,
+            distances: Vec::new(),
+            norms: Vec::new(),
             mlp: MlpParams {
                 hidden: 128,
                 max_epochs: 20,
@@ -157,7 +182,28 @@ impl Default for FrameClassifierParams {
     }
 }
 
+/// The derived features of the quick and hybrid segmenters on `features::segmentation_groups()`
+/// (PSM1 position at columns 0–2, linear velocity 3–5, PSM2 position 7–9, linear velocity 10–12):
+/// the distance between the two tool tips and each tip's speed, in metres and m/s. Tried on real
+/// JIGSAWS (LOUO, pooled, docs/segmentation.md): they lifted every score of both models on both
+/// development tasks — hybrid suturing 85.1 → 85.7 % accuracy, edit 89.7 → 89.8, knot tying 82.9 →
+/// 83.8 %, edit 86.6 → 87.7; quick suturing 79.4 → 80.8 %, knot tying 82.6 → 83.8 %.
+pub const TIP_DISTANCE: (usize, usize) = (0, 7);
+pub const TIP_SPEEDS: [usize; 2] = [3, 10];
+
 impl SegmentationParams {
+    /// The quick segmenter (what the TUI retrains and `--segmenter quick` fits): the grammar HMM
+    /// with Gaussian sub-states of [`SegmentationParams::default`], on the segmentation features
+    /// plus the tool-tip distance and speeds ([`TIP_DISTANCE`], [`TIP_SPEEDS`]). Needs trials whose
+    /// features are `features::segmentation_groups()`.
+    pub fn quick() -> Self {
+        SegmentationParams {
+            distances: vec![TIP_DISTANCE],
+            norms: TIP_SPEEDS.to_vec(),
+            ..SegmentationParams::default()
+        }
+    }
+
     /// The hybrid MLP / grammar-HMM segmenter (the accurate model: seconds per fold): the
     /// classifier's scaled likelihoods times the Gaussian sub-states' likelihoods to the power r,
     /// the weight w and the ratio r chosen together by inner leave-one-user-out. On real JIGSAWS
@@ -173,6 +219,8 @@ impl SegmentationParams {
             // 85.1 → 84.6 % accuracy, edit 89.7 → 88.8; knot tying edit 86.6 → 84.7;
             // docs/segmentation.md): three more candidates fit the inner folds' noise.
             trial_normalisations: Vec::new(),
+            distances: vec![TIP_DISTANCE],
+            norms: TIP_SPEEDS.to_vec(),
             ..SegmentationParams::default()
         }
     }
@@ -188,6 +236,10 @@ pub struct FrameModel {
     pub position: bool,
     #[serde(default)]
     pub per_trial: bool,
+    #[serde(default)]
+    pub distances: Vec<(usize, usize)>,
+    #[serde(default)]
+    pub norms: Vec<usize>,
     pub mlp: MlpClassifier,
     /// ln p(label) over the training frames (the divisor of the scaled likelihood).
     pub log_prior: Vec<f64>,
@@ -271,6 +323,38 @@ fn trial_features(x: &Matrix, how: TrialNormalisation) -> Cow<'_, Matrix> {
     }
 }
 
+/// `x` with derived columns appended: per frame the Euclidean distance between the 3-vectors at
+/// columns (a, a+3) and (b, b+3) of each pair of `distances`, then the length of the 3-vector at
+/// each column of `norms` (columns beyond `x`'s count as 0).
+pub fn append_derived(x: &Matrix, distances: &[(usize, usize)], norms: &[usize]) -> Matrix {
+    let (n, d) = (x.rows(), x.cols());
+    let len3 = |f: &dyn Fn(usize) -> f64| (0..3).map(|k| f(k) * f(k)).sum::<f64>().sqrt();
+    let mut data = Vec::with_capacity(n * (d + distances.len() + norms.len()));
+    for t in 0..n {
+        let r = x.row(t);
+        let at = |j: usize| r.get(j).copied().unwrap_or(0.0);
+        data.extend_from_slice(r);
+        for &(a, b) in distances {
+            data.push(len3(&|k| at(a + k) - at(b + k)));
+        }
+        for &a in norms {
+            data.push(len3(&|k| at(a + k)));
+        }
+    }
+    Matrix::new(n, d + distances.len() + norms.len(), data).expect("n rows of the new width")
+}
+
+/// A trial's features as every part of the model sees them: the derived columns of
+/// `SegmentationParams::distances` / `norms` appended to the raw features, then the trial
+/// normalisation.
+fn model_features<'a>(x: &'a Matrix, p: &SegmentationParams) -> Cow<'a, Matrix> {
+    if p.distances.is_empty() && p.norms.is_empty() {
+        return trial_features(x, p.per_trial);
+    }
+    let d = append_derived(x, &p.distances, &p.norms);
+    Cow::Owned(trial_features(&d, p.per_trial).into_owned())
+}
+
 /// Moving average of every column over ±`h` rows (the window shrinks at the ends).
 pub fn moving_average(x: &Matrix, h: usize) -> Matrix {
     if h == 0 || x.rows() == 0 {
@@ -296,13 +380,23 @@ pub fn moving_average(x: &Matrix, h: usize) -> Matrix {
 
 /// The frame classifier's input for a standardised, downsampled trial: smoothed, stacked at the
 /// offsets, with the relative position appended when asked for.
+#[allow(clippy::too_many_arguments)] // the input recipe's parts, as FrameModel stores them
 fn classifier_input(
     x: &Matrix,
     offsets: &[i32],
     smooth: usize,
     position: bool,
     per_trial: bool,
+    distances: &[(usize, usize)],
+    norms: &[usize],
 ) -> Matrix {
+    let derived;
+    let x = if distances.is_empty() && norms.is_empty() {
+        x
+    } else {
+        derived = append_derived(x, distances, norms);
+        &derived
+    };
     let own;
     let x = if per_trial {
         own = Standardiser::fit(std::iter::once(x)).transform(x);
@@ -340,6 +434,9 @@ impl Default for SegmentationParams {
             gaussian_ratios: Vec::new(),
             per_trial: TrialNormalisation::None,
             trial_normalisations: Vec::new(),
+            min_segment_s: Vec::new(),
+            distances: Vec::new(),
+            norms: Vec::new(),
         }
     }
 }
@@ -362,6 +459,15 @@ pub enum SegmentationError {
         "trial {trial:?}: feature column {column} has no finite sample (every value NaN or infinite)"
     )]
     NoFiniteSample { trial: String, column: usize },
+    #[error(
+        "{what}: the 3-vector at column {column} does not fit in the {width} feature columns (it needs columns {column}..{})",
+        column + 3
+    )]
+    DerivedColumn {
+        what: &'static str,
+        column: usize,
+        width: usize,
+    },
 }
 
 /// A fitted segmenter.
@@ -383,6 +489,10 @@ pub struct Segmenter {
     /// saved before it existed).
     #[serde(default)]
     pub gaussian_ratio: f64,
+    /// Segments shorter than this many frames of the downsampled rate are merged into a neighbour
+    /// after decoding (0: none; models saved before it existed).
+    #[serde(default)]
+    pub min_segment_frames: usize,
 }
 
 fn block_factor(rate_hz: f64, target: f64) -> usize {
@@ -442,6 +552,67 @@ fn fit_hmm(
         HmmError::Cancelled { .. } => SegmentationError::Cancelled,
         e => SegmentationError::Hmm(e),
     })
+}
+
+/// Give every segment of `labels` shorter than `min` frames to a neighbour, shortest first: to the
+/// neighbour whose label explains the segment's frames better, Σₜ maxₛ ln e[t, s] over the label's
+/// sub-states s of the (unweighted) emission log-likelihoods `em` (T × n_labels · substates); a
+/// segment at an end goes to its one neighbour. Runs that become adjacent with one label merge. A
+/// post-filter against the one- and two-frame insertions of a frame-wise emission model (edit score);
+/// `min` ≤ 1 changes nothing.
+pub fn merge_short_segments(labels: &mut [usize], em: &[f64], substates: usize, min: usize) {
+    if min <= 1 || labels.is_empty() {
+        return;
+    }
+    let t_len = labels.len();
+    let ns = em.len() / t_len.max(1);
+    let fit = |l: usize, a: usize, b: usize| -> f64 {
+        (a..b)
+            .map(|t| {
+                (0..substates)
+                    .filter_map(|k| em.get(t * ns + l * substates + k))
+                    .fold(f64::NEG_INFINITY, |m, &v| m.max(v))
+            })
+            .map(|v| if v.is_finite() { v } else { -1e300 })
+            .sum()
+    };
+    loop {
+        // Runs (start, end, label); the shortest one under `min`, the earliest on a tie.
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for (t, &l) in labels.iter().enumerate() {
+            match runs.last_mut() {
+                Some(r) if r.2 == l => r.1 = t + 1,
+                _ => runs.push((t, t + 1, l)),
+            }
+        }
+        if runs.len() < 2 {
+            return;
+        }
+        let Some(i) = (0..runs.len())
+            .filter(|&i| runs[i].1 - runs[i].0 < min)
+            .min_by_key(|&i| (runs[i].1 - runs[i].0, i))
+        else {
+            return;
+        };
+        let (a, b, _) = runs[i];
+        let to = match (
+            i.checked_sub(1).map(|j| runs[j].2),
+            runs.get(i + 1).map(|r| r.2),
+        ) {
+            (Some(p), Some(n)) if p == n => p,
+            (Some(p), Some(n)) => {
+                if fit(n, a, b) > fit(p, a, b) {
+                    n
+                } else {
+                    p
+                }
+            }
+            (Some(p), None) => p,
+            (None, Some(n)) => n,
+            (None, None) => return,
+        };
+        labels[a..b].fill(to);
+    }
 }
 
 /// Mean of accuracy, edit and F1@10 (the three headline scores) over the labelled frames.
@@ -535,6 +706,34 @@ impl SegmentationParams {
                 ));
             }
         }
+        // Derived features read 3-vectors of the raw features: each must fit in them.
+        let fc = self.frame_classifier.as_ref();
+        let model_d = d + self.distances.len() + self.norms.len();
+        let pairs =
+            |ds: &[(usize, usize)]| ds.iter().flat_map(|&(a, b)| [a, b]).collect::<Vec<_>>();
+        let reads = [
+            (d, pairs(&self.distances), "distances"),
+            (d, self.norms.clone(), "norms"),
+            (
+                model_d,
+                fc.map(|f| pairs(&f.distances)).unwrap_or_default(),
+                "frame_classifier.distances",
+            ),
+            (
+                model_d,
+                fc.map(|f| f.norms.clone()).unwrap_or_default(),
+                "frame_classifier.norms",
+            ),
+        ];
+        for (width, starts, what) in reads {
+            if let Some(&a) = starts.iter().find(|&&a| a + 3 > width) {
+                return Err(SegmentationError::DerivedColumn {
+                    what,
+                    column: a,
+                    width,
+                });
+            }
+        }
         let factor = block_factor(annotated[0].rate_hz, self.target_rate_hz);
         let mut weight = self.emission_weights.first().copied().unwrap_or(1.0);
         let mut weight_scores = Vec::new();
@@ -548,8 +747,22 @@ impl SegmentationParams {
             }
             _ => vec![self.per_trial],
         };
-        let choices =
-            self.emission_weights.len() > 1 || self.gaussian_ratios.len() > 1 || norms.len() > 1;
+        // Shortest segments in frames of the downsampled rate.
+        let rate = annotated[0].rate_hz / factor as f64;
+        let mins: Vec<usize> = if self.min_segment_s.is_empty() {
+            vec![0]
+        } else {
+            self.min_segment_s
+                .iter()
+                .map(|&m| (m.max(0.0) * rate).round() as usize)
+                .collect()
+        };
+        // Without an inner CV: the middle candidate (the only one, or as for the other grids).
+        let mut min_frames = mins[mins.len() / 2];
+        let choices = self.emission_weights.len() > 1
+            || self.gaussian_ratios.len() > 1
+            || norms.len() > 1
+            || mins.len() > 1;
         if choices && annotated.len() < 2 {
             // One annotated trial (the first one annotated in the TUI, say): no fold to
             // cross-validate on, so the middle candidates of the grids are used.
@@ -583,9 +796,12 @@ impl SegmentationParams {
                 };
             let nw = self.emission_weights.len();
             let nr = ratios.len();
-            // preds[(ni · nr + ri) · nw + wi]: the inner-CV labels of normalisation ni, ratio ri
-            // and weight wi.
-            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nw];
+            let nm = mins.len();
+            // preds[((ni · nr + ri) · nm + mi) · nw + wi]: the inner-CV labels of normalisation ni,
+            // ratio ri, shortest segment mi and weight wi.
+            let at =
+                |ni: usize, ri: usize, mi: usize, wi: usize| ((ni * nr + ri) * nm + mi) * nw + wi;
+            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nm * nw];
             let mut truths: Vec<&[Option<usize>]> = Vec::new();
             let n_folds = groups.len();
             for (fi, g) in groups.iter().enumerate() {
@@ -633,12 +849,16 @@ impl SegmentationParams {
                         for (t, part) in te.iter().zip(&parts) {
                             let em = part.combine(r);
                             for (wi, &w) in self.emission_weights.iter().enumerate() {
-                                let seg = model.hmm.decode_emissions(&em, w)?.labels;
-                                preds[(ni * nr + ri) * nw + wi].push(upsample_labels(
-                                    &seg,
-                                    factor,
-                                    t.features.rows(),
-                                ));
+                                let decoded = model.hmm.decode_emissions(&em, w)?.labels;
+                                for (mi, &m) in mins.iter().enumerate() {
+                                    let mut seg = decoded.clone();
+                                    merge_short_segments(&mut seg, &em, model.hmm.substates(), m);
+                                    preds[at(ni, ri, mi, wi)].push(upsample_labels(
+                                        &seg,
+                                        factor,
+                                        t.features.rows(),
+                                    ));
+                                }
                             }
                         }
                     }
@@ -648,17 +868,20 @@ impl SegmentationParams {
             let mut best = f64::NEG_INFINITY;
             for (ni, &norm) in norms.iter().enumerate() {
                 for (ri, &r) in ratios.iter().enumerate() {
-                    let mut scores = Vec::with_capacity(nw);
-                    for (wi, &w) in self.emission_weights.iter().enumerate() {
-                        scores.push((w, quick_score(&truths, &preds[(ni * nr + ri) * nw + wi])?));
-                    }
-                    for &(w, s) in &scores {
-                        if s > best {
-                            best = s;
-                            weight = w;
-                            gaussian_ratio = r;
-                            per_trial = norm;
-                            weight_scores = scores.clone();
+                    for (mi, &m) in mins.iter().enumerate() {
+                        let mut scores = Vec::with_capacity(nw);
+                        for (wi, &w) in self.emission_weights.iter().enumerate() {
+                            scores.push((w, quick_score(&truths, &preds[at(ni, ri, mi, wi)])?));
+                        }
+                        for &(w, s) in &scores {
+                            if s > best {
+                                best = s;
+                                weight = w;
+                                gaussian_ratio = r;
+                                per_trial = norm;
+                                min_frames = m;
+                                weight_scores = scores.clone();
+                            }
                         }
                     }
                 }
@@ -678,6 +901,7 @@ impl SegmentationParams {
             on_progress,
         )?;
         model.weight_scores = weight_scores;
+        model.min_segment_frames = min_frames;
         if model.frame_model.is_some() {
             model.gaussian_ratio = gaussian_ratio;
         }
@@ -697,7 +921,7 @@ impl SegmentationParams {
     ) -> Result<Segmenter, SegmentationError> {
         let raw: Vec<Cow<'_, Matrix>> = train
             .iter()
-            .map(|t| trial_features(&t.features, self.per_trial))
+            .map(|t| model_features(&t.features, self))
             .collect();
         let standardiser = Standardiser::fit(raw.iter().map(|x| x.as_ref()));
         let xs: Vec<Matrix> = raw.iter().map(|x| standardiser.transform(x)).collect();
@@ -745,6 +969,7 @@ impl SegmentationParams {
             emission_weight: weight,
             weight_scores: Vec::new(),
             gaussian_ratio: 0.0,
+            min_segment_frames: 0,
         })
     }
 }
@@ -765,7 +990,15 @@ fn fit_frame_model(
     for (t, x) in train.iter().zip(standardised) {
         let xd = downsample_rows(x, factor);
         let ld = downsample_labels(t.truth.as_deref().expect("annotated"), factor);
-        let cx = classifier_input(&xd, &fc.offsets, fc.smooth, fc.position, fc.per_trial);
+        let cx = classifier_input(
+            &xd,
+            &fc.offsets,
+            fc.smooth,
+            fc.position,
+            fc.per_trial,
+            &fc.distances,
+            &fc.norms,
+        );
         width = cx.cols();
         for (i, l) in ld.iter().enumerate() {
             if let Some(l) = l {
@@ -801,6 +1034,8 @@ fn fit_frame_model(
         smooth: fc.smooth,
         position: fc.position,
         per_trial: fc.per_trial,
+        distances: fc.distances.clone(),
+        norms: fc.norms.clone(),
         mlp,
         log_prior,
     })
@@ -849,11 +1084,13 @@ impl Segmenter {
     /// The two emission sources of a trial, standardised and downsampled: the Gaussian sub-state
     /// log-likelihoods and (hybrid) the classifier's scaled likelihoods.
     fn emission_parts(&self, features: &Matrix) -> Result<EmissionParts, SegmentationError> {
-        if features.cols() != self.standardiser.dims() {
+        // The standardiser covers the raw features and the derived ones appended to them.
+        let derived = self.params.distances.len() + self.params.norms.len();
+        if features.cols() + derived != self.standardiser.dims() {
             return Err(SegmentationError::Dimension(
                 String::new(),
                 features.cols(),
-                self.standardiser.dims(),
+                self.standardiser.dims() - derived.min(self.standardiser.dims()),
             ));
         }
         let features = finite_features(features, "")?;
@@ -861,7 +1098,7 @@ impl Segmenter {
         let x = downsample_rows(
             &self
                 .standardiser
-                .transform(&trial_features(features, self.params.per_trial)),
+                .transform(&model_features(features, &self.params)),
             self.factor,
         );
         let scaled = match &self.frame_model {
@@ -898,6 +1135,8 @@ impl Segmenter {
             fm.smooth,
             fm.position,
             fm.per_trial,
+            &fm.distances,
+            &fm.norms,
         ))?;
         let nl = fm.log_prior.len();
         let kk = self.hmm.substates();
@@ -925,7 +1164,91 @@ impl Segmenter {
         }
         let (em, n) = self.emissions(features)?;
         let _ = n;
-        let seg = self.hmm.decode_emissions(&em, self.emission_weight)?.labels;
+        let mut seg = self.hmm.decode_emissions(&em, self.emission_weight)?.labels;
+        merge_short_segments(&mut seg, &em, self.hmm.substates(), self.min_segment_frames);
         Ok(upsample_labels(&seg, self.factor, features.rows()))
+    }
+}
+
+#[cfg(test)]
+mod merge_tests {
+    use super::merge_short_segments;
+
+    /// Emissions for 2 labels × 1 sub-state where label `l` fits frame t by `fit[t][l]`.
+    fn em(fit: &[[f64; 2]]) -> Vec<f64> {
+        fit.iter().flat_map(|r| r.iter().copied()).collect()
+    }
+
+    #[test]
+    fn short_segments_go_to_the_neighbour_that_fits_them_better() {
+        // 0 0 0 1 0 0 0: the lone 1 between two 0 runs joins them.
+        let mut l = vec![0, 0, 0, 1, 0, 0, 0];
+        merge_short_segments(&mut l, &em(&[[0.0, -1.0]; 7]), 1, 2);
+        assert_eq!(l, [0; 7]);
+        // 0 0 0 2 1 1 1 with three labels: frame 3 fits label 1 better than label 0.
+        let mut l = vec![0, 0, 0, 2, 1, 1, 1];
+        let e: Vec<f64> = (0..7)
+            .flat_map(|t| {
+                if t == 3 {
+                    [-5.0, -1.0, 0.0]
+                } else {
+                    [0.0, 0.0, 0.0]
+                }
+            })
+            .collect();
+        merge_short_segments(&mut l, &e, 1, 2);
+        assert_eq!(l, [0, 0, 0, 1, 1, 1, 1]);
+        // A short run at the start joins its one neighbour; runs of at least `min` stay.
+        let mut l = vec![1, 0, 0, 0, 1, 1];
+        merge_short_segments(&mut l, &em(&[[0.0, 0.0]; 6]), 1, 2);
+        assert_eq!(l, [0, 0, 0, 0, 1, 1]);
+        // min ≤ 1 changes nothing; one run is left alone.
+        let mut l = vec![0, 1, 0];
+        merge_short_segments(&mut l, &em(&[[0.0, 0.0]; 3]), 1, 1);
+        assert_eq!(l, [0, 1, 0]);
+        let mut l = vec![1, 1];
+        merge_short_segments(&mut l, &em(&[[0.0, 0.0]; 2]), 1, 5);
+        assert_eq!(l, [1, 1]);
+        // Shortest first: 0 0 0 0 1 2 2 0 0 0 0 (min 3): the lone 1 goes to the 2s (it fits them), then the
+        // two 2s+1 (3 frames) stay.
+        let mut l = vec![0, 0, 0, 0, 1, 2, 2, 0, 0, 0, 0];
+        let e: Vec<f64> = (0..11)
+            .flat_map(|t| {
+                if t == 4 {
+                    [-3.0, -3.0, 0.0]
+                } else {
+                    [0.0, 0.0, 0.0]
+                }
+            })
+            .collect();
+        merge_short_segments(&mut l, &e, 1, 3);
+        assert_eq!(l, [0, 0, 0, 0, 2, 2, 2, 0, 0, 0, 0]);
+    }
+}
+
+#[cfg(test)]
+mod input_tests {
+    use super::classifier_input;
+    use crate::core::linalg::Matrix;
+
+    #[test]
+    fn derived_inputs_are_the_tip_distance_and_speeds() {
+        // Two frames of 14 features laid out as segmentation_groups(): PSM1 position (0..3), linear
+        // velocity (3..6), jaw (6), PSM2 position (7..10), velocity (10..13), jaw (13).
+        let mut a = vec![0.0; 14];
+        a[..3].copy_from_slice(&[1.0, 2.0, 2.0]);
+        a[3..6].copy_from_slice(&[3.0, 4.0, 0.0]);
+        a[7..10].copy_from_slice(&[1.0, 2.0, 5.0]);
+        let mut b = a.clone();
+        b[10..13].copy_from_slice(&[0.0, 0.0, -2.0]);
+        let x = Matrix::new(2, 14, [a, b].concat()).unwrap();
+        let c = classifier_input(&x, &[0], 0, false, false, &[(0, 7)], &[3, 10]);
+        assert_eq!((c.rows(), c.cols()), (2, 17));
+        assert_eq!(&c.row(0)[14..], &[3.0, 5.0, 0.0]);
+        assert_eq!(&c.row(1)[14..], &[3.0, 5.0, 2.0]);
+        // Without derived inputs the frame is the features as they are.
+        let plain = classifier_input(&x, &[0], 0, false, false, &[], &[]);
+        assert_eq!(plain.cols(), 14);
+        assert_eq!(plain.row(1), x.row(1));
     }
 }

@@ -113,6 +113,19 @@ pub struct FoldResult {
     /// inner CV.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
+    /// The shortest segment (frames at the segmenter's rate) chosen by the fold's inner CV, when
+    /// the segmenter had candidates (`SegmentationParams::min_segment_s`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_segment_frames: Option<usize>,
+}
+
+/// What a fold's inner cross-validation chose (`None`: the method has no such choice).
+#[derive(Debug, Clone, Copy, Default)]
+struct FoldChoices {
+    emission_weight: Option<f64>,
+    gaussian_ratio: Option<f64>,
+    trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
+    min_segment_frames: Option<usize>,
 }
 
 /// One test session's scores.
@@ -216,9 +229,7 @@ impl<'a> FoldScores<'a> {
         fold: &Fold,
         n_train: usize,
         trials: Vec<ReviewTrial>,
-        emission_weight: Option<f64>,
-        gaussian_ratio: Option<f64>,
-        trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
+        choices: FoldChoices,
     ) -> Result<(), RetrainError> {
         if trials.is_empty() {
             return Ok(());
@@ -231,9 +242,10 @@ impl<'a> FoldScores<'a> {
             n_test: trials.len(),
             held_out,
             scores: Scores::from_agreement(&r.pooled),
-            emission_weight,
-            gaussian_ratio,
-            trial_normalisation,
+            emission_weight: choices.emission_weight,
+            gaussian_ratio: choices.gaussian_ratio,
+            trial_normalisation: choices.trial_normalisation,
+            min_segment_frames: choices.min_segment_frames,
         });
         self.rows
             .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
@@ -361,7 +373,7 @@ pub fn evaluate_force(
                 .iter()
                 .flat_map(|(_, per_method)| per_method[mi].iter().cloned())
                 .collect();
-            scores.add(f, f.train.len(), trials, None, None, None)?;
+            scores.add(f, f.train.len(), trials, FoldChoices::default())?;
         }
         results.extend(scores.finish(task, name, protocol)?);
     }
@@ -433,9 +445,13 @@ pub fn evaluate_segmentation(
             &fs[fo.fold],
             n_train,
             trials,
-            Some(model.emission_weight),
-            ratio,
-            norm,
+            FoldChoices {
+                emission_weight: Some(model.emission_weight),
+                gaussian_ratio: ratio,
+                trial_normalisation: norm,
+                min_segment_frames: (!model.params.min_segment_s.is_empty())
+                    .then_some(model.min_segment_frames),
+            },
         )?;
     }
     Ok(scores.finish(task, method, protocol)?.into_iter().collect())
@@ -574,7 +590,7 @@ pub fn evaluate_transfer(
     for fo in out {
         let (_, _, n_train) = fo.model;
         let trials = fo.predictions.into_iter().map(|(_, t)| t).collect();
-        scores.add(&fs[fo.fold], n_train, trials, None, None, None)?;
+        scores.add(&fs[fo.fold], n_train, trials, FoldChoices::default())?;
     }
     Ok(scores
         .finish(task, "dtw-gmr-transfer", protocol)?

@@ -491,11 +491,21 @@ pub struct TrainedTask {
     pub trained_on: Vec<String>,
 }
 
-/// Parameters of everything a retrain fits.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// Parameters of everything a retrain fits (the segmenter: the quick one,
+/// [`SegmentationParams::quick`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RetrainParams {
     pub force: ForceStateParams,
     pub segmentation: SegmentationParams,
+}
+
+impl Default for RetrainParams {
+    fn default() -> Self {
+        RetrainParams {
+            force: ForceStateParams::default(),
+            segmentation: SegmentationParams::quick(),
+        }
+    }
 }
 
 /// Retrain everything, or only what changed.
