@@ -175,6 +175,49 @@ fn open_loaded(name: &str, dir: &Path, file: &Path, annotator: &str) -> Tmux {
     t
 }
 
+/// Whether tmux is missing (then the test says it is skipped and returns).
+fn skip_without_tmux() -> bool {
+    let missing = !tmux_available();
+    if missing {
+        eprintln!(
+            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
+        );
+    }
+    missing
+}
+
+/// V opens the video pane; the screen once `title` shows and the frame is drawn in more than 300 half-blocks
+/// (tmux may be captured while the title is drawn and the picture not yet, so the count is waited for too).
+fn open_video_pane(t: &Tmux, title: &str) -> String {
+    t.keys("main", &["V"]);
+    let start = Instant::now();
+    loop {
+        let screen = t.wait_for("main", title, TIMEOUT);
+        let blocks = screen.matches(['▀', '▄']).count();
+        if blocks > 300 {
+            return screen;
+        }
+        assert!(
+            start.elapsed() < TIMEOUT,
+            "{blocks} half-blocks after {TIMEOUT:?}:\n{screen}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// From the first frame, playback until one of `frames` shows in the pane's title, then Escape and q.
+fn play_from_start_and_quit(t: &Tmux, frames: &[&str]) {
+    t.keys("main", &["Home"]);
+    t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
+    t.keys("main", &["p"]);
+    let s = t.wait_for_any("main", frames, TIMEOUT);
+    assert!(s.contains("PLAYBACK"), "{s}");
+    t.keys("main", &["Escape"]);
+    t.wait_for("main", ESCAPED, TIMEOUT);
+    t.keys("main", &["q"]);
+    t.wait_for("main", "EXITED:0", TIMEOUT);
+}
+
 /// `rel` (a path in the repository) copied into `dir`.
 fn copy_in(dir: &Path, rel: &str) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join(rel);
@@ -203,10 +246,7 @@ fn segments(path: &Path) -> Vec<(i64, i64, String)> {
 
 #[test]
 fn mark_segments_in_template_mode_quit_and_find_them_saved() {
-    if !tmux_available() {
-        eprintln!(
-            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
-        );
+    if skip_without_tmux() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -269,10 +309,7 @@ fn mark_segments_in_template_mode_quit_and_find_them_saved() {
 
 #[test]
 fn kill_9_mid_editing_then_the_journal_restores_every_edit() {
-    if !tmux_available() {
-        eprintln!(
-            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
-        );
+    if skip_without_tmux() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -351,10 +388,7 @@ fn kill_9_mid_editing_then_the_journal_restores_every_edit() {
 
 #[test]
 fn escape_and_a_key_sequence_in_one_read_are_two_keys() {
-    if !tmux_available() {
-        eprintln!(
-            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
-        );
+    if skip_without_tmux() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -383,36 +417,21 @@ fn escape_and_a_key_sequence_in_one_read_are_two_keys() {
 /// playback moves it on, and q quits cleanly.
 #[test]
 fn the_video_pane_follows_the_cursor_and_playback() {
-    if !tmux_available() {
-        eprintln!(
-            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
-        );
+    if skip_without_tmux() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let file = copy_in(dir.path(), "tests/fixtures/images/long_jpeg.mcap");
     let t = open_loaded("video", dir.path(), &file, "e2e");
-    t.keys("main", &["V"]);
-    let screen = t.wait_for("main", "/endoscope/left/compressed · #0 · 0.00 s", TIMEOUT);
-    let blocks = screen.matches(['▀', '▄']).count();
-    assert!(blocks > 300, "{blocks} half-blocks:\n{screen}");
+    open_video_pane(&t, "/endoscope/left/compressed · #0 · 0.00 s");
     // End: the last frame.
     t.keys("main", &["End"]);
     t.wait_for("main", "· #299 · 9.97 s", TIMEOUT);
     // Playback from the start: the frame number moves on by itself.
-    t.keys("main", &["Home"]);
-    t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
-    t.keys("main", &["p"]);
-    let s = t.wait_for_any(
-        "main",
+    play_from_start_and_quit(
+        &t,
         &["· #3", "· #4", "· #5", "· #6", "· #7", "· #8", "· #9"],
-        TIMEOUT,
     );
-    assert!(s.contains("PLAYBACK"), "{s}");
-    t.keys("main", &["Escape"]);
-    t.wait_for("main", ESCAPED, TIMEOUT);
-    t.keys("main", &["q"]);
-    t.wait_for("main", "EXITED:0", TIMEOUT);
 }
 
 /// The video pane on a sample session (its simulated endoscope view, /endoscope/left/image_raw/compressed, 10 Hz
@@ -420,20 +439,14 @@ fn the_video_pane_follows_the_cursor_and_playback() {
 /// cameras picker, playback moves the frame on, and q quits cleanly.
 #[test]
 fn the_video_pane_shows_a_sample_sessions_simulated_endoscope() {
-    if !tmux_available() {
-        eprintln!(
-            "SKIPPED: tmux is not installed (CI installs it; apt-get install tmux to run this test)"
-        );
+    if skip_without_tmux() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let file = copy_in(dir.path(), "sample_sessions/suturing/suturing_E1_001.mcap");
     let t = open_loaded("simcam", dir.path(), &file, "e2e");
-    t.keys("main", &["V"]);
-    let screen = t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
+    let screen = open_video_pane(&t, "· #0 · 0.00 s");
     assert!(screen.contains("/endoscope/left"), "{screen}");
-    let blocks = screen.matches(['▀', '▄']).count();
-    assert!(blocks > 300, "{blocks} half-blocks:\n{screen}");
     // The last of its 841 frames (10 Hz over 84.07 s).
     t.keys("main", &["End"]);
     t.wait_for("main", "· #840 · 84.00 s", TIMEOUT);
@@ -445,17 +458,5 @@ fn the_video_pane_shows_a_sample_sessions_simulated_endoscope() {
         TIMEOUT,
     );
     t.keys("main", &["Escape"]);
-    t.keys("main", &["Home"]);
-    t.wait_for("main", "· #0 · 0.00 s", TIMEOUT);
-    t.keys("main", &["p"]);
-    let s = t.wait_for_any(
-        "main",
-        &["· #2 ", "· #3 ", "· #4 ", "· #5 ", "· #6 "],
-        TIMEOUT,
-    );
-    assert!(s.contains("PLAYBACK"), "{s}");
-    t.keys("main", &["Escape"]);
-    t.wait_for("main", ESCAPED, TIMEOUT);
-    t.keys("main", &["q"]);
-    t.wait_for("main", "EXITED:0", TIMEOUT);
+    play_from_start_and_quit(&t, &["· #2 ", "· #3 ", "· #4 ", "· #5 ", "· #6 "]);
 }
