@@ -641,3 +641,60 @@ fn covariance_prior_lets_a_rarely_seen_label_be_decoded() {
         }
     }
 }
+
+/// MAP adaptation of the means (Gauvain & Lee 1994): μ̂ = (τ μ + Σ xₜ) / (τ + n) over the frames a
+/// path assigns to each sub-state; covariances, unseen states and τ = ∞ leave the model alone.
+#[test]
+fn adapted_means_are_the_map_estimate_of_the_decoded_frames() {
+    let xa = matrix(&[vec![0.0], vec![0.2], vec![-0.2], vec![5.0], vec![5.2]]);
+    let labels = vec![vec![0, 0, 0, 1, 1]];
+    let config = LabelledHmmConfig::new(3);
+    let m = LabelledHmm::fit(
+        &config,
+        std::slice::from_ref(&xa),
+        &labels,
+        &mut no_progress,
+    )
+    .expect("fit");
+    let (m0, m1) = (
+        m.gaussian(0, 0).expect("0").mean()[0],
+        m.gaussian(1, 0).expect("1").mean()[0],
+    );
+    assert!(m0.abs() < 1e-12 && (m1 - 5.1).abs() < 1e-12);
+    // A test recording shifted by +1: four frames decoded as 0, two as 1.
+    let x = matrix(&[
+        vec![1.0],
+        vec![1.2],
+        vec![0.8],
+        vec![1.0],
+        vec![6.0],
+        vec![6.2],
+    ]);
+    let path = [0, 0, 0, 0, 1, 1];
+    let a = m.adapt_means(&x, &path, 4.0).expect("adapt");
+    // Label 0: (4 · 0 + 4.0) / (4 + 4) = 0.5; label 1: (4 · 5.1 + 12.2) / 6.
+    assert!((a.gaussian(0, 0).unwrap().mean()[0] - 0.5).abs() < 1e-12);
+    let want1 = (4.0 * 5.1 + 12.2) / 6.0;
+    assert!((a.gaussian(1, 0).unwrap().mean()[0] - want1).abs() < 1e-12);
+    assert_eq!(
+        a.gaussian(0, 0).unwrap().covariance(),
+        m.gaussian(0, 0).unwrap().covariance()
+    );
+    assert!(a.gaussian(2, 0).is_none());
+    assert_eq!(a.chain(), m.chain());
+    // The adapted model scores the shifted frames higher than the trained one.
+    assert!(a.score(&x).expect("score") > m.score(&x).expect("score"));
+    // τ = ∞: unchanged; τ = 0: the decoded frames' own means.
+    assert_eq!(m.adapt_means(&x, &path, f64::INFINITY).expect("adapt"), m);
+    let own = m.adapt_means(&x, &path, 0.0).expect("adapt");
+    assert!((own.gaussian(0, 0).unwrap().mean()[0] - 1.0).abs() < 1e-12);
+    // A path of the wrong length or with a state outside the model is an error.
+    assert!(matches!(
+        m.adapt_means(&x, &path[..5], 4.0),
+        Err(HmmError::Shape { .. })
+    ));
+    assert!(matches!(
+        m.adapt_means(&x, &[0, 0, 0, 0, 1, 9], 4.0),
+        Err(HmmError::StateOutOfRange { state: 9, .. })
+    ));
+}

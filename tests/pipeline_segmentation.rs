@@ -456,3 +456,68 @@ fn derived_features_need_the_columns_they_read() {
         .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
         .expect("9 columns fit the default");
 }
+
+/// Unsupervised mean adaptation (`adapt_frames`): the inner CV picks one of the candidates or none;
+/// an enormous τ decodes exactly as no adaptation, and a small one changes the decode of trials
+/// whose tool tips are all moved by 2 cm (another workspace). (It does not recover them: 52.2 →
+/// 52.8 % accuracy at τ = 10 frames; nor did it gain on real JIGSAWS, docs/segmentation.md.)
+#[test]
+fn mean_adaptation_is_a_choice_of_the_inner_cv_and_infinite_tau_changes_nothing() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let base = SegmentationParams {
+        emission_weights: vec![0.05],
+        ..SegmentationParams::quick()
+    };
+    let plain = base
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    assert_eq!(plain.adapt_frames, None);
+    // Positions are columns 0–2 and 7–9 (metres).
+    let moved: Vec<SegTrial> = test
+        .iter()
+        .map(|t| {
+            let mut t = t.clone();
+            let (n, d) = (t.features.rows(), t.features.cols());
+            let mut data = t.features.as_slice().to_vec();
+            for r in 0..n {
+                for c in [0, 1, 2, 7, 8, 9] {
+                    data[r * d + c] += 0.02;
+                }
+            }
+            t.features = surgemark::core::linalg::Matrix::new(n, d, data).expect("matrix");
+            t
+        })
+        .collect();
+    let mut adapted = plain.clone();
+    adapted.adapt_frames = Some(1e15);
+    for t in moved.iter().take(3) {
+        assert_eq!(
+            adapted.segment(&t.features).expect("segment"),
+            plain.segment(&t.features).expect("segment"),
+            "τ → ∞ is no adaptation"
+        );
+    }
+    adapted.adapt_frames = Some(10.0);
+    assert!(
+        moved
+            .iter()
+            .any(|t| adapted.segment(&t.features).expect("segment")
+                != plain.segment(&t.features).expect("segment")),
+        "τ = 10 frames changes no decode"
+    );
+    let (acc_plain, ..) = scores(&plain, &moved);
+    let (acc_adapted, ..) = scores(&adapted, &moved);
+    eprintln!("moved workspace: accuracy {acc_plain:.4} → {acc_adapted:.4} adapted");
+    // Chosen by the inner CV: none or a candidate.
+    let chosen = SegmentationParams {
+        adapt_frames: vec![3.0, 30.0],
+        ..base
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("fit");
+    assert!(
+        matches!(chosen.adapt_frames, None | Some(3.0) | Some(30.0)),
+        "{:?}",
+        chosen.adapt_frames
+    );
+}

@@ -28,11 +28,11 @@
 //! standardised to 0 (`Standardiser`), and a gesture seen in a few frames gets the covariance prior.
 
 use crate::annotate::Track;
-use crate::core::hmm::{EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
+use crate::core::hmm::{Emission, EmissionFit, HmmError, LabelledHmm, LabelledHmmConfig};
 use crate::core::linalg::Matrix;
 use crate::core::metrics::{Aggregation, AgreementConfig, Tolerance, agreement};
 use crate::core::mlp::{MlpClassifier, MlpError, MlpParams};
-use crate::core::progress::{OnProgress, Progress};
+use crate::core::progress::{OnProgress, Progress, no_progress};
 use crate::pipeline::features::{
     Standardiser, downsample_labels, downsample_rows, upsample_labels,
 };
@@ -113,6 +113,21 @@ pub struct SegmentationParams {
     pub distances: Vec<(usize, usize)>,
     #[serde(default)]
     pub norms: Vec<usize>,
+    /// Unsupervised adaptation to the recording being segmented: decode, move every Gaussian
+    /// sub-state's mean toward the frames decoded into it (MAP with a prior worth τ frames,
+    /// [`LabelledHmm::adapt_means`]), decode again. The τ values here are tried by the inner
+    /// cross-validation beside no adaptation, after the other choices are made (so the grid stays
+    /// a line, not a product). Empty: no adaptation.
+    #[serde(default)]
+    pub adapt_frames: Vec<f64>,
+    /// Each sub-state's emission: one full-covariance Gaussian (the default; models saved before it
+    /// existed) or a GMM (`covariance_prior_frames` must then be 0; `reg_covar` regularises it).
+    #[serde(default = "gaussian_emission")]
+    pub emission: Emission,
+}
+
+fn gaussian_emission() -> Emission {
+    Emission::Gaussian
 }
 
 /// How a trial's features are normalised by the trial's own statistics.
@@ -156,6 +171,17 @@ pub struct FrameClassifierParams {
     #[serde(default)]
     pub norms: Vec<usize>,
     pub mlp: MlpParams,
+    /// Classifiers in the ensemble: `members` MLPs on the same frames with the seeds `mlp.seed`,
+    /// `mlp.seed + 1`, …, whose class probabilities are averaged (Dietterich 2000, "Ensemble
+    /// methods in machine learning": averaging networks that differ only in their random start
+    /// lowers the variance of their posteriors). The members are trained in parallel. 0 or 1:
+    /// one classifier (models saved before it existed).
+    #[serde(default = "one")]
+    pub members: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for FrameClassifierParams {
@@ -178,6 +204,7 @@ impl Default for FrameClassifierParams {
                 max_epochs: 20,
                 ..MlpParams::default()
             },
+            members: 1,
         }
     }
 }
@@ -241,8 +268,37 @@ pub struct FrameModel {
     #[serde(default)]
     pub norms: Vec<usize>,
     pub mlp: MlpClassifier,
+    /// The ensemble's other members (`FrameClassifierParams::members` − 1; empty: `mlp` alone).
+    #[serde(default)]
+    pub members: Vec<MlpClassifier>,
     /// ln p(label) over the training frames (the divisor of the scaled likelihood).
     pub log_prior: Vec<f64>,
+}
+
+impl FrameModel {
+    /// ln p(label | window) per frame (frames × labels, row-major): the mean of the members'
+    /// probabilities, ln (1/K Σₖ pₖ), by log-sum-exp.
+    fn predict_log_proba(&self, x: &Matrix) -> Result<Vec<f64>, MlpError> {
+        let mut lp = self.mlp.predict_log_proba(x)?;
+        if self.members.is_empty() {
+            return Ok(lp);
+        }
+        let others: Vec<Vec<f64>> = self
+            .members
+            .iter()
+            .map(|m| m.predict_log_proba(x))
+            .collect::<Result<_, _>>()?;
+        let ln_k = ((others.len() + 1) as f64).ln();
+        for (i, v) in lp.iter_mut().enumerate() {
+            let m = others.iter().map(|o| o[i]).fold(*v, f64::max);
+            if m == f64::NEG_INFINITY {
+                continue;
+            }
+            let sum = (*v - m).exp() + others.iter().map(|o| (o[i] - m).exp()).sum::<f64>();
+            *v = m + sum.ln() - ln_k;
+        }
+        Ok(lp)
+    }
 }
 
 /// Rows of `x` stacked at `offsets` around every frame (clamped at the ends): T × (d · |offsets|).
@@ -437,6 +493,8 @@ impl Default for SegmentationParams {
             min_segment_s: Vec::new(),
             distances: Vec::new(),
             norms: Vec::new(),
+            adapt_frames: Vec::new(),
+            emission: Emission::Gaussian,
         }
     }
 }
@@ -493,6 +551,10 @@ pub struct Segmenter {
     /// after decoding (0: none; models saved before it existed).
     #[serde(default)]
     pub min_segment_frames: usize,
+    /// τ of the unsupervised mean adaptation to each segmented recording (`None`: none; models
+    /// saved before it existed).
+    #[serde(default)]
+    pub adapt_frames: Option<f64>,
 }
 
 fn block_factor(rate_hz: f64, target: f64) -> usize {
@@ -545,6 +607,7 @@ fn fit_hmm(
         // Standardised features: τ = 1 is each feature's variance over the training frames.
         .covariance_prior(params.covariance_prior_frames, 1.0)
         .transition_pseudocount(params.transition_pseudocount)
+        .emission(params.emission)
         .use_end(false);
     let xs: Vec<Matrix> = pieces.iter().map(|p| p.0.clone()).collect();
     let ls: Vec<&[usize]> = pieces.iter().map(|p| p.1.as_slice()).collect();
@@ -762,7 +825,9 @@ impl SegmentationParams {
         let choices = self.emission_weights.len() > 1
             || self.gaussian_ratios.len() > 1
             || norms.len() > 1
-            || mins.len() > 1;
+            || mins.len() > 1
+            || !self.adapt_frames.is_empty();
+        let mut adapt = None;
         if choices && annotated.len() < 2 {
             // One annotated trial (the first one annotated in the TUI, say): no fold to
             // cross-validate on, so the middle candidates of the grids are used.
@@ -803,6 +868,9 @@ impl SegmentationParams {
                 |ni: usize, ri: usize, mi: usize, wi: usize| ((ni * nr + ri) * nm + mi) * nw + wi;
             let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nm * nw];
             let mut truths: Vec<&[Option<usize>]> = Vec::new();
+            // With adaptation candidates: each inner model's HMM and its test trials' emission
+            // parts, to try the τ values once the other choices are made.
+            let mut kept: Vec<InnerModel> = Vec::new();
             let n_folds = groups.len();
             for (fi, g) in groups.iter().enumerate() {
                 if on_progress(Progress {
@@ -846,7 +914,7 @@ impl SegmentationParams {
                         .map(|t| model.emission_parts(&t.features))
                         .collect::<Result<_, _>>()?;
                     for (ri, &r) in ratios.iter().enumerate() {
-                        for (t, part) in te.iter().zip(&parts) {
+                        for (t, part) in te.iter().zip(parts.iter()) {
                             let em = part.combine(r);
                             for (wi, &w) in self.emission_weights.iter().enumerate() {
                                 let decoded = model.hmm.decode_emissions(&em, w)?.labels;
@@ -861,6 +929,10 @@ impl SegmentationParams {
                                 }
                             }
                         }
+                    }
+                    if !self.adapt_frames.is_empty() {
+                        let rows = te.iter().map(|t| t.features.rows());
+                        kept.push((ni, model.hmm.clone(), rows.zip(parts).collect()));
                     }
                     shared = model.frame_model;
                 }
@@ -886,6 +958,30 @@ impl SegmentationParams {
                     }
                 }
             }
+            // The adaptation's τ, given the choices above (a τ must beat no adaptation).
+            let chosen_ni = norms.iter().position(|&n| n == per_trial).unwrap_or(0);
+            for &tau in &self.adapt_frames {
+                let mut pred = Vec::with_capacity(truths.len());
+                for (ni, hmm, parts) in &kept {
+                    if *ni != chosen_ni {
+                        continue;
+                    }
+                    for (rows, part) in parts {
+                        let r = if self.frame_classifier.is_some() {
+                            gaussian_ratio
+                        } else {
+                            0.0
+                        };
+                        let seg = decode_parts(hmm, part, r, weight, Some(tau), min_frames)?;
+                        pred.push(upsample_labels(&seg, factor, *rows));
+                    }
+                }
+                let s = quick_score(&truths, &pred)?;
+                if s > best {
+                    best = s;
+                    adapt = Some(tau);
+                }
+            }
         }
         let chosen = SegmentationParams {
             per_trial,
@@ -902,6 +998,7 @@ impl SegmentationParams {
         )?;
         model.weight_scores = weight_scores;
         model.min_segment_frames = min_frames;
+        model.adapt_frames = adapt;
         if model.frame_model.is_some() {
             model.gaussian_ratio = gaussian_ratio;
         }
@@ -970,6 +1067,7 @@ impl SegmentationParams {
             weight_scores: Vec::new(),
             gaussian_ratio: 0.0,
             min_segment_frames: 0,
+            adapt_frames: None,
         })
     }
 }
@@ -1022,13 +1120,37 @@ fn fit_frame_model(
         .iter()
         .map(|&c| ((c as f64 + 0.5) / total).ln())
         .collect();
-    let mlp = fc
-        .mlp
-        .fit(&x, &y, n_labels, None, on_progress)
-        .map_err(|e| match e {
-            MlpError::Cancelled => SegmentationError::Cancelled,
-            e => SegmentationError::Mlp(e),
-        })?;
+    let to_err = |e| match e {
+        MlpError::Cancelled => SegmentationError::Cancelled,
+        e => SegmentationError::Mlp(e),
+    };
+    // The first member reports progress (and can be cancelled) on this thread; the others train
+    // beside it on the rayon pool, each with its own seed.
+    let others = (1..fc.members.max(1) as u64)
+        .map(|k| MlpParams {
+            seed: fc.mlp.seed.wrapping_add(k),
+            ..fc.mlp.clone()
+        })
+        .collect::<Vec<_>>();
+    let trained = std::sync::Mutex::new(Vec::with_capacity(others.len()));
+    let mlp = rayon::in_place_scope(|s| {
+        for (k, p) in others.iter().enumerate() {
+            let (x, y, trained) = (&x, &y, &trained);
+            s.spawn(move |_| {
+                let m = p.fit(x, y, n_labels, None, &mut no_progress);
+                trained.lock().expect("no panic while held").push((k, m));
+            });
+        }
+        fc.mlp.fit(&x, &y, n_labels, None, on_progress)
+    });
+    let mlp = mlp.map_err(to_err)?;
+    let mut trained = trained.into_inner().expect("no panic while held");
+    trained.sort_by_key(|(k, _)| *k);
+    let members = trained
+        .into_iter()
+        .map(|(_, m)| m)
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(to_err)?;
     Ok(FrameModel {
         offsets: fc.offsets.clone(),
         smooth: fc.smooth,
@@ -1037,6 +1159,7 @@ fn fit_frame_model(
         distances: fc.distances.clone(),
         norms: fc.norms.clone(),
         mlp,
+        members,
         log_prior,
     })
 }
@@ -1047,6 +1170,8 @@ struct EmissionParts {
     scaled: Option<Vec<f64>>,
     gaussian: Option<Vec<f64>>,
     frames: usize,
+    /// The standardised, downsampled features the Gaussian part scores (for adaptation).
+    x: Matrix,
 }
 
 impl EmissionParts {
@@ -1073,14 +1198,43 @@ impl EmissionParts {
     }
 }
 
-impl Segmenter {
-    /// Standardised, downsampled emission log-likelihoods of a trial and their frame count.
-    fn emissions(&self, features: &Matrix) -> Result<(Vec<f64>, usize), SegmentationError> {
-        let parts = self.emission_parts(features)?;
-        let n = parts.frames;
-        Ok((parts.combine(self.gaussian_ratio), n))
-    }
+/// An inner-CV model kept for the adaptation's choice: its trial normalisation's index, its HMM,
+/// and each test trial's frame count and emission parts.
+type InnerModel = (usize, LabelledHmm, Vec<(usize, EmissionParts)>);
 
+/// One label per downsampled frame of a trial from its emission parts: ratio `r`, weight `w`, the
+/// optional adaptation of the Gaussian means (τ: decode, [`LabelledHmm::adapt_means`], recompute
+/// the Gaussian part, decode again) and the shortest-segment filter.
+fn decode_parts(
+    hmm: &LabelledHmm,
+    parts: &EmissionParts,
+    r: f64,
+    w: f64,
+    adapt: Option<f64>,
+    min_frames: usize,
+) -> Result<Vec<usize>, SegmentationError> {
+    let mut em = parts.combine(r);
+    let mut seg = hmm.decode_emissions(&em, w)?;
+    let gaussian_used = parts.scaled.is_none() || r != 0.0;
+    if let (Some(tau), Some(_), true) = (adapt, &parts.gaussian, gaussian_used)
+        && parts.frames > 0
+    {
+        let adapted = hmm.adapt_means(&parts.x, &seg.states, tau)?;
+        let again = EmissionParts {
+            scaled: parts.scaled.clone(),
+            gaussian: Some(adapted.emission_log_likelihoods(&parts.x)?),
+            frames: parts.frames,
+            x: Matrix::zeros(0, 0),
+        };
+        em = again.combine(r);
+        seg = adapted.decode_emissions(&em, w)?;
+    }
+    let mut labels = seg.labels;
+    merge_short_segments(&mut labels, &em, hmm.substates(), min_frames);
+    Ok(labels)
+}
+
+impl Segmenter {
     /// The two emission sources of a trial, standardised and downsampled: the Gaussian sub-state
     /// log-likelihoods and (hybrid) the classifier's scaled likelihoods.
     fn emission_parts(&self, features: &Matrix) -> Result<EmissionParts, SegmentationError> {
@@ -1118,6 +1272,7 @@ impl Segmenter {
             scaled,
             gaussian,
             frames: x.rows(),
+            x,
         })
     }
 
@@ -1129,7 +1284,7 @@ impl Segmenter {
         fm: &FrameModel,
         x: &Matrix,
     ) -> Result<Vec<f64>, SegmentationError> {
-        let lp = fm.mlp.predict_log_proba(&classifier_input(
+        let lp = fm.predict_log_proba(&classifier_input(
             x,
             &fm.offsets,
             fm.smooth,
@@ -1162,10 +1317,15 @@ impl Segmenter {
         if features.rows() == 0 {
             return Ok(Vec::new());
         }
-        let (em, n) = self.emissions(features)?;
-        let _ = n;
-        let mut seg = self.hmm.decode_emissions(&em, self.emission_weight)?.labels;
-        merge_short_segments(&mut seg, &em, self.hmm.substates(), self.min_segment_frames);
+        let parts = self.emission_parts(features)?;
+        let seg = decode_parts(
+            &self.hmm,
+            &parts,
+            self.gaussian_ratio,
+            self.emission_weight,
+            self.adapt_frames,
+            self.min_segment_frames,
+        )?;
         Ok(upsample_labels(&seg, self.factor, features.rows()))
     }
 }
@@ -1250,5 +1410,66 @@ mod input_tests {
         let plain = classifier_input(&x, &[0], 0, false, false, &[], &[]);
         assert_eq!(plain.cols(), 14);
         assert_eq!(plain.row(1), x.row(1));
+    }
+
+    /// The ensemble's posterior is the mean of its members' probabilities, ln (1/K Σₖ pₖ); the
+    /// members differ (their seeds do), and one member is that member alone.
+    #[test]
+    fn an_ensemble_averages_its_members_probabilities() {
+        use super::{FrameModel, MlpParams};
+        use crate::core::progress::no_progress;
+        // Two overlapping classes in 2-D.
+        let (mut data, mut y) = (Vec::new(), Vec::new());
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for i in 0..200 {
+            let c = i % 2;
+            data.extend([c as f64 + next() * 1.5, next() - c as f64 * 0.5]);
+            y.push(c);
+        }
+        let x = Matrix::new(200, 2, data).unwrap();
+        let fit = |seed| {
+            MlpParams {
+                hidden: 8,
+                max_epochs: 5,
+                seed,
+                ..MlpParams::default()
+            }
+            .fit(&x, &y, 2, None, &mut no_progress)
+            .unwrap()
+        };
+        let (a, b) = (fit(0), fit(1));
+        let (pa, pb) = (
+            a.predict_log_proba(&x).unwrap(),
+            b.predict_log_proba(&x).unwrap(),
+        );
+        assert_ne!(pa, pb, "members with other seeds are other networks");
+        let model = |members| FrameModel {
+            offsets: vec![0],
+            smooth: 0,
+            position: false,
+            per_trial: false,
+            distances: Vec::new(),
+            norms: Vec::new(),
+            mlp: a.clone(),
+            members,
+            log_prior: vec![0.5f64.ln(); 2],
+        };
+        assert_eq!(model(Vec::new()).predict_log_proba(&x).unwrap(), pa);
+        let both = model(vec![b.clone()]).predict_log_proba(&x).unwrap();
+        for i in 0..pa.len() {
+            let want = ((pa[i].exp() + pb[i].exp()) / 2.0).ln();
+            assert!((both[i] - want).abs() < 1e-12, "{i}: {} vs {want}", both[i]);
+        }
+        // Each frame's averaged probabilities still sum to 1.
+        for t in 0..200 {
+            let s: f64 = both[2 * t..2 * t + 2].iter().map(|v| v.exp()).sum();
+            assert!((s - 1.0).abs() < 1e-12);
+        }
     }
 }

@@ -117,6 +117,27 @@ pub struct FoldResult {
     /// the segmenter had candidates (`SegmentationParams::min_segment_s`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub min_segment_frames: Option<usize>,
+    /// τ of the mean adaptation chosen by the fold's inner CV (`"none"` when it chose none), when
+    /// the segmenter had candidates (`SegmentationParams::adapt_frames`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adapt_frames: Option<AdaptChoice>,
+}
+
+/// The inner CV's choice of mean adaptation: `"none"` or τ in frames, in the JSON.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AdaptChoice {
+    /// No candidate beat segmenting without adaptation.
+    None,
+    Tau(f64),
+}
+
+impl Serialize for AdaptChoice {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            AdaptChoice::None => s.serialize_str("none"),
+            AdaptChoice::Tau(t) => s.serialize_f64(*t),
+        }
+    }
 }
 
 /// What a fold's inner cross-validation chose (`None`: the method has no such choice).
@@ -126,6 +147,7 @@ struct FoldChoices {
     gaussian_ratio: Option<f64>,
     trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
     min_segment_frames: Option<usize>,
+    adapt_frames: Option<AdaptChoice>,
 }
 
 /// One test session's scores.
@@ -246,6 +268,7 @@ impl<'a> FoldScores<'a> {
             gaussian_ratio: choices.gaussian_ratio,
             trial_normalisation: choices.trial_normalisation,
             min_segment_frames: choices.min_segment_frames,
+            adapt_frames: choices.adapt_frames,
         });
         self.rows
             .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
@@ -451,6 +474,11 @@ pub fn evaluate_segmentation(
                 trial_normalisation: norm,
                 min_segment_frames: (!model.params.min_segment_s.is_empty())
                     .then_some(model.min_segment_frames),
+                adapt_frames: (!model.params.adapt_frames.is_empty()).then_some(
+                    model
+                        .adapt_frames
+                        .map_or(AdaptChoice::None, AdaptChoice::Tau),
+                ),
             },
         )?;
     }

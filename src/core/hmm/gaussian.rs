@@ -123,6 +123,16 @@ impl FullGaussian {
         &self.mean
     }
 
+    /// The same covariance about another mean (of the same length).
+    pub fn with_mean(&self, mean: Vec<f64>) -> Self {
+        debug_assert_eq!(mean.len(), self.mean.len());
+        Self {
+            mean,
+            chol: self.chol.clone(),
+            log_norm: self.log_norm,
+        }
+    }
+
     /// The covariance Σ = L Lᵀ (row-major).
     pub fn covariance(&self) -> Vec<f64> {
         let d = self.mean.len();
@@ -689,6 +699,65 @@ impl LabelledHmm {
             Some(StateEmission::Mixture(m)) => Some(m),
             _ => None,
         }
+    }
+
+    /// A copy whose Gaussian sub-states have their means moved toward the frames of `x` that
+    /// `states` assigns to them: the MAP estimate of a Gaussian mean under a conjugate normal
+    /// prior centred on the trained mean and worth `prior_frames` = τ frames (Gauvain & Lee 1994,
+    /// "Maximum a posteriori estimation for multivariate Gaussian mixture observations of Markov
+    /// chains", IEEE TSAP 2(2), eq. 12 with hard assignments): μ̂ₛ = (τ μₛ + Σ_{t: sₜ = s} xₜ) /
+    /// (τ + nₛ). Covariances, mixtures and sub-states without frames are kept; τ → ∞ leaves the
+    /// model unchanged. Used for unsupervised adaptation to a test recording (decode, adapt,
+    /// decode again), as speaker adaptation is in speech recognition.
+    pub fn adapt_means(
+        &self,
+        x: &Matrix,
+        states: &[usize],
+        prior_frames: f64,
+    ) -> Result<LabelledHmm, HmmError> {
+        check_features(0, x, self.n_features)?;
+        let (d, ns) = (self.n_features, self.n_states());
+        if states.len() != x.rows() {
+            return Err(HmmError::Shape {
+                what: "the decoded path",
+                expected: x.rows(),
+                got: states.len(),
+            });
+        }
+        if let Some((position, &state)) = states.iter().enumerate().find(|(_, s)| **s >= ns) {
+            return Err(HmmError::StateOutOfRange {
+                position,
+                state,
+                n_states: ns,
+            });
+        }
+        let mut sums = vec![0.0; ns * d];
+        let mut counts = vec![0usize; ns];
+        for (row, &s) in x.iter_rows().zip(states) {
+            counts[s] += 1;
+            sums[s * d..(s + 1) * d]
+                .iter_mut()
+                .zip(row)
+                .for_each(|(a, v)| *a += v);
+        }
+        let mut out = self.clone();
+        let tau = prior_frames.max(0.0);
+        for (s, e) in out.emissions.iter_mut().enumerate() {
+            let n = counts[s] as f64;
+            if let Some(StateEmission::Gaussian(g)) = e
+                && n > 0.0
+                && tau.is_finite()
+            {
+                let mean = g
+                    .mean()
+                    .iter()
+                    .zip(&sums[s * d..(s + 1) * d])
+                    .map(|(m, sum)| (tau * m + sum) / (tau + n))
+                    .collect();
+                *g = g.with_mean(mean);
+            }
+        }
+        Ok(out)
     }
 
     /// Unweighted emission log-likelihoods `ln p(xₜ | state)`, row-major T × n_states
