@@ -603,3 +603,125 @@ fn without_ffmpeg_the_session_loads_and_frames_say_how_to_install_it() {
     );
     assert!(!png.exists());
 }
+
+/// The AVI header's frame count, and an annotated trial whose video is not its kinematics' recording:
+/// skipped by `load_task` / `import jigsaws` with both counts named, kept with a warning by
+/// `--keep-mismatched`; a trial without a transcription, or whose counts differ by a little, is kept.
+#[test]
+fn a_video_that_is_not_the_kinematics_recording_skips_the_annotated_trial() {
+    let f = fixture();
+    assert_eq!(
+        jigsaws::avi_frame_count(&f.task.join("video/Suturing_B001_capture1.avi")),
+        Some(VIDEO_FRAMES as u64)
+    );
+    assert_eq!(
+        jigsaws::avi_frame_count(&f.task.join("video/Suturing_B001_capture2.avi")),
+        Some(VIDEO_FRAMES as u64)
+    );
+    // Junk and a missing file have no count.
+    assert_eq!(
+        jigsaws::avi_frame_count(&f.task.join("video/Suturing_C001_capture1.avi")),
+        None
+    );
+    assert_eq!(
+        jigsaws::avi_frame_count(&f.task.join("video/nothing.avi")),
+        None
+    );
+    // The tolerance: 60 frames (2 s) or 5 % of the rows, whichever is more.
+    assert!(!jigsaws::video_mismatch(1830, 1835));
+    assert!(!jigsaws::video_mismatch(100, 160));
+    assert!(jigsaws::video_mismatch(100, 161));
+    assert!(!jigsaws::video_mismatch(2000, 2100));
+    assert!(jigsaws::video_mismatch(2000, 2101));
+    assert!(jigsaws::video_mismatch(1849, 1379), "Knot_Tying_F005");
+
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("jigsaws_video_mismatch");
+    let _ = std::fs::remove_dir_all(&root);
+    let task = root.join("Knot_Tying");
+    let kin = task.join("kinematics/AllGestures");
+    std::fs::create_dir_all(&kin).unwrap();
+    std::fs::create_dir_all(task.join("transcriptions")).unwrap();
+    std::fs::create_dir_all(task.join("video")).unwrap();
+    // B001: 200 rows, annotated, a 40-frame video (not its recording). C001: 200 rows, the same video,
+    // no transcription. D001: 40 rows, annotated, its 40-frame video.
+    for (trial, rows) in [
+        ("Knot_Tying_B001", 200),
+        ("Knot_Tying_C001", 200),
+        ("Knot_Tying_D001", 40),
+    ] {
+        write_kinematics(&kin.join(format!("{trial}.txt")), rows);
+        std::fs::copy(
+            f.task.join("video/Suturing_B001_capture1.avi"),
+            task.join(format!("video/{trial}_capture1.avi")),
+        )
+        .unwrap();
+    }
+    for trial in ["Knot_Tying_B001", "Knot_Tying_D001"] {
+        std::fs::write(
+            task.join(format!("transcriptions/{trial}.txt")),
+            "1 20 G1 \n21 40 G12 \n",
+        )
+        .unwrap();
+    }
+    let load = jigsaws::load_task(&task, None).unwrap();
+    let names: Vec<&str> = load.trials.iter().map(|t| t.name.as_str()).collect();
+    assert_eq!(names, ["Knot_Tying_C001", "Knot_Tying_D001"]);
+    assert_eq!(load.skipped.len(), 1);
+    let s = &load.skipped[0];
+    assert_eq!(s.trial, "Knot_Tying_B001");
+    for part in [
+        "200 rows",
+        "Knot_Tying_B001_capture1.avi",
+        "40 frames",
+        "--keep-mismatched",
+    ] {
+        assert!(s.reason.contains(part), "{part} not in {:?}", s.reason);
+    }
+    let kept = jigsaws::load_task_with(&task, None, true).unwrap();
+    assert_eq!(kept.trials.len(), 3);
+    assert!(kept.skipped.is_empty());
+    let b = kept
+        .trials
+        .iter()
+        .find(|t| t.name == "Knot_Tying_B001")
+        .unwrap();
+    assert!(b.annotation.is_some());
+    assert!(
+        b.warnings.iter().any(|w| w.contains("declares 40 frames")),
+        "{:?}",
+        b.warnings
+    );
+
+    // The command line: skipped and reported, or imported with --keep-mismatched.
+    let out = root.join("imported");
+    let o = bin()
+        .args(["import", "jigsaws"])
+        .arg(&task)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = String::from_utf8_lossy(&o.stdout);
+    assert!(report.contains("imported 2 trial(s)"), "{report}");
+    assert!(
+        report.contains("skipped Knot_Tying_B001: its kinematics have 200 rows"),
+        "{report}"
+    );
+    assert!(!out.join("Knot_Tying_B001.mcap").exists());
+    let out2 = root.join("kept");
+    let o = bin()
+        .args(["import", "jigsaws", "--keep-mismatched"])
+        .arg(&task)
+        .arg("--out")
+        .arg(&out2)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("imported 3 trial(s)"));
+    assert!(out2.join("Knot_Tying_B001.mcap").is_file());
+    assert!(
+        out2.join("Knot_Tying_B001.jigsaws.annotation.json")
+            .is_file()
+    );
+}

@@ -30,8 +30,9 @@ pub enum ImportCommand {
         after_help = "Writes OUT/<trial>.mcap (dVRK topics: MTML, MTMR, PSM1 = right-hand slave, PSM2 = \
 left-hand slave), OUT/<trial>.jigsaws.annotation.json (the manual surgeme transcription), OUT/manifest.json \
 (task, surgeon = user letter, skill from the meta file, GRS scores) and OUT/import_report.txt. Trials that \
-cannot be imported (empty or malformed kinematics, a transcription beyond the end of the kinematics, ...) are \
-skipped and listed with the reason."
+cannot be imported (empty or malformed kinematics, a transcription beyond the end of the kinematics, a video \
+whose frame count shows it is not the recording the kinematics are from, ...) are skipped and listed with the \
+reason."
     )]
     Jigsaws {
         task_dir: PathBuf,
@@ -40,6 +41,10 @@ skipped and listed with the reason."
         /// Which patient-side column block is the right hand.
         #[arg(long, value_enum, default_value_t = SlaveSides::Auto)]
         sides: SlaveSides,
+        /// Also import annotated trials whose video's frame count does not match their kinematics
+        /// (by more than 2 s or 5 %), with a warning; without it they are skipped and listed.
+        #[arg(long)]
+        keep_mismatched: bool,
     },
     /// Import the tiers of an ELAN .eaf file as the tracks of a session's annotation.
     #[command(
@@ -113,13 +118,14 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
             task_dir,
             out,
             sides,
+            keep_mismatched,
         } => {
             let sides = match sides {
                 SlaveSides::Auto => None,
                 SlaveSides::Readme => Some(Sides::RightIsSecond),
                 SlaveSides::Swapped => Some(Sides::RightIsFirst),
             };
-            let report = import_jigsaws(&task_dir, &out, sides)?;
+            let report = import_jigsaws_with(&task_dir, &out, sides, keep_mismatched)?;
             print!("{report}");
             Ok(())
         }
@@ -178,7 +184,18 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
 
 /// Import a task folder into `out`; returns the report (also written to `out/import_report.txt`).
 pub fn import_jigsaws(task_dir: &Path, out: &Path, sides: Option<Sides>) -> anyhow::Result<String> {
-    let load = jigsaws::load_task(task_dir, sides)?;
+    import_jigsaws_with(task_dir, out, sides, false)
+}
+
+/// [`import_jigsaws`], keeping annotated trials whose video does not match their kinematics when
+/// `keep_mismatched` ([`jigsaws::load_task_with`]).
+pub fn import_jigsaws_with(
+    task_dir: &Path,
+    out: &Path,
+    sides: Option<Sides>,
+    keep_mismatched: bool,
+) -> anyhow::Result<String> {
+    let load = jigsaws::load_task_with(task_dir, sides, keep_mismatched)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut manifest = Manifest::new(
         false,

@@ -481,6 +481,38 @@ pub fn video_streams(video_dir: &Path, trial: &str, times: &[i64]) -> Vec<ImageS
         .collect()
 }
 
+/// The frame count an AVI file's main header declares (`avih.dwTotalFrames`, the fifth 32-bit
+/// word of the header that opens the `hdrl` list: OpenDML AVI 1.02, Microsoft "AVI RIFF File
+/// Reference"). `None` when the file is not a RIFF AVI with that header first (a 20 000-byte
+/// junk file, an MP4, a truncated file). Reads 64 bytes; no decoder needed.
+pub fn avi_frame_count(path: &Path) -> Option<u64> {
+    use std::io::Read;
+    let mut head = [0u8; 64];
+    let mut f = std::fs::File::open(path).ok()?;
+    f.read_exact(&mut head).ok()?;
+    let tag = |at: usize, want: &[u8; 4]| &head[at..at + 4] == want;
+    if !(tag(0, b"RIFF") && tag(8, b"AVI ") && tag(12, b"LIST") && tag(20, b"hdrl"))
+        || !tag(24, b"avih")
+    {
+        return None;
+    }
+    // avih: chunk id (24), size (28), then dwMicroSecPerFrame, dwMaxBytesPerSec,
+    // dwPaddingGranularity, dwFlags, dwTotalFrames (48).
+    Some(u32::from_le_bytes(head[48..52].try_into().ok()?) as u64)
+}
+
+/// When a trial's video and kinematics cannot be the same recording: the video's declared frame
+/// count differs from the kinematics rows by more than 2 s at 30 Hz or 5 % of the rows, whichever
+/// is more. (In the 102 trials of the real JIGSAWS release with both, the two counts differ by
+/// 0–20 frames, the video always the longer, except Knot_Tying_F005: kinematics 1849 rows, video
+/// 1379 frames, and its tool speeds do not follow the video's motion at any lag —
+/// docs/segmentation.md.) The transcriptions were made on the videos, so such a trial's labels
+/// cannot be placed on its kinematics.
+pub fn video_mismatch(rows: usize, video_frames: u64) -> bool {
+    let tolerance = (2.0 * RATE_HZ).max(0.05 * rows as f64);
+    (video_frames as f64 - rows as f64).abs() > tolerance
+}
+
 /// One loaded trial.
 #[derive(Debug, Clone)]
 pub struct Trial {
@@ -600,6 +632,17 @@ fn stems(dir: &Path) -> BTreeMap<String, PathBuf> {
 /// `sides` forces them. Trials that cannot be loaded are listed in `skipped` with the reason. A trial's videos in
 /// `video/` become its session's image streams ([`video_streams`]).
 pub fn load_task(dir: &Path, sides: Option<Sides>) -> Result<TaskLoad, JigsawsLoadError> {
+    load_task_with(dir, sides, false)
+}
+
+/// [`load_task`], and what to do with an annotated trial whose video does not match its kinematics
+/// ([`video_mismatch`]): skip it, named with both frame counts (`keep_mismatched` false, what
+/// `import jigsaws` does), or load it with a warning.
+pub fn load_task_with(
+    dir: &Path,
+    sides: Option<Sides>,
+    keep_mismatched: bool,
+) -> Result<TaskLoad, JigsawsLoadError> {
     let kin_dir = dir.join("kinematics").join("AllGestures");
     if !kin_dir.is_dir() {
         return Err(JigsawsLoadError::NotTaskFolder {
@@ -665,6 +708,28 @@ pub fn load_task(dir: &Path, sides: Option<Sides>) -> Result<TaskLoad, JigsawsLo
             Sides::RightIsSecond,
         ) {
             Ok(mut t) => {
+                // A transcription timed on a video that is not this recording's.
+                let mismatch = CAMERAS.iter().find_map(|(_, suffix)| {
+                    let video = dir.join("video").join(format!("{name}{suffix}"));
+                    let frames = avi_frame_count(&video)?;
+                    video_mismatch(t.rows.len(), frames).then_some((video, frames))
+                });
+                if let (Some((video, frames)), Some(_)) = (&mismatch, &t.annotation) {
+                    let what = format!(
+                        "its kinematics have {} rows but {} declares {frames} frames: the transcription, \
+                         made on the video, cannot be placed on these kinematics",
+                        t.rows.len(),
+                        video.display()
+                    );
+                    if !keep_mismatched {
+                        skipped.push(Skipped {
+                            trial: name.clone(),
+                            reason: format!("{what} (--keep-mismatched imports it anyway)"),
+                        });
+                        continue;
+                    }
+                    t.warnings.push(what);
+                }
                 if !tra.contains_key(name) {
                     t.warnings.push("no transcription: not annotated".into());
                 }
