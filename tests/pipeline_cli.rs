@@ -216,3 +216,51 @@ fn segment_says_per_session_whether_its_tracks_are_held_out() {
         );
     }
 }
+
+/// `evaluate --segmenters params.json` with mean-adaptation candidates reports, per fold, what the inner
+/// CV chose ("none" or a τ of the list); without candidates the key is absent.
+#[test]
+fn evaluate_reports_the_adaptation_chosen_per_fold() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("ds");
+    Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["simulate", "--protocol", "sample", "--seed", "2", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let params = surgemark::pipeline::segmentation::SegmentationParams {
+        adapt_frames: vec![5.0, 50.0],
+        ..surgemark::pipeline::segmentation::SegmentationParams::quick()
+    };
+    let file = dir.path().join("adapt.json");
+    std::fs::write(&file, serde_json::to_string(&params).expect("json")).expect("write");
+    let o = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(["evaluate", "--json", "--task", "suturing", "--segmenters"])
+        .arg(format!("quick,{}", file.display()))
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let results = v["results"].as_array().expect("results");
+    let quick = results
+        .iter()
+        .find(|r| r["method"] == "grammar_hmm")
+        .expect("quick");
+    assert!(
+        quick["folds"][0].get("adapt_frames").is_none(),
+        "{}",
+        quick["folds"][0]
+    );
+    let custom = results
+        .iter()
+        .find(|r| r["method"] == "custom")
+        .expect("custom");
+    let choice = &custom["folds"][0]["adapt_frames"];
+    assert!(
+        *choice == "none" || choice.as_f64() == Some(5.0) || choice.as_f64() == Some(50.0),
+        "{choice}"
+    );
+}
