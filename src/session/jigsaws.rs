@@ -491,9 +491,14 @@ pub fn avi_frame_count(path: &Path) -> Option<u64> {
     let mut f = std::fs::File::open(path).ok()?;
     f.read_exact(&mut head).ok()?;
     let tag = |at: usize, want: &[u8; 4]| &head[at..at + 4] == want;
-    if !(tag(0, b"RIFF") && tag(8, b"AVI ") && tag(12, b"LIST") && tag(20, b"hdrl"))
-        || !tag(24, b"avih")
-    {
+    let header = [
+        (0, b"RIFF"),
+        (8, b"AVI "),
+        (12, b"LIST"),
+        (20, b"hdrl"),
+        (24, b"avih"),
+    ];
+    if !header.iter().all(|(at, want)| tag(*at, want)) {
         return None;
     }
     // avih: chunk id (24), size (28), then dwMicroSecPerFrame, dwMaxBytesPerSec,
