@@ -1,8 +1,8 @@
 //! `surgemark evaluate --json` and `surgemark train` end to end on the simulated sample protocol.
 use assert_cmd::Command;
 
-#[test]
-fn evaluate_json_and_train_on_simulated_sample_set() {
+/// A temporary folder with the simulated sample protocol (seed 2) in `ds/`.
+fn sample_set() -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("ds");
     Command::cargo_bin("surgemark")
@@ -11,6 +11,12 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
         .arg(&out)
         .assert()
         .success();
+    (dir, out)
+}
+
+#[test]
+fn evaluate_json_and_train_on_simulated_sample_set() {
+    let (dir, out) = sample_set();
     let o = Command::cargo_bin("surgemark")
         .expect("binary")
         .args([
@@ -144,14 +150,7 @@ fn evaluate_json_and_train_on_simulated_sample_set() {
 /// which are then marked in-sample.
 #[test]
 fn segment_says_per_session_whether_its_tracks_are_held_out() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let out = dir.path().join("ds");
-    Command::cargo_bin("surgemark")
-        .expect("binary")
-        .args(["simulate", "--protocol", "sample", "--seed", "2", "--out"])
-        .arg(&out)
-        .assert()
-        .success();
+    let (_dir, out) = sample_set();
     let manifest: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("manifest.json")).expect("manifest"),
     )
@@ -221,14 +220,7 @@ fn segment_says_per_session_whether_its_tracks_are_held_out() {
 /// CV chose ("none" or a τ of the list); without candidates the key is absent.
 #[test]
 fn evaluate_reports_the_adaptation_chosen_per_fold() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let out = dir.path().join("ds");
-    Command::cargo_bin("surgemark")
-        .expect("binary")
-        .args(["simulate", "--protocol", "sample", "--seed", "2", "--out"])
-        .arg(&out)
-        .assert()
-        .success();
+    let (dir, out) = sample_set();
     let params = surgemark::pipeline::segmentation::SegmentationParams {
         adapt_frames: vec![5.0, 50.0],
         ..surgemark::pipeline::segmentation::SegmentationParams::quick()
