@@ -14,24 +14,23 @@ fn sample_set() -> (tempfile::TempDir, std::path::PathBuf) {
     (dir, out)
 }
 
-#[test]
-fn evaluate_json_and_train_on_simulated_sample_set() {
-    let (dir, out) = sample_set();
+/// `surgemark evaluate --json --task suturing --segmenters SEGMENTERS DATASET`, which must succeed.
+fn evaluate_suturing_json(dataset: &std::path::Path, segmenters: &str) -> serde_json::Value {
     let o = Command::cargo_bin("surgemark")
         .expect("binary")
-        .args([
-            "evaluate",
-            "--json",
-            "--task",
-            "suturing",
-            "--segmenters",
-            "quick",
-        ])
-        .arg(&out)
+        .args(["evaluate", "--json", "--task", "suturing", "--segmenters"])
+        .arg(segmenters)
+        .arg(dataset)
         .output()
         .expect("run");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    serde_json::from_slice(&o.stdout).expect("json")
+}
+
+#[test]
+fn evaluate_json_and_train_on_simulated_sample_set() {
+    let (dir, out) = sample_set();
+    let v = evaluate_suturing_json(&out, "quick");
     let results = v["results"].as_array().expect("results");
     // The grammar HMM and the DTW-GMR boundary transfer (no target for the latter).
     assert_eq!(results.len(), 2);
@@ -227,15 +226,7 @@ fn evaluate_reports_the_adaptation_chosen_per_fold() {
     };
     let file = dir.path().join("adapt.json");
     std::fs::write(&file, serde_json::to_string(&params).expect("json")).expect("write");
-    let o = Command::cargo_bin("surgemark")
-        .expect("binary")
-        .args(["evaluate", "--json", "--task", "suturing", "--segmenters"])
-        .arg(format!("quick,{}", file.display()))
-        .arg(&out)
-        .output()
-        .expect("run");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let v = evaluate_suturing_json(&out, &format!("quick,{}", file.display()));
     let results = v["results"].as_array().expect("results");
     let quick = results
         .iter()
