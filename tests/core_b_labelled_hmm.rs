@@ -258,6 +258,89 @@ fn emission_weight_trades_emissions_against_transitions() {
     ));
 }
 
+/// The q = 0 log score of a state path: ln π + Σ ln a + w · Σ ln b + ln end.
+fn path_score(m: &LabelledHmm, e: &[f64], w: f64, states: &[usize]) -> f64 {
+    let ns = m.n_states();
+    let c = m.chain();
+    let mut s = c.log_start()[states[0]];
+    for (t, &st) in states.iter().enumerate() {
+        s += w * e[t * ns + st];
+        if t > 0 {
+            s += c.log_trans()[states[t - 1] * ns + st];
+        }
+    }
+    s + c
+        .log_end()
+        .map_or(0.0, |end| end[*states.last().expect("a path")])
+}
+
+#[test]
+fn insertion_penalty_adds_q_per_label_change_and_trades_segments() {
+    let (train_x, train_l) = synthetic(3, 6);
+    let (test_x, _) = synthetic(4, 1);
+    let m = LabelledHmm::fit(
+        &LabelledHmmConfig::new(3).substates(2),
+        &train_x,
+        &train_l,
+        &mut no_progress,
+    )
+    .expect("fit");
+    let e = m.emission_log_likelihoods(&test_x[0]).expect("emissions");
+    let w = 0.3;
+    let changes = |labels: &[usize]| labels.windows(2).filter(|p| p[0] != p[1]).count();
+    // q = 0 is the plain decoding, path and score.
+    let plain = m.decode_emissions(&e, w).expect("decode");
+    let zero = m
+        .decode_emissions_with_insertion(&e, w, 0.0)
+        .expect("decode");
+    assert_eq!(zero.states, plain.states);
+    assert_eq!(zero.log_score, plain.log_score);
+    let mut last_changes = 0;
+    for q in [-20.0, -3.0, 0.0, 3.0, 20.0, 200.0] {
+        let d = m.decode_emissions_with_insertion(&e, w, q).expect("decode");
+        assert_eq!(d.labels, d.states.iter().map(|s| s / 2).collect::<Vec<_>>());
+        // The score is the path's plain score plus q per change of label (moves between
+        // sub-states of one label are not changes).
+        let n = changes(&d.labels);
+        let expected = path_score(&m, &e, w, &d.states) + q * n as f64;
+        assert!(
+            (d.log_score - expected).abs() < 1e-6 * expected.abs().max(1.0),
+            "q = {q}: {} against {expected}",
+            d.log_score
+        );
+        // Viterbi is optimal for its own objective: the plain path scores no better under q.
+        let plain_under_q =
+            path_score(&m, &e, w, &plain.states) + q * changes(&plain.labels) as f64;
+        assert!(d.log_score >= plain_under_q - 1e-9, "q = {q}");
+        // A larger bonus never gives fewer segments.
+        assert!(n >= last_changes, "q = {q}: {n} < {last_changes}");
+        last_changes = n;
+        if q == -20.0 {
+            // The grammar's shortest route through the task (0 → 1 → 2), nothing inserted.
+            assert!(n <= changes(&plain.labels));
+        }
+        if q == 200.0 {
+            assert!(n > changes(&plain.labels), "a large bonus inserts segments");
+        }
+    }
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        assert!(matches!(
+            m.decode_emissions_with_insertion(&e, w, bad),
+            Err(HmmError::InvalidParameter {
+                name: "insertion_penalty",
+                ..
+            })
+        ));
+    }
+    assert!(matches!(
+        m.decode_emissions_with_insertion(&e, 0.0, 1.0),
+        Err(HmmError::InvalidParameter {
+            name: "emission_weight",
+            ..
+        })
+    ));
+}
+
 #[test]
 fn degenerate_and_invalid_inputs() {
     // One frame, one label, constant feature: regularised, decodes, no NaN.

@@ -120,6 +120,12 @@ pub struct SegmentationParams {
     /// a line, not a product). Empty: no adaptation.
     #[serde(default)]
     pub adapt_frames: Vec<f64>,
+    /// Segment insertion penalties q tried by the inner cross-validation, jointly with the other
+    /// choices: q is added to the decoding's log score at every change of label
+    /// ([`LabelledHmm::decode_emissions_with_insertion`]; speech recognition's word insertion
+    /// penalty). q > 0 favours more segments. Empty means [0] (models saved before it existed).
+    #[serde(default)]
+    pub insertion_penalties: Vec<f64>,
     /// Each sub-state's emission: one full-covariance Gaussian (the default; models saved before it
     /// existed) or a GMM (`covariance_prior_frames` must then be 0; `reg_covar` regularises it).
     #[serde(default = "gaussian_emission")]
@@ -494,6 +500,7 @@ impl Default for SegmentationParams {
             distances: Vec::new(),
             norms: Vec::new(),
             adapt_frames: Vec::new(),
+            insertion_penalties: Vec::new(),
             emission: Emission::Gaussian,
         }
     }
@@ -555,6 +562,9 @@ pub struct Segmenter {
     /// saved before it existed).
     #[serde(default)]
     pub adapt_frames: Option<f64>,
+    /// The segment insertion penalty q in use (0: none; models saved before it existed).
+    #[serde(default)]
+    pub insertion_penalty: f64,
 }
 
 fn block_factor(rate_hz: f64, target: f64) -> usize {
@@ -822,7 +832,14 @@ impl SegmentationParams {
         };
         // Without an inner CV: the middle candidate (the only one, or as for the other grids).
         let mut min_frames = mins[mins.len() / 2];
+        let pens: Vec<f64> = if self.insertion_penalties.is_empty() {
+            vec![0.0]
+        } else {
+            self.insertion_penalties.clone()
+        };
+        let mut insertion = pens[pens.len() / 2];
         let choices = self.emission_weights.len() > 1
+            || pens.len() > 1
             || self.gaussian_ratios.len() > 1
             || norms.len() > 1
             || mins.len() > 1
@@ -862,11 +879,13 @@ impl SegmentationParams {
             let nw = self.emission_weights.len();
             let nr = ratios.len();
             let nm = mins.len();
-            // preds[((ni · nr + ri) · nm + mi) · nw + wi]: the inner-CV labels of normalisation ni,
-            // ratio ri, shortest segment mi and weight wi.
-            let at =
-                |ni: usize, ri: usize, mi: usize, wi: usize| ((ni * nr + ri) * nm + mi) * nw + wi;
-            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nm * nw];
+            let nq = pens.len();
+            // preds[(((ni · nr + ri) · nq + qi) · nm + mi) · nw + wi]: the inner-CV labels of
+            // normalisation ni, ratio ri, insertion penalty qi, shortest segment mi and weight wi.
+            let at = |ni: usize, ri: usize, qi: usize, mi: usize, wi: usize| {
+                (((ni * nr + ri) * nq + qi) * nm + mi) * nw + wi
+            };
+            let mut preds: Vec<Vec<Vec<usize>>> = vec![Vec::new(); norms.len() * nr * nq * nm * nw];
             let mut truths: Vec<&[Option<usize>]> = Vec::new();
             // With adaptation candidates: each inner model's HMM and its test trials' emission
             // parts, to try the τ values once the other choices are made.
@@ -917,15 +936,21 @@ impl SegmentationParams {
                         for (t, part) in te.iter().zip(parts.iter()) {
                             let em = part.combine(r);
                             for (wi, &w) in self.emission_weights.iter().enumerate() {
-                                let decoded = model.hmm.decode_emissions(&em, w)?.labels;
-                                for (mi, &m) in mins.iter().enumerate() {
-                                    let mut seg = decoded.clone();
-                                    merge_short_segments(&mut seg, &em, model.hmm.substates(), m);
-                                    preds[at(ni, ri, mi, wi)].push(upsample_labels(
-                                        &seg,
-                                        factor,
-                                        t.features.rows(),
-                                    ));
+                                for (qi, &q) in pens.iter().enumerate() {
+                                    let decoded = model
+                                        .hmm
+                                        .decode_emissions_with_insertion(&em, w, q)?
+                                        .labels;
+                                    for (mi, &m) in mins.iter().enumerate() {
+                                        let mut seg = decoded.clone();
+                                        let k = model.hmm.substates();
+                                        merge_short_segments(&mut seg, &em, k, m);
+                                        preds[at(ni, ri, qi, mi, wi)].push(upsample_labels(
+                                            &seg,
+                                            factor,
+                                            t.features.rows(),
+                                        ));
+                                    }
                                 }
                             }
                         }
@@ -940,19 +965,23 @@ impl SegmentationParams {
             let mut best = f64::NEG_INFINITY;
             for (ni, &norm) in norms.iter().enumerate() {
                 for (ri, &r) in ratios.iter().enumerate() {
-                    for (mi, &m) in mins.iter().enumerate() {
-                        let mut scores = Vec::with_capacity(nw);
-                        for (wi, &w) in self.emission_weights.iter().enumerate() {
-                            scores.push((w, quick_score(&truths, &preds[at(ni, ri, mi, wi)])?));
-                        }
-                        for &(w, s) in &scores {
-                            if s > best {
-                                best = s;
-                                weight = w;
-                                gaussian_ratio = r;
-                                per_trial = norm;
-                                min_frames = m;
-                                weight_scores = scores.clone();
+                    for (qi, &q) in pens.iter().enumerate() {
+                        for (mi, &m) in mins.iter().enumerate() {
+                            let mut scores = Vec::with_capacity(nw);
+                            for (wi, &w) in self.emission_weights.iter().enumerate() {
+                                let p = &preds[at(ni, ri, qi, mi, wi)];
+                                scores.push((w, quick_score(&truths, p)?));
+                            }
+                            for &(w, s) in &scores {
+                                if s > best {
+                                    best = s;
+                                    weight = w;
+                                    gaussian_ratio = r;
+                                    per_trial = norm;
+                                    min_frames = m;
+                                    insertion = q;
+                                    weight_scores = scores.clone();
+                                }
                             }
                         }
                     }
@@ -972,7 +1001,14 @@ impl SegmentationParams {
                         } else {
                             0.0
                         };
-                        let seg = decode_parts(hmm, part, r, weight, Some(tau), min_frames)?;
+                        let choice = Decoding {
+                            ratio: r,
+                            weight,
+                            adapt: Some(tau),
+                            min_frames,
+                            insertion,
+                        };
+                        let seg = decode_parts(hmm, part, &choice)?;
                         pred.push(upsample_labels(&seg, factor, *rows));
                     }
                 }
@@ -999,6 +1035,7 @@ impl SegmentationParams {
         model.weight_scores = weight_scores;
         model.min_segment_frames = min_frames;
         model.adapt_frames = adapt;
+        model.insertion_penalty = insertion;
         if model.frame_model.is_some() {
             model.gaussian_ratio = gaussian_ratio;
         }
@@ -1068,6 +1105,7 @@ impl SegmentationParams {
             gaussian_ratio: 0.0,
             min_segment_frames: 0,
             adapt_frames: None,
+            insertion_penalty: 0.0,
         })
     }
 }
@@ -1205,16 +1243,29 @@ type InnerModel = (usize, LabelledHmm, Vec<(usize, EmissionParts)>);
 /// One label per downsampled frame of a trial from its emission parts: ratio `r`, weight `w`, the
 /// optional adaptation of the Gaussian means (τ: decode, [`LabelledHmm::adapt_means`], recompute
 /// the Gaussian part, decode again) and the shortest-segment filter.
+/// The decoding choices of a fitted segmenter (or of one inner-CV candidate).
+struct Decoding {
+    ratio: f64,
+    weight: f64,
+    adapt: Option<f64>,
+    min_frames: usize,
+    insertion: f64,
+}
+
 fn decode_parts(
     hmm: &LabelledHmm,
     parts: &EmissionParts,
-    r: f64,
-    w: f64,
-    adapt: Option<f64>,
-    min_frames: usize,
+    choice: &Decoding,
 ) -> Result<Vec<usize>, SegmentationError> {
+    let &Decoding {
+        ratio: r,
+        weight: w,
+        adapt,
+        min_frames,
+        insertion: q,
+    } = choice;
     let mut em = parts.combine(r);
-    let mut seg = hmm.decode_emissions(&em, w)?;
+    let mut seg = hmm.decode_emissions_with_insertion(&em, w, q)?;
     let gaussian_used = parts.scaled.is_none() || r != 0.0;
     if let (Some(tau), Some(_), true) = (adapt, &parts.gaussian, gaussian_used)
         && parts.frames > 0
@@ -1227,7 +1278,7 @@ fn decode_parts(
             x: Matrix::zeros(0, 0),
         };
         em = again.combine(r);
-        seg = adapted.decode_emissions(&em, w)?;
+        seg = adapted.decode_emissions_with_insertion(&em, w, q)?;
     }
     let mut labels = seg.labels;
     merge_short_segments(&mut labels, &em, hmm.substates(), min_frames);
@@ -1318,14 +1369,14 @@ impl Segmenter {
             return Ok(Vec::new());
         }
         let parts = self.emission_parts(features)?;
-        let seg = decode_parts(
-            &self.hmm,
-            &parts,
-            self.gaussian_ratio,
-            self.emission_weight,
-            self.adapt_frames,
-            self.min_segment_frames,
-        )?;
+        let choice = Decoding {
+            ratio: self.gaussian_ratio,
+            weight: self.emission_weight,
+            adapt: self.adapt_frames,
+            min_frames: self.min_segment_frames,
+            insertion: self.insertion_penalty,
+        };
+        let seg = decode_parts(&self.hmm, &parts, &choice)?;
         Ok(upsample_labels(&seg, self.factor, features.rows()))
     }
 }

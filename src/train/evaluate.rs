@@ -121,6 +121,10 @@ pub struct FoldResult {
     /// the segmenter had candidates (`SegmentationParams::adapt_frames`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub adapt_frames: Option<AdaptChoice>,
+    /// The segment insertion penalty chosen by the fold's inner CV, when the segmenter had
+    /// candidates (`SegmentationParams::insertion_penalties`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub insertion_penalty: Option<f64>,
 }
 
 /// The inner CV's choice of mean adaptation: `"none"` or τ in frames, in the JSON.
@@ -148,6 +152,7 @@ struct FoldChoices {
     trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
     min_segment_frames: Option<usize>,
     adapt_frames: Option<AdaptChoice>,
+    insertion_penalty: Option<f64>,
 }
 
 /// One test session's scores.
@@ -269,6 +274,7 @@ impl<'a> FoldScores<'a> {
             trial_normalisation: choices.trial_normalisation,
             min_segment_frames: choices.min_segment_frames,
             adapt_frames: choices.adapt_frames,
+            insertion_penalty: choices.insertion_penalty,
         });
         self.rows
             .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
@@ -479,6 +485,8 @@ pub fn evaluate_segmentation(
                         .adapt_frames
                         .map_or(AdaptChoice::None, AdaptChoice::Tau),
                 ),
+                insertion_penalty: (!model.params.insertion_penalties.is_empty())
+                    .then_some(model.insertion_penalty),
             },
         )?;
     }

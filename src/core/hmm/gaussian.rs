@@ -815,6 +815,59 @@ impl LabelledHmm {
         })
     }
 
+    /// Viterbi as [`decode_emissions`](Self::decode_emissions), with `insertion` added to the log
+    /// score of every move between two labels: maximises `Σ ln a + w · Σ ln b + q · (segments − 1)`.
+    /// This is the word insertion penalty of speech recognition (Young et al., *The HTK Book*,
+    /// chapter "Decoding with HVite": `HVite -p`, tuned beside the grammar scale `-s` on held-out
+    /// data): q > 0 makes a new segment cheaper against the emission evidence (fewer deletions of
+    /// short gestures), q < 0 dearer (fewer insertions). The moves inside a label (stay, advance to
+    /// the next sub-state) are untouched, and so are the start and the end. q = 0 is
+    /// `decode_emissions` exactly.
+    pub fn decode_emissions_with_insertion(
+        &self,
+        log_emission: &[f64],
+        weight: f64,
+        insertion: f64,
+    ) -> Result<Segmentation, HmmError> {
+        if !insertion.is_finite() {
+            return Err(HmmError::InvalidParameter {
+                name: "insertion_penalty",
+                value: insertion,
+                expected: "a finite log-score added per label change",
+            });
+        }
+        if insertion == 0.0 {
+            return self.decode_emissions(log_emission, weight);
+        }
+        check_weight(weight)?;
+        let ns = self.n_states();
+        let t_len = check_emission_shape(log_emission, ns)?;
+        let k = self.substates;
+        let mut log_trans = self.chain.log_trans().to_vec();
+        for i in 0..ns {
+            for j in (0..ns).filter(|&j| j / k != i / k) {
+                let a = &mut log_trans[i * ns + j];
+                if *a > f64::NEG_INFINITY {
+                    *a += insertion;
+                }
+            }
+        }
+        let ViterbiPath { log_prob, states } = viterbi_core(
+            ns,
+            self.chain.log_start(),
+            &log_trans,
+            self.chain.log_end(),
+            t_len,
+            |t| &log_emission[t * ns..(t + 1) * ns],
+            weight,
+        );
+        Ok(Segmentation {
+            labels: states.iter().map(|s| s / self.substates).collect(),
+            states,
+            log_score: log_prob,
+        })
+    }
+
     /// Forward log-score `ln Σ_paths Π a · Π b^w` (the log-likelihood when w = 1).
     pub fn score(&self, x: &Matrix) -> Result<f64, HmmError> {
         let e = self.emission_log_likelihoods(x)?;
