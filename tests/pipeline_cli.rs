@@ -215,13 +215,15 @@ fn segment_says_per_session_whether_its_tracks_are_held_out() {
     }
 }
 
-/// `evaluate --segmenters params.json` with mean-adaptation candidates reports, per fold, what the inner
-/// CV chose ("none" or a τ of the list); without candidates the key is absent.
+/// `evaluate --segmenters params.json` with mean-adaptation and insertion-penalty candidates reports,
+/// per fold, what the inner CV chose ("none" or a τ of the list; a penalty of the list); without
+/// candidates the keys are absent.
 #[test]
-fn evaluate_reports_the_adaptation_chosen_per_fold() {
+fn evaluate_reports_the_adaptation_and_insertion_penalty_chosen_per_fold() {
     let (dir, out) = sample_set();
     let params = surgemark::pipeline::segmentation::SegmentationParams {
         adapt_frames: vec![5.0, 50.0],
+        insertion_penalties: vec![0.0, 1.5],
         ..surgemark::pipeline::segmentation::SegmentationParams::quick()
     };
     let file = dir.path().join("adapt.json");
@@ -246,4 +248,8 @@ fn evaluate_reports_the_adaptation_chosen_per_fold() {
         *choice == "none" || choice.as_f64() == Some(5.0) || choice.as_f64() == Some(50.0),
         "{choice}"
     );
+    for fold in custom["folds"].as_array().expect("folds") {
+        let q = fold["insertion_penalty"].as_f64();
+        assert!(q == Some(0.0) || q == Some(1.5), "{fold}");
+    }
 }

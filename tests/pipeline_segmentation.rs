@@ -521,3 +521,56 @@ fn mean_adaptation_is_a_choice_of_the_inner_cv_and_infinite_tau_changes_nothing(
         chosen.adapt_frames
     );
 }
+
+/// The segment insertion penalty (`insertion_penalties`): a single candidate is used as given, a
+/// grid is chosen from by the inner CV, and the penalty moves the decode the way its sign says —
+/// a bonus per new segment gives at least as many segments, a cost at most as many.
+#[test]
+fn insertion_penalty_is_a_choice_of_the_inner_cv_and_trades_segments() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let base = SegmentationParams {
+        emission_weights: vec![0.05],
+        ..SegmentationParams::quick()
+    };
+    let plain = base
+        .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+        .expect("fit");
+    assert_eq!(plain.insertion_penalty, 0.0);
+    let fixed = SegmentationParams {
+        insertion_penalties: vec![2.5],
+        ..base.clone()
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("fit");
+    assert_eq!(fixed.insertion_penalty, 2.5, "one candidate: no inner CV");
+    let segments = |m: &Segmenter| -> usize {
+        test.iter()
+            .map(|t| {
+                let l = m.segment(&t.features).expect("segment");
+                1 + l.windows(2).filter(|w| w[0] != w[1]).count()
+            })
+            .sum()
+    };
+    let n_plain = segments(&plain);
+    let mut m = plain.clone();
+    m.insertion_penalty = 40.0;
+    let n_bonus = segments(&m);
+    m.insertion_penalty = -40.0;
+    let n_cost = segments(&m);
+    assert!(n_bonus > n_plain, "bonus: {n_bonus} segments against {n_plain}");
+    assert!(n_cost <= n_plain, "cost: {n_cost} segments against {n_plain}");
+    // Chosen by the inner CV from the grid.
+    let chosen = SegmentationParams {
+        insertion_penalties: vec![0.0, 2.0, 40.0],
+        ..base
+    }
+    .fit(&train, &labels, &mut |_| ControlFlow::Continue(()))
+    .expect("fit");
+    assert!(
+        [0.0, 2.0, 40.0].contains(&chosen.insertion_penalty),
+        "{}",
+        chosen.insertion_penalty
+    );
+    // A bonus of 40 per segment fragments the simulated trials: the inner CV does not take it.
+    assert_ne!(chosen.insertion_penalty, 40.0);
+}

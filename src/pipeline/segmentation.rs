@@ -37,6 +37,7 @@ use crate::pipeline::features::{
     Standardiser, downsample_labels, downsample_rows, upsample_labels,
 };
 use crate::pipeline::labels::{LabelSet, frame_labels, runs};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 use std::ops::ControlFlow;
@@ -224,15 +225,30 @@ impl Default for FrameClassifierParams {
 pub const TIP_DISTANCE: (usize, usize) = (0, 7);
 pub const TIP_SPEEDS: [usize; 2] = [3, 10];
 
+/// Segment insertion penalties q (log score added per change of label,
+/// [`LabelledHmm::decode_emissions_with_insertion`]) the quick and hybrid segmenters' inner CV
+/// chooses from. On real JIGSAWS the decoded sequences lose segments far more often than they
+/// gain them (default hybrid, suturing: 52 deletions, 10 insertions, 12 substitutions over the 38
+/// trials); with q chosen by the inner LOUO (4–6 in most folds, docs/segmentation.md) the hybrid's
+/// edit rose from 89.8 to 91.2 on suturing and from 89.2 to 91.7 on knot tying.
+pub const HYBRID_INSERTION_PENALTIES: [f64; 8] = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0];
+pub const QUICK_INSERTION_PENALTIES: [f64; 7] = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0];
+
 impl SegmentationParams {
     /// The quick segmenter (what the TUI retrains and `--segmenter quick` fits): the grammar HMM
     /// with Gaussian sub-states of [`SegmentationParams::default`], on the segmentation features
     /// plus the tool-tip distance and speeds ([`TIP_DISTANCE`], [`TIP_SPEEDS`]). Needs trials whose
     /// features are `features::segmentation_groups()`.
+    ///
+    /// The segment insertion penalty q is chosen by the inner CV together with the emission weight
+    /// ([`QUICK_INSERTION_PENALTIES`]; the weight grid reaches down to 0.005, since with q > 0
+    /// lower weights win): real transcriptions lose segments far more often than they gain them.
     pub fn quick() -> Self {
         SegmentationParams {
             distances: vec![TIP_DISTANCE],
             norms: TIP_SPEEDS.to_vec(),
+            emission_weights: vec![0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0],
+            insertion_penalties: QUICK_INSERTION_PENALTIES.to_vec(),
             ..SegmentationParams::default()
         }
     }
@@ -241,12 +257,20 @@ impl SegmentationParams {
     /// classifier's scaled likelihoods times the Gaussian sub-states' likelihoods to the power r,
     /// the weight w and the ratio r chosen together by inner leave-one-user-out. On real JIGSAWS
     /// (LOUO, pooled) adding the Gaussian part lifted suturing from 82.0 to 85.1 % accuracy and
-    /// knot tying from 78.5 to 82.5 % (docs/segmentation.md).
+    /// knot tying from 78.5 to 82.5 % (docs/segmentation.md); the segment insertion penalty
+    /// ([`HYBRID_INSERTION_PENALTIES`]) lifted the edit score from 89.8 to 91.2 (suturing) and from
+    /// 89.2 to 91.7 (knot tying).
     pub fn hybrid() -> Self {
         SegmentationParams {
             frame_classifier: Some(FrameClassifierParams::default()),
-            emission_weights: vec![0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5],
-            gaussian_ratios: vec![0.0, 0.25, 0.5, 1.0, 2.0, 4.0],
+            // With the insertion penalty the inner CV moves to lower weights (0.01–0.05 on real
+            // JIGSAWS) and one knot-tying fold to r = 4, so the grids reach down to w = 0.005 and
+            // up to r = 8: no fold of either development task chose an edge of any grid.
+            emission_weights: vec![
+                0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1, 0.2, 0.3, 0.5,
+            ],
+            gaussian_ratios: vec![0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0],
+            insertion_penalties: HYBRID_INSERTION_PENALTIES.to_vec(),
             // Choosing the Gaussian sub-states' trial normalisation by inner CV as well (none,
             // centre, standardise) lowered both development tasks on real JIGSAWS (suturing
             // 85.1 → 84.6 % accuracy, edit 89.7 → 88.8; knot tying edit 86.6 → 84.7;
@@ -932,25 +956,37 @@ impl SegmentationParams {
                         .iter()
                         .map(|t| model.emission_parts(&t.features))
                         .collect::<Result<_, _>>()?;
+                    // Every (weight, penalty) candidate decodes the same emissions: in parallel
+                    // on the rayon pool, the results kept in candidate order.
+                    let combos: Vec<(usize, usize)> = (0..nw)
+                        .flat_map(|wi| (0..nq).map(move |qi| (wi, qi)))
+                        .collect();
+                    let k = model.hmm.substates();
                     for (ri, &r) in ratios.iter().enumerate() {
                         for (t, part) in te.iter().zip(parts.iter()) {
                             let em = part.combine(r);
-                            for (wi, &w) in self.emission_weights.iter().enumerate() {
-                                for (qi, &q) in pens.iter().enumerate() {
-                                    let decoded = model
+                            let rows = t.features.rows();
+                            let decoded: Vec<Result<Vec<Vec<usize>>, SegmentationError>> = combos
+                                .par_iter()
+                                .map(|&(wi, qi)| {
+                                    let w = self.emission_weights[wi];
+                                    let d = model
                                         .hmm
-                                        .decode_emissions_with_insertion(&em, w, q)?
+                                        .decode_emissions_with_insertion(&em, w, pens[qi])?
                                         .labels;
-                                    for (mi, &m) in mins.iter().enumerate() {
-                                        let mut seg = decoded.clone();
-                                        let k = model.hmm.substates();
-                                        merge_short_segments(&mut seg, &em, k, m);
-                                        preds[at(ni, ri, qi, mi, wi)].push(upsample_labels(
-                                            &seg,
-                                            factor,
-                                            t.features.rows(),
-                                        ));
-                                    }
+                                    Ok(mins
+                                        .iter()
+                                        .map(|&m| {
+                                            let mut seg = d.clone();
+                                            merge_short_segments(&mut seg, &em, k, m);
+                                            upsample_labels(&seg, factor, rows)
+                                        })
+                                        .collect())
+                                })
+                                .collect();
+                            for (&(wi, qi), labels) in combos.iter().zip(decoded) {
+                                for (mi, l) in labels?.into_iter().enumerate() {
+                                    preds[at(ni, ri, qi, mi, wi)].push(l);
                                 }
                             }
                         }

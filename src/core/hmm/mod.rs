@@ -414,12 +414,24 @@ pub(crate) fn viterbi_core<'e>(
     weight: f64,
 ) -> ViterbiPath {
     debug_assert!(t_len > 0);
-    // Transposed transitions so that the max over predecessors i of state j reads a row.
-    let mut log_trans_t = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..n {
-            log_trans_t[j * n + i] = log_trans[i * n + j];
+    // The possible predecessors i of each state j (ln a_ij > −∞), in increasing i, with ln a_ij:
+    // the max over predecessors skips the impossible moves. A labelled HMM's chain of sub-states
+    // is mostly impossible moves (a sub-state is entered from its own label's earlier sub-states or
+    // by an exit from another label into sub-state 0), so this is several times fewer terms than
+    // the dense N × N; the argmax is the same, ties included (the first i of the largest value).
+    let mut pred_start = Vec::with_capacity(n + 1);
+    let mut pred_i: Vec<u32> = Vec::new();
+    let mut pred_a: Vec<f64> = Vec::new();
+    pred_start.push(0);
+    for j in 0..n {
+        for i in 0..n {
+            let a = log_trans[i * n + j];
+            if a > f64::NEG_INFINITY {
+                pred_i.push(i as u32);
+                pred_a.push(a);
+            }
         }
+        pred_start.push(pred_i.len());
     }
     let mut back = vec![0u32; t_len * n];
     let mut delta: Vec<f64> = (0..n)
@@ -430,14 +442,14 @@ pub(crate) fn viterbi_core<'e>(
         let e = emission(t);
         let bp = &mut back[t * n..(t + 1) * n];
         for j in 0..n {
-            let col = &log_trans_t[j * n..(j + 1) * n];
+            let (lo, hi) = (pred_start[j], pred_start[j + 1]);
             let mut best = f64::NEG_INFINITY;
             let mut arg = 0usize;
-            for i in 0..n {
-                let v = delta[i] + col[i];
+            for (&i, &a) in pred_i[lo..hi].iter().zip(&pred_a[lo..hi]) {
+                let v = delta[i as usize] + a;
                 if v > best {
                     best = v;
-                    arg = i;
+                    arg = i as usize;
                 }
             }
             next[j] = best + weighted(e[j], weight);
