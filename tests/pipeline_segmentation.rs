@@ -528,8 +528,11 @@ fn mean_adaptation_is_a_choice_of_the_inner_cv_and_infinite_tau_changes_nothing(
 #[test]
 fn insertion_penalty_is_a_choice_of_the_inner_cv_and_trades_segments() {
     let (train, test, labels) = trials(1, Task::Suturing);
+    // The quick model without its default grid of penalties.
+    assert!(!SegmentationParams::quick().insertion_penalties.is_empty());
     let base = SegmentationParams {
         emission_weights: vec![0.05],
+        insertion_penalties: Vec::new(),
         ..SegmentationParams::quick()
     };
     let plain = base
