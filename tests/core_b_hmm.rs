@@ -605,3 +605,70 @@ proptest! {
         }
     }
 }
+
+/// Viterbi skips impossible moves (ln a = −∞) when it takes the max over predecessors: on sparse
+/// chains with an end model, its score is the best of all N^T paths found by enumeration, and the
+/// path it returns has that score.
+#[test]
+fn viterbi_on_sparse_chains_is_the_best_of_all_paths() {
+    let mut state = 0x9E37_79B9_7F4A_7C15_u64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (n, t_len) = (4usize, 6usize);
+    for model in 0..40 {
+        // About half the moves impossible; the self-loops and the moves out of state 0 possible.
+        let mut log_trans = vec![f64::NEG_INFINITY; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                if i == j || i == 0 || uniform() < 0.5 {
+                    log_trans[i * n + j] = (0.05 + uniform()).ln();
+                }
+            }
+        }
+        let log_start: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == 0 || uniform() < 0.5 {
+                    (0.1 + uniform()).ln()
+                } else {
+                    f64::NEG_INFINITY
+                }
+            })
+            .collect();
+        let log_end: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == n - 1 || uniform() < 0.5 {
+                    (0.1 + uniform()).ln()
+                } else {
+                    f64::NEG_INFINITY
+                }
+            })
+            .collect();
+        let e: Vec<f64> = (0..t_len * n).map(|_| -3.0 * uniform()).collect();
+        let hmm = LogHmm::new(log_start.clone(), log_trans.clone(), Some(log_end.clone()))
+            .expect("model");
+        let score = |p: &[usize]| {
+            let mut s = log_start[p[0]] + e[p[0]];
+            for t in 1..t_len {
+                s += log_trans[p[t - 1] * n + p[t]] + e[t * n + p[t]];
+            }
+            s + log_end[p[t_len - 1]]
+        };
+        let mut best = f64::NEG_INFINITY;
+        for code in 0..n.pow(t_len as u32) {
+            let p: Vec<usize> = (0..t_len).map(|t| code / n.pow(t as u32) % n).collect();
+            best = best.max(score(&p));
+        }
+        let v = hmm.viterbi(&e).expect("viterbi");
+        assert!(best.is_finite(), "model {model}: some path is possible");
+        assert!(
+            (v.log_prob - best).abs() < 1e-9,
+            "model {model}: {} against {best}",
+            v.log_prob
+        );
+        assert!((score(&v.states) - best).abs() < 1e-9, "model {model}");
+    }
+}

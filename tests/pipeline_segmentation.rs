@@ -560,8 +560,14 @@ fn insertion_penalty_is_a_choice_of_the_inner_cv_and_trades_segments() {
     let n_bonus = segments(&m);
     m.insertion_penalty = -40.0;
     let n_cost = segments(&m);
-    assert!(n_bonus > n_plain, "bonus: {n_bonus} segments against {n_plain}");
-    assert!(n_cost <= n_plain, "cost: {n_cost} segments against {n_plain}");
+    assert!(
+        n_bonus > n_plain,
+        "bonus: {n_bonus} segments against {n_plain}"
+    );
+    assert!(
+        n_cost <= n_plain,
+        "cost: {n_cost} segments against {n_plain}"
+    );
     // Chosen by the inner CV from the grid.
     let chosen = SegmentationParams {
         insertion_penalties: vec![0.0, 2.0, 40.0],
