@@ -888,9 +888,11 @@ impl Retrainer {
                         })?;
                     let (h, miss) = self.emission_cache.counts();
                     let summary = format!(
-                        "{task}: segmenter, {} labels, emission weight {} (inner CV)",
+                        "{task}: segmenter, {} labels, emission weight {}, insertion penalty {} \
+                         (inner CV)",
                         m.labels.len(),
-                        m.emission_weight
+                        m.emission_weight,
+                        m.insertion_penalty
                     );
                     (TaskModel::Segmenter(Arc::new(m)), h, miss, summary)
                 }
