@@ -503,10 +503,17 @@ fn skill_classification_in_the_review_panel_which_scrolls() {
     assert_eq!(dtw, [true, false], "both reproductions classified");
     let screen_now = screen(&f.app);
     let title = screen_now.lines().next().unwrap_or_default();
+    // The title gives the gesture-wise model's reading (`table1`'s default) where it classified
+    // the session, as here; the HMMs' is in the review panel.
+    let (_, g) = v
+        .gesture
+        .get(&id)
+        .expect("the gesture model classified the open session");
     assert!(
-        title.contains(&format!("(HMM: {})", s.predicted.name())),
+        title.contains(&format!("(gesture SVM: {})", g.predicted.name())),
         "{title}"
     );
+    assert!(!title.contains("(HMM:"), "{title}");
     let hint = screen_now.lines().last().unwrap_or_default().to_string();
     assert!(hint.contains("d next diff"), "model keys hinted: {hint}");
 

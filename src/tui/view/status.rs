@@ -21,11 +21,17 @@ pub fn title_line(app: &App, area: Rect, buf: &mut Buffer) {
         if let Some(skill) = m.skill {
             s.push_str(&format!(" · {skill}"));
         }
-        if let Some((_, score)) = crate::tui::actions::session_task(m, &app.vocab)
+        // The skill model's reading of the session: the gesture-wise model (`table1`'s default, the
+        // better one on real JIGSAWS: docs/skill-real.md) where it classified the session, else the
+        // per-level HMMs. The review panel shows both, with their evidence.
+        if let Some(v) = crate::tui::actions::session_task(m, &app.vocab)
             .and_then(|task| app.ml.skill.get(&task))
-            .and_then(|v| v.sessions.get(&m.id))
         {
-            s.push_str(&format!(" (HMM: {})", score.predicted.name()));
+            if let Some((_, g)) = v.gesture.get(&m.id) {
+                s.push_str(&format!(" (gesture SVM: {})", g.predicted.name()));
+            } else if let Some((_, score)) = v.sessions.get(&m.id) {
+                s.push_str(&format!(" (HMM: {})", score.predicted.name()));
+            }
         }
         s.push_str(&format!(
             " · {:.1} s · view {:.1}–{:.1} s",
