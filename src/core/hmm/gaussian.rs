@@ -799,20 +799,33 @@ impl LabelledHmm {
         check_weight(weight)?;
         let ns = self.n_states();
         let t_len = check_emission_shape(log_emission, ns)?;
+        Ok(self.viterbi_segmentation(log_emission, weight, self.chain.log_trans(), t_len))
+    }
+
+    /// Viterbi over the chain's start and end with the given transition log-probabilities (the
+    /// chain's own, or with an insertion penalty on the label changes); shapes already checked.
+    fn viterbi_segmentation(
+        &self,
+        log_emission: &[f64],
+        weight: f64,
+        log_trans: &[f64],
+        t_len: usize,
+    ) -> Segmentation {
+        let ns = self.n_states();
         let ViterbiPath { log_prob, states } = viterbi_core(
             ns,
             self.chain.log_start(),
-            self.chain.log_trans(),
+            log_trans,
             self.chain.log_end(),
             t_len,
             |t| &log_emission[t * ns..(t + 1) * ns],
             weight,
         );
-        Ok(Segmentation {
+        Segmentation {
             labels: states.iter().map(|s| s / self.substates).collect(),
             states,
             log_score: log_prob,
-        })
+        }
     }
 
     /// Viterbi as [`decode_emissions`](Self::decode_emissions), with `insertion` added to the log
@@ -852,20 +865,7 @@ impl LabelledHmm {
                 }
             }
         }
-        let ViterbiPath { log_prob, states } = viterbi_core(
-            ns,
-            self.chain.log_start(),
-            &log_trans,
-            self.chain.log_end(),
-            t_len,
-            |t| &log_emission[t * ns..(t + 1) * ns],
-            weight,
-        );
-        Ok(Segmentation {
-            labels: states.iter().map(|s| s / self.substates).collect(),
-            states,
-            log_score: log_prob,
-        })
+        Ok(self.viterbi_segmentation(log_emission, weight, &log_trans, t_len))
     }
 
     /// Forward log-score `ln Σ_paths Π a · Π b^w` (the log-likelihood when w = 1).
