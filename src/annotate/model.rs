@@ -56,6 +56,11 @@ pub struct Track {
     #[serde(default)]
     pub read_only: bool,
     pub segments: Vec<Segment>,
+    /// An automatic track's confidence per segment, in percent: the mean posterior margin over the
+    /// segment's frames (p of its label − p of the next most probable label; below 0 as 0,
+    /// `pipeline::assist::segment_confidence`). Empty for manual tracks and models without it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub confidence: Vec<u8>,
 }
 
 impl Track {
@@ -66,6 +71,7 @@ impl Track {
             vocabulary: vocabulary.into(),
             read_only: false,
             segments: Vec::new(),
+            confidence: Vec::new(),
         }
     }
 

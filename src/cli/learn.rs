@@ -14,7 +14,7 @@ use crate::pipeline::review::{ReviewConfig, format_review_marked, review, trial_
 use crate::pipeline::segmentation::SegmentationParams;
 use crate::train::evaluate::{
     HeldOutTracks, MethodResult, evaluate_force, evaluate_segmentation, evaluate_transfer,
-    held_out_tracks,
+    held_out_tracks_with_taps,
 };
 use crate::train::retrain::{
     self, RetrainMode, RetrainParams, Retrainer, TaskModel, TrainItem, gen_trials, gmr_experts,
@@ -91,6 +91,31 @@ pub struct SegmentArgs {
     /// The segmenter to fit (as `surgemark train --segmenter`).
     #[arg(long, value_enum, default_value_t = SegmenterKind::Quick)]
     pub segmenter: SegmenterKind,
+    /// Complete the sessions of FILE from their taps instead of decoding them freely: FILE is
+    /// `{"sessions": {"<id>": [{"time_ns": …, "label": "G3"}, …]}}` on the annotation files'
+    /// clock; each tap becomes one segment containing it, the model placing the edges (forced
+    /// alignment), held out as the other tracks.
+    #[arg(long, value_name = "FILE")]
+    pub taps: Option<PathBuf>,
+}
+
+/// The taps file of `segment --taps`.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TapsFile {
+    sessions: BTreeMap<String, Vec<retrain::TimedTap>>,
+}
+
+fn read_taps(path: &Path) -> anyhow::Result<BTreeMap<String, Vec<retrain::TimedTap>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let f: TapsFile = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: not a taps file ({{\"sessions\": {{\"<id>\": [{{\"time_ns\": …, \"label\": \"G3\"}}]}}}})",
+            path.display()
+        )
+    })?;
+    Ok(f.sessions)
 }
 
 #[derive(Debug, Args)]
@@ -126,6 +151,145 @@ pub struct EvaluateArgs {
     /// File format of the `--plot` figures.
     #[arg(long, value_enum, default_value_t = crate::figure::Format::Svg)]
     pub plot_format: crate::figure::Format,
+    /// Also report the correction effort of each method's held-out labels: the edit operations
+    /// (relabel 1, missed segment 2, invented segment 1, boundary moved 1) that turn them into the
+    /// manual track, as a fraction of annotating from scratch (2 per segment); a boundary off by
+    /// more than each of these tolerances (seconds, comma-separated) is moved.
+    #[arg(long, value_name = "SECONDS", num_args = 0..=1, default_missing_value = "0.5")]
+    pub effort: Option<String>,
+    /// Also complete each held-out session from seeded taps (one at a random frame inside each
+    /// manual segment) with every segmenter of `--segmenters`, and report the completed tracks'
+    /// accuracy and boundary errors beside edges midway between the taps.
+    #[arg(long)]
+    pub taps: bool,
+    /// Seed of the taps and of the learning curve's draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Also train on k annotated trials of the other folds (seeded draws, `--repeats` each) for
+    /// each k of LIST (e.g. 1,3,8) and report accuracy, edit and effort (at 0.5 s) for each k.
+    #[arg(long, value_name = "LIST")]
+    pub learning_curve: Option<String>,
+    /// Draws per fold and k of `--learning-curve`.
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Also report the calibration of the segment confidences: held-out frame accuracy of the
+    /// automatic segments per confidence bin.
+    #[arg(long)]
+    pub calibration: bool,
+}
+
+fn parse_list<T: std::str::FromStr>(what: &str, list: &str) -> anyhow::Result<Vec<T>> {
+    list.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<T>()
+                .map_err(|_| anyhow::anyhow!("{what}: {s:?} is not a number"))
+        })
+        .collect()
+}
+
+/// What `evaluate --effort / --taps / --learning-curve / --calibration` add, per task and method.
+#[derive(Debug, Default, Serialize)]
+struct AssistReport {
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    effort: Vec<(String, String, crate::train::assist::EffortSummary)>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    taps: Vec<crate::train::assist::TapsResult>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    learning_curve: Vec<(String, String, Vec<crate::train::assist::CurvePoint>)>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    calibration: Vec<(String, String, Vec<crate::train::assist::CalibrationBin>)>,
+}
+
+fn print_assist(r: &AssistReport) {
+    for (task, method, e) in &r.effort {
+        println!(
+            "{task} · {method} · effort at {} s: {:.3} of scratch ({} of {} operations: {} relabels, {} missed, {} invented, {} moves of {} matched boundaries){}",
+            e.tolerance_s,
+            e.fraction,
+            e.cost,
+            e.scratch,
+            e.operations.substitutions,
+            e.operations.missed,
+            e.operations.invented,
+            e.operations.moves,
+            e.operations.matched_boundaries,
+            e.worst_fold
+                .as_ref()
+                .map(|(f, x)| format!("; worst {f}: {x:.3}"))
+                .unwrap_or_default()
+        );
+        let folds: Vec<String> = e
+            .per_fold
+            .iter()
+            .map(|(f, x)| format!("{f} {x:.3}"))
+            .collect();
+        println!("  per fold: {}", folds.join(", "));
+    }
+    for t in &r.taps {
+        let b = &t.boundary_errors;
+        let m = &t.midway_boundary_errors;
+        println!(
+            "{} · {} · taps (seed {}, {}): accuracy {:.1} %, edit {:.1}, boundary error mean {:.3} s, median {:.3} s, p90 {:.3} s, {:.1} % within 0.5 s ({} boundaries); midway between taps: {:.1} %, mean {:.3} s, median {:.3} s",
+            t.task,
+            t.method,
+            t.seed,
+            t.protocol,
+            100.0 * t.pooled.accuracy,
+            100.0 * t.pooled.edit,
+            b.mean_s,
+            b.median_s,
+            b.p90_s,
+            100.0 * b.within_0_5_s,
+            b.boundaries,
+            100.0 * t.midway.accuracy,
+            m.mean_s,
+            m.median_s
+        );
+        let folds: Vec<String> = t
+            .per_fold
+            .iter()
+            .map(|(f, a, e)| format!("{f} {:.1} % / {e:.2} s", 100.0 * a))
+            .collect();
+        println!("  per fold: {}", folds.join(", "));
+    }
+    for (task, method, pts) in &r.learning_curve {
+        for p in pts {
+            println!(
+                "{task} · {method} · {} training trials ({} draws per fold): accuracy {:.1} %, edit {:.1}, effort {:.3}{}{}",
+                p.k,
+                p.repeats,
+                100.0 * p.accuracy,
+                100.0 * p.edit,
+                p.effort,
+                p.worst_fold
+                    .as_ref()
+                    .map(|(f, x)| format!("; worst {f}: {x:.3}"))
+                    .unwrap_or_default(),
+                if p.short_folds > 0 {
+                    format!(" ({} folds had fewer trials)", p.short_folds)
+                } else {
+                    String::new()
+                }
+            );
+        }
+    }
+    for (task, method, bins) in &r.calibration {
+        println!("{task} · {method} · confidence calibration (held out):");
+        for b in bins {
+            println!(
+                "  [{:+.1}, {:+.1}): {:>4} segments, {:>6} frames, accuracy {}",
+                b.lo,
+                b.hi,
+                b.segments,
+                b.frames,
+                b.accuracy
+                    .map(|a| format!("{:.1} %", 100.0 * a))
+                    .unwrap_or_else(|| "–".into())
+            );
+        }
+    }
 }
 
 /// `evaluate --plot DIR`: the ribbon figures and confusion matrices of `results`.
@@ -187,6 +351,15 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
     };
+    let effort_tols: Vec<f64> = match &a.effort {
+        Some(l) => parse_list("--effort", l)?,
+        None => Vec::new(),
+    };
+    let curve_ks: Vec<usize> = match &a.learning_curve {
+        Some(l) => parse_list("--learning-curve", l)?,
+        None => Vec::new(),
+    };
+    let mut assist = AssistReport::default();
     let mut results: Vec<MethodResult> = Vec::new();
     for task in tasks_of(&items) {
         let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
@@ -221,6 +394,48 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                     )
                     .with_context(|| format!("evaluating the {method} segmenter of {task}"))?,
                 );
+                use crate::train::assist as ta;
+                if a.taps
+                    && let Some(t) = ta::evaluate_taps(
+                        &task,
+                        &its,
+                        protocol,
+                        &fs,
+                        &config,
+                        method,
+                        params,
+                        a.seed,
+                        &mut report,
+                    )
+                    .with_context(|| format!("completing taps with the {method} segmenter"))?
+                {
+                    assist.taps.push(t);
+                }
+                if !curve_ks.is_empty() {
+                    let pts = ta::learning_curve(
+                        &task,
+                        &its,
+                        &fs,
+                        &config,
+                        params,
+                        &curve_ks,
+                        a.repeats,
+                        a.seed,
+                        0.5,
+                        &mut report,
+                    )
+                    .with_context(|| format!("learning curve of the {method} segmenter"))?;
+                    assist
+                        .learning_curve
+                        .push((task.clone(), method.clone(), pts));
+                }
+                if a.calibration {
+                    let bins = ta::calibration(&task, &its, &fs, params, &mut report)
+                        .with_context(|| format!("calibration of the {method} segmenter"))?;
+                    assist
+                        .calibration
+                        .push((task.clone(), method.clone(), bins));
+                }
             }
             results.extend(
                 evaluate_transfer(&task, &its, protocol, &fs, &config, &groups, &mut report)
@@ -232,17 +447,29 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     if let Some(dir) = &a.plot {
         write_evaluation_figures(dir, &results, a.plot_format)?;
     }
+    for r in &results {
+        for &tol in &effort_tols {
+            assist.effort.push((
+                r.task.clone(),
+                r.method.clone(),
+                crate::train::assist::effort_summary(r, tol),
+            ));
+        }
+    }
     if a.json {
         #[derive(Serialize)]
         struct Out<'a> {
             dataset: String,
             tolerance_s: f64,
             results: &'a [MethodResult],
+            #[serde(flatten)]
+            assist: &'a AssistReport,
         }
         let out = Out {
             dataset: a.dataset.display().to_string(),
             tolerance_s: a.tolerance,
             results: &results,
+            assist: &assist,
         };
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -258,6 +485,7 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                 );
             }
         }
+        print_assist(&assist);
     }
     Ok(())
 }
@@ -516,6 +744,25 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
     let mut transfer = BTreeMap::new();
     let mut held_out: BTreeMap<String, HeldOutTracks> = BTreeMap::new();
     let params = a.segmenter.params();
+    let taps = match &a.taps {
+        Some(p) => read_taps(p)?,
+        None => BTreeMap::new(),
+    };
+    let unknown: Vec<&String> = taps
+        .keys()
+        .filter(|id| !items.iter().any(|i| &i.info.id == *id))
+        .collect();
+    if !unknown.is_empty() {
+        anyhow::bail!(
+            "{}: sessions not in the dataset: {}",
+            a.taps.as_deref().unwrap_or(Path::new("")).display(),
+            unknown
+                .iter()
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     for task in tasks_of(&items) {
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
             transfer.insert(task.clone(), fit_transfer_model(&items, &task, &groups)?);
@@ -523,7 +770,7 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
         if !a.in_sample && r.model(&task).is_some() {
             let its = retrain::train_items(&items, &task);
             let bar = progress_bar(1, "held out");
-            let h = held_out_tracks(&task, &its, &params, &mut BarReport(&bar))
+            let h = held_out_tracks_with_taps(&task, &its, &params, &taps, &mut BarReport(&bar))
                 .with_context(|| format!("held-out predictions of {task}"))?;
             bar.finish_and_clear();
             held_out.insert(task, h);
@@ -547,7 +794,12 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
                 provenance.extend(h.tracks.iter().map(|_| h.provenance.clone()));
             }
             None => {
-                ann.tracks = retrain::auto_tracks(&m.model, &i.session)?;
+                ann.tracks = match (&m.model, taps.get(&i.info.id)) {
+                    (TaskModel::Segmenter(s), Some(t)) => {
+                        vec![retrain::surgeme_auto_track(s, &i.session, Some(t))?]
+                    }
+                    (model, _) => retrain::auto_tracks(model, &i.session)?,
+                };
                 let p = Provenance::of_model(&i.info.id, &m.trained_on);
                 provenance.extend(ann.tracks.iter().map(|_| p.clone()));
             }

@@ -125,6 +125,7 @@ actions! {
     ToggleReview = "toggle_review", "review", "Show or hide the review panel (agreement scores, confusion matrix)";
     NextDisagreement = "next_disagreement", "next diff", "Jump to the next span where the automatic and the manual track disagree";
     PrevDisagreement = "prev_disagreement", "prev diff", "Jump to the previous span where the automatic and the manual track disagree";
+    NextUnsure = "next_unsure", "unsure", "Jump to the next least-confident automatic segment (least first; confidence is the posterior margin, in %)";
     ToggleOverlay = "toggle_overlay", "GMR", "Cycle the GMR reproduction overlay: DTW-GMR, no-DTW GMR, off";
     // Video (issue #16).
     ToggleVideo = "toggle_video", "video", "Show or hide the video pane: the camera frame at the cursor, beside or above the plots";

@@ -1399,6 +1399,47 @@ impl Segmenter {
         Ok(out)
     }
 
+    /// The recording scored once for the annotator's assistance (`pipeline::assist`): the weighted
+    /// emissions `w · (scaled + r · Gaussian)` of every sub-state at the model's rate and the
+    /// chain's transitions with the segment insertion penalty, exactly what [`segment`](Self::segment)
+    /// decodes (without the mean adaptation and the shortest-segment filter, which the inner CV
+    /// leaves off by default).
+    pub fn lattice(
+        &self,
+        features: &Matrix,
+    ) -> Result<crate::pipeline::assist::Lattice, SegmentationError> {
+        let parts = self.emission_parts(features)?;
+        let w = self.emission_weight;
+        let em: Vec<f64> = parts
+            .combine(self.gaussian_ratio)
+            .into_iter()
+            .map(|e| crate::core::hmm::weighted(e, w))
+            .collect();
+        let ns = self.hmm.n_states();
+        let k = self.hmm.substates();
+        let mut log_trans = self.hmm.chain().log_trans().to_vec();
+        let q = self.insertion_penalty;
+        if q != 0.0 {
+            for i in 0..ns {
+                for j in (0..ns).filter(|&j| j / k != i / k) {
+                    let a = &mut log_trans[i * ns + j];
+                    if *a > f64::NEG_INFINITY {
+                        *a += q;
+                    }
+                }
+            }
+        }
+        Ok(crate::pipeline::assist::Lattice::new(
+            self.hmm.n_labels(),
+            k,
+            self.factor,
+            features.rows(),
+            em,
+            self.hmm.chain().log_start().to_vec(),
+            log_trans,
+        ))
+    }
+
     /// One label per frame of `features` (at the trial's own rate).
     pub fn segment(&self, features: &Matrix) -> Result<Vec<usize>, SegmentationError> {
         if features.rows() == 0 {

@@ -701,6 +701,18 @@ pub fn held_out_tracks(
     params: &RetrainParams,
     report: &mut dyn Report,
 ) -> Result<HeldOutTracks, RetrainError> {
+    held_out_tracks_with_taps(task, its, params, &BTreeMap::new(), report)
+}
+
+/// As [`held_out_tracks`], with the sessions of `taps` (by id) completed from their taps by the
+/// fold's segmenter (`retrain::surgeme_auto_track`) instead of decoded freely.
+pub fn held_out_tracks_with_taps(
+    task: &str,
+    its: &[&TrainItem],
+    params: &RetrainParams,
+    taps: &BTreeMap<String, Vec<crate::train::retrain::TimedTap>>,
+    report: &mut dyn Report,
+) -> Result<HeldOutTracks, RetrainError> {
     let force = is_force_task(its);
     let learned = learned_from(its, force);
     let infos: Vec<TrialInfo> = learned.iter().map(|&i| its[i].info.clone()).collect();
@@ -757,7 +769,16 @@ pub fn held_out_tracks(
             };
             Ok(Some((model, ids)))
         },
-        |(model, _), i| auto_tracks(model, &sub[i].session).map(Some),
+        |(model, _), i| match (model, taps.get(&sub[i].info.id)) {
+            (TaskModel::Segmenter(m), Some(t)) => {
+                Ok(Some(vec![crate::train::retrain::surgeme_auto_track(
+                    m,
+                    &sub[i].session,
+                    Some(t),
+                )?]))
+            }
+            _ => auto_tracks(model, &sub[i].session).map(Some),
+        },
     )?;
     for fo in fitted {
         let (_, trained_on) = fo.model;

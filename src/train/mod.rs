@@ -1,6 +1,7 @@
 //! Training jobs: background workers with progress and cancel, the model cache and persisted models.
 //! Adapts `pipeline` (and through it `core`) to the UI. See src/lib.rs for the layering.
 
+pub mod assist;
 pub mod evaluate;
 pub mod job;
 pub mod retrain;

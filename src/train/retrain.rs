@@ -997,22 +997,85 @@ pub fn auto_tracks(model: &TaskModel, session: &Session) -> Result<Vec<Track>, R
                 out.push(t);
             }
         }
-        TaskModel::Segmenter(m) => {
-            let frames = extract(session, &segmentation_groups())
-                .map_err(|e| fit_err(id, format!("segmentation features: {e}")))?;
-            let pred: Vec<Option<usize>> = m
-                .segment(&frames.data)
-                .map_err(|e| fit_err(id, e.to_string()))?
-                .into_iter()
-                .map(Some)
-                .collect();
-            let mut t = Track::new(AUTO_SURGEME_TRACK, TrackKind::Surgeme, "jigsaws");
-            t.read_only = true;
-            t.segments = segments_from_labels(&frames.times_ns, &pred, &m.labels);
-            out.push(t);
-        }
+        TaskModel::Segmenter(m) => out.push(surgeme_auto_track(m, session, None)?),
     }
     Ok(out)
+}
+
+/// Taps on a session's clock: `time_ns` inside a gesture labelled `label` (`segment --taps`, the
+/// TUI's tap mode).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TimedTap {
+    pub time_ns: i64,
+    pub label: String,
+}
+
+/// The automatic surgeme track of a session with each segment's confidence: the segmenter's
+/// decoding, or with `taps` the forced alignment of the tapped gestures (one segment per tap,
+/// `pipeline::assist::Lattice::align_taps`), whose confidences are the posteriors with the taps
+/// clamped.
+pub fn surgeme_auto_track(
+    m: &Segmenter,
+    session: &Session,
+    taps: Option<&[TimedTap]>,
+) -> Result<Track, RetrainError> {
+    use crate::pipeline::assist::{Tap, segment_confidence, segment_scored};
+    let id = &session.meta.id;
+    let frames = extract(session, &segmentation_groups())
+        .map_err(|e| fit_err(id, format!("segmentation features: {e}")))?;
+    let mut t = Track::new(AUTO_SURGEME_TRACK, TrackKind::Surgeme, "jigsaws");
+    t.read_only = true;
+    if frames.times_ns.is_empty() {
+        return Ok(t);
+    }
+    let (labels, confidence): (Vec<usize>, Vec<f64>) = match taps {
+        Some(taps) if !taps.is_empty() => {
+            let mut tp = Vec::with_capacity(taps.len());
+            for x in taps {
+                let label = m.labels.index(&x.label).ok_or_else(|| {
+                    fit_err(
+                        id,
+                        format!(
+                            "tap at {} ns: label {:?} is not one the model learned ({})",
+                            x.time_ns,
+                            x.label,
+                            m.labels.names.join(", ")
+                        ),
+                    )
+                })?;
+                let frame = frames
+                    .times_ns
+                    .partition_point(|&t| t <= x.time_ns)
+                    .saturating_sub(1);
+                tp.push(Tap { frame, label });
+            }
+            let lattice = m.lattice(&frames.data).map_err(|e| fit_err(id, e))?;
+            let segs = lattice
+                .align_tap_segments(&tp)
+                .map_err(|e| fit_err(id, format!("taps: {e}")))?;
+            let mut labels = vec![0usize; frames.times_ns.len()];
+            for &(a, b, l) in &segs {
+                labels[a..b].fill(l);
+            }
+            let post = lattice.upsample_rows(&lattice.label_posteriors(&[], &tp));
+            let conf = segment_confidence(&labels, &post, lattice.n_labels());
+            (labels, conf.iter().map(|c| c.confidence).collect())
+        }
+        _ => {
+            let s = segment_scored(m, &frames.data).map_err(|e| fit_err(id, e))?;
+            let c = s.segments.iter().map(|c| c.confidence).collect();
+            (s.labels, c)
+        }
+    };
+    let pred: Vec<Option<usize>> = labels.into_iter().map(Some).collect();
+    t.segments = segments_from_labels(&frames.times_ns, &pred, &m.labels);
+    if t.segments.len() == confidence.len() {
+        t.confidence = confidence
+            .iter()
+            .map(|c| (c.clamp(0.0, 1.0) * 100.0).round() as u8)
+            .collect();
+    }
+    Ok(t)
 }
 
 /// Name of the automatic surgeme track.

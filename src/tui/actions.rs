@@ -870,6 +870,7 @@ impl App {
             | Action::AcceptAll
             | Action::NextDisagreement
             | Action::PrevDisagreement
+            | Action::NextUnsure
             | Action::ToggleOverlay => self.ml_action(a, fx),
             // Handled by App::act before a document is needed.
             Action::RetrainAll

@@ -345,9 +345,71 @@ pub fn review_text(app: &App) -> Vec<String> {
             ),
             Err(e) => out.push(format!(" {e}")),
         }
+        if automatic.contains(&key) {
+            out.extend(calibration_lines(&trials, &rt));
+        }
         out.push(String::new());
     }
     out.extend(gesture_skill_lines(app));
+    out
+}
+
+/// Whether the automatic segments' confidences are calibrated: the frame accuracy (10 Hz, against
+/// the reference) of the segments in each confidence bin, over the loaded sessions, each row marked
+/// as the review rows are (held out or in-sample).
+fn calibration_lines(trials: &[(&Doc, &Track, &Track)], rt: &[ReviewTrial]) -> Vec<String> {
+    use crate::pipeline::assist::Confident;
+    use crate::train::assist::Calibration;
+    let mut cal = Calibration::default();
+    let mut any = false;
+    for ((d, _, auto), t) in trials.iter().zip(rt) {
+        if auto.confidence.len() != auto.segments.len() || auto.segments.is_empty() {
+            continue;
+        }
+        any = true;
+        let times = review_times(d);
+        let segs: Vec<Confident> = auto
+            .segments
+            .iter()
+            .zip(&auto.confidence)
+            .filter_map(|(s, &c)| {
+                let a = times.partition_point(|&x| x < s.start_ns);
+                let b = times.partition_point(|&x| x < s.end_ns);
+                let label = t.other.get(a).copied().flatten()?;
+                Some(Confident {
+                    start: a,
+                    end: b,
+                    label,
+                    confidence: f64::from(c) / 100.0 - 1e-9,
+                })
+            })
+            .collect();
+        cal.add(&segs, &t.reference);
+    }
+    if !any {
+        return Vec::new();
+    }
+    let mut out = vec![
+        " confidence calibration (accuracy of the automatic segments per confidence bin):"
+            .to_string(),
+    ];
+    let bins: Vec<String> = cal
+        .finish()
+        .into_iter()
+        .filter(|b| b.hi > 0.0)
+        .map(|b| {
+            format!(
+                "{:.0}–{:.0} %: {}",
+                100.0 * b.lo.max(0.0),
+                100.0 * b.hi,
+                b.accuracy.map_or_else(
+                    || "–".to_string(),
+                    |a| format!("{:.0} % of {} s", 100.0 * a, b.frames / 10)
+                )
+            )
+        })
+        .collect();
+    out.push(format!("  {}", bins.join(" · ")));
     out
 }
 
@@ -617,6 +679,7 @@ impl App {
                 self.info(text);
             }
             Action::AcceptSegment | Action::AcceptAll => self.accept(a == Action::AcceptAll, fx),
+            Action::NextUnsure => self.jump_unsure(),
             Action::NextDisagreement | Action::PrevDisagreement => {
                 self.jump_disagreement(a == Action::NextDisagreement)
             }
@@ -954,6 +1017,44 @@ impl App {
         if self.apply_edit(edit, fx) {
             self.info(msg);
         }
+    }
+
+    /// Walk the automatic track's segments from the least confident up: from a segment's start, the
+    /// next in that order; from anywhere else, the least confident of all.
+    fn jump_unsure(&mut self) {
+        let Some(d) = self.doc() else { return };
+        let track = active_pair(d).map(|(a, _)| a).or_else(|| {
+            d.annotation
+                .tracks
+                .iter()
+                .find(|t| is_auto(t) && !t.confidence.is_empty())
+        });
+        let Some(a) =
+            track.filter(|t| t.confidence.len() == t.segments.len() && !t.segments.is_empty())
+        else {
+            self.error("no automatic track with confidences: r retrains the models");
+            return;
+        };
+        let mut order: Vec<usize> = (0..a.segments.len()).collect();
+        order.sort_by_key(|&i| (a.confidence[i], a.segments[i].start_ns));
+        let c = d.view.cursor;
+        let rank = order
+            .iter()
+            .position(|&i| a.segments[i].start_ns == c)
+            .map_or(0, |r| (r + 1) % order.len());
+        let s = &a.segments[order[rank]];
+        let msg = format!(
+            "least confident {}/{}: {} at {:.2} s, confidence {} % ({})",
+            rank + 1,
+            order.len(),
+            s.label,
+            d.rel_s(s.start_ns),
+            a.confidence[order[rank]],
+            a.name
+        );
+        let t = s.start_ns;
+        self.move_cursor_to(t);
+        self.info(msg);
     }
 
     fn jump_disagreement(&mut self, forward: bool) {

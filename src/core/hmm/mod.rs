@@ -122,7 +122,7 @@ pub enum HmmError {
 }
 
 /// `ln Σ exp(xᵢ)` without overflow; `-∞` when every term is `-∞` (or the slice is empty).
-pub(crate) fn log_sum_exp(xs: &[f64]) -> f64 {
+pub fn log_sum_exp(xs: &[f64]) -> f64 {
     let m = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if m == f64::NEG_INFINITY {
         return m;
@@ -404,7 +404,7 @@ impl LogHmm {
 
 /// Shared Viterbi: `emission(t)` gives the N emission log-likelihoods of frame t, each
 /// multiplied by `weight` (the "acoustic scale").
-pub(crate) fn viterbi_core<'e>(
+pub fn viterbi_core<'e>(
     n: usize,
     log_start: &[f64],
     log_trans: &[f64],
@@ -484,7 +484,7 @@ pub(crate) fn viterbi_core<'e>(
 
 /// `weight · e`, keeping `-∞` for impossible emissions even when the weight is 0.
 #[inline]
-pub(crate) fn weighted(e: f64, weight: f64) -> f64 {
+pub fn weighted(e: f64, weight: f64) -> f64 {
     if e == f64::NEG_INFINITY {
         e
     } else {

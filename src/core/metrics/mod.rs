@@ -17,6 +17,7 @@
 
 pub mod assignment;
 pub mod boundary;
+pub mod effort;
 pub mod frame;
 pub mod segments;
 
@@ -29,6 +30,7 @@ pub use boundary::{
     BoundaryCounts, BoundaryScores, Tolerance, boundaries, boundary_counts, boundary_scores,
     match_count,
 };
+pub use effort::{Effort, correction_effort};
 pub use frame::{ClassScores, ConfusionMatrix};
 pub use segments::{
     EditCounts, LabelSegment, SegmentCounts, edit_counts, edit_score, f1_at, levenshtein,

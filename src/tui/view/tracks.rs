@@ -49,8 +49,13 @@ impl Widget for TrackView<'_> {
         };
 
         let segs = &self.track.segments;
+        let conf = (self.track.confidence.len() == segs.len()).then_some(&self.track.confidence);
         let first = segs.partition_point(|s| s.end_ns <= w.t0);
-        for s in segs[first..].iter().take_while(|s| s.start_ns < w.t1) {
+        for (k, s) in segs[first..]
+            .iter()
+            .enumerate()
+            .take_while(|(_, s)| s.start_ns < w.t1)
+        {
             let c0 = col(s.start_ns.max(w.t0));
             // A segment narrower than a column still gets one.
             let c1 = col(s.end_ns.min(w.t1)).max(c0 + 1).min(cols);
@@ -70,6 +75,13 @@ impl Widget for TrackView<'_> {
                 text.push('▏');
             }
             text.push_str(&s.label);
+            // An automatic segment's confidence (posterior margin, %), `?` under 50 %.
+            if let Some(c) = conf.and_then(|c| c.get(first + k)) {
+                text.push_str(&format!(" {c}%"));
+                if *c < 50 {
+                    text.push('?');
+                }
+            }
             if width >= 2 || !starts_here {
                 buf.set_stringn(gx + c0 as u16, area.y, &text, width, style);
             } else {
