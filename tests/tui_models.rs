@@ -266,6 +266,28 @@ fn retrain_accept_undo_disagreements_and_quick_retrain_refits_only_changed_parts
         assert_eq!(f.app.doc().expect("doc").view.cursor, first);
     }
 
+    // Every automatic segment has a confidence; g u walks them from the least confident up.
+    assert_eq!(auto.confidence.len(), auto.segments.len());
+    assert!(auto.confidence.iter().all(|&c| c <= 100));
+    let mut order: Vec<usize> = (0..auto.segments.len()).collect();
+    order.sort_by_key(|&i| (auto.confidence[i], auto.segments[i].start_ns));
+    press(&mut f.app, "<Home>");
+    press(&mut f.app, "g u");
+    assert_eq!(
+        f.app.doc().expect("doc").view.cursor,
+        auto.segments[order[0]].start_ns
+    );
+    assert!(
+        message(&f.app).contains(&format!("least confident 1/{}", order.len())),
+        "{}",
+        message(&f.app)
+    );
+    press(&mut f.app, "g u");
+    assert_eq!(
+        f.app.doc().expect("doc").view.cursor,
+        auto.segments[order[1 % order.len()]].start_ns
+    );
+
     // a: accept the automatic segment under the cursor into the manual track, journalled; u undoes it.
     let mid = auto.segments[auto.segments.len() / 2].clone();
     f.app.doc_mut().expect("doc").view.cursor = mid.start_ns + (mid.end_ns - mid.start_ns) / 2;

@@ -125,6 +125,10 @@ actions! {
     ToggleReview = "toggle_review", "review", "Show or hide the review panel (agreement scores, confusion matrix)";
     NextDisagreement = "next_disagreement", "next diff", "Jump to the next span where the automatic and the manual track disagree";
     PrevDisagreement = "prev_disagreement", "prev diff", "Jump to the previous span where the automatic and the manual track disagree";
+    TapMode = "tap_mode", "tap mode", "Tap mode: a gesture's key once anywhere inside each gesture; the model places the edges (forced alignment)";
+    TapDelete = "tap_delete", "del tap", "Delete the tap nearest the cursor";
+    TapEarlier = "tap_earlier", "tap←", "Move the tap nearest the cursor one column earlier";
+    TapLater = "tap_later", "tap→", "Move the tap nearest the cursor one column later";
     NextUnsure = "next_unsure", "unsure", "Jump to the next least-confident automatic segment (least first; confidence is the posterior margin, in %)";
     ToggleOverlay = "toggle_overlay", "GMR", "Cycle the GMR reproduction overlay: DTW-GMR, no-DTW GMR, off";
     // Video (issue #16).

@@ -25,6 +25,142 @@
 use crate::core::hmm::{log_sum_exp, viterbi_core};
 use crate::pipeline::labels::runs;
 
+/// One session's lattice with what maps it to the annotation's clock: the model's labels and the
+/// time of every recording frame the lattice scores. What the TUI keeps per open session to
+/// complete taps and re-decode after edits without the model itself.
+#[derive(Debug, Clone)]
+pub struct SessionAssist {
+    pub lattice: Lattice,
+    pub labels: crate::pipeline::labels::LabelSet,
+    /// Time of each recording frame (ns, the annotation files' clock).
+    pub times_ns: Vec<i64>,
+    /// Where the model comes from ("held out (leave-one-user-out, user B)", ...).
+    pub provenance: String,
+}
+
+/// An automatic track as segments with confidences on the annotation clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimedSegments {
+    /// (start ns, end ns, label)
+    pub segments: Vec<(i64, i64, String)>,
+    /// Per segment, percent (posterior margin, negative as 0).
+    pub confidence: Vec<u8>,
+}
+
+impl SessionAssist {
+    /// The frame at or before `t_ns` (the first frame before the recording starts).
+    pub fn frame_at(&self, t_ns: i64) -> usize {
+        self.times_ns
+            .partition_point(|&t| t <= t_ns)
+            .saturating_sub(1)
+    }
+
+    /// Frames `[a, b)` of a span `[start, end)` on the clock.
+    fn span(&self, start_ns: i64, end_ns: i64) -> (usize, usize) {
+        (
+            self.times_ns.partition_point(|&t| t < start_ns),
+            self.times_ns.partition_point(|&t| t < end_ns),
+        )
+    }
+
+    /// Clamps from manual segments `(start ns, end ns, label)`; a label the model does not know
+    /// clamps nothing (its frames are then overwritten by the caller's manual track anyway).
+    pub fn clamps(&self, segments: &[(i64, i64, &str)]) -> Vec<Clamp> {
+        segments
+            .iter()
+            .map(|&(s, e, l)| {
+                let (start, end) = self.span(s, e);
+                Clamp {
+                    start,
+                    end,
+                    label: self.labels.index(l),
+                }
+            })
+            .filter(|c| c.end > c.start)
+            .collect()
+    }
+
+    /// Taps on the clock as lattice taps; taps with a label the model does not know are returned
+    /// by name in the error.
+    pub fn taps(&self, taps: &[(i64, &str)]) -> Result<Vec<Tap>, String> {
+        let mut out = Vec::with_capacity(taps.len());
+        for &(t, l) in taps {
+            let Some(label) = self.labels.index(l) else {
+                return Err(format!(
+                    "tap {l}: not a label the model learned ({})",
+                    self.labels.names.join(", ")
+                ));
+            };
+            out.push(Tap {
+                frame: self.frame_at(t),
+                label,
+            });
+        }
+        Ok(out)
+    }
+
+    fn timed(&self, labels: &[usize], post: &[f64]) -> TimedSegments {
+        let n = self.times_ns.len().min(labels.len());
+        let period = if n > 1 {
+            ((self.times_ns[n - 1] - self.times_ns[0]) / (n as i64 - 1)).max(1)
+        } else {
+            1
+        };
+        let conf = segment_confidence(&labels[..n], post, self.lattice.n_labels());
+        let mut segments = Vec::with_capacity(conf.len());
+        let mut confidence = Vec::with_capacity(conf.len());
+        for c in conf {
+            let start = self.times_ns[c.start];
+            let end = if c.end < n {
+                self.times_ns[c.end]
+            } else {
+                self.times_ns[n - 1] + period
+            };
+            segments.push((start, end, self.labels.name(c.label).to_string()));
+            confidence.push((c.confidence.clamp(0.0, 1.0) * 100.0).round() as u8);
+        }
+        TimedSegments {
+            segments,
+            confidence,
+        }
+    }
+
+    /// The automatic track given the annotator's marks: with taps, their forced alignment (one
+    /// segment per tap) with the manual segments written over it; without, the constrained
+    /// Viterbi with every manual segment clamped. Confidences from the posteriors with the same
+    /// marks clamped.
+    pub fn redecode(
+        &self,
+        manual: &[(i64, i64, &str)],
+        taps: &[(i64, &str)],
+    ) -> Result<TimedSegments, String> {
+        if self.times_ns.is_empty() || self.lattice.frames() == 0 {
+            return Ok(TimedSegments {
+                segments: Vec::new(),
+                confidence: Vec::new(),
+            });
+        }
+        let clamps = self.clamps(manual);
+        let taps = self.taps(taps)?;
+        let labels = if taps.is_empty() {
+            self.lattice.decode_constrained(&clamps, &[])
+        } else {
+            let mut l = self.lattice.align_taps(&taps).map_err(|e| e.to_string())?;
+            let n = l.len();
+            for c in &clamps {
+                if let Some(x) = c.label {
+                    l[c.start.min(n)..c.end.min(n)].fill(x);
+                }
+            }
+            l
+        };
+        let post = self
+            .lattice
+            .upsample_rows(&self.lattice.label_posteriors(&clamps, &taps));
+        Ok(self.timed(&labels, &post))
+    }
+}
+
 /// A tap: the annotator says "this frame is inside a gesture with this label".
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Tap {
@@ -104,6 +240,19 @@ impl Lattice {
             em,
             log_start,
             log_trans,
+        }
+    }
+
+    /// The same lattice with the emission scores multiplied by `f` (a forced alignment knows the
+    /// label sequence, so the balance of evidence against durations differs from free decoding).
+    pub fn scaled(&self, f: f64) -> Lattice {
+        Lattice {
+            em: self
+                .em
+                .iter()
+                .map(|&e| crate::core::hmm::weighted(e, f))
+                .collect(),
+            ..self.clone()
         }
     }
 

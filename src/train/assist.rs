@@ -337,6 +337,11 @@ pub fn evaluate_taps(
                 return Ok(None);
             }
             let lattice = m.lattice(&t.features).map_err(|e| fit_err(task, e))?;
+            let scale: f64 = std::env::var("SURGEMARK_TAP_SCALE")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(1.0);
+            let lattice = lattice.scaled(scale);
             let segs = lattice
                 .align_tap_segments(&taps)
                 .map_err(|e| fit_err(task, format!("{}: {e}", t.id)))?;

@@ -642,6 +642,11 @@ pub struct HeldOutTracks {
     /// Per session id the tracks of the fold's model that left it out, with where they come from
     /// and the ids that model was trained on.
     pub sessions: BTreeMap<String, HeldOutSession>,
+    /// The folds' segmenters (`HeldOutSession::model` indexes them), so that the TUI can decode a
+    /// session again with the model that left it out (taps, propagation). Empty for force states
+    /// and files saved before they were kept.
+    #[serde(default)]
+    pub models: Vec<crate::pipeline::segmentation::Segmenter>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -649,6 +654,9 @@ pub struct HeldOutSession {
     pub provenance: Provenance,
     pub trained_on: Vec<String>,
     pub tracks: Vec<Track>,
+    /// Index of its fold's segmenter in `HeldOutTracks::models`.
+    #[serde(default)]
+    pub model: Option<usize>,
 }
 
 /// Fingerprint of [`held_out_tracks`] for a task's training items: the task model's fingerprint
@@ -721,6 +729,7 @@ pub fn held_out_tracks_with_taps(
         task: task.to_string(),
         scheme,
         sessions: BTreeMap::new(),
+        models: Vec::new(),
     };
     if folds.is_empty() {
         return Ok(out);
@@ -781,7 +790,14 @@ pub fn held_out_tracks_with_taps(
         },
     )?;
     for fo in fitted {
-        let (_, trained_on) = fo.model;
+        let (model, trained_on) = fo.model;
+        let index = match model {
+            TaskModel::Segmenter(m) => {
+                out.models.push((*m).clone());
+                Some(out.models.len() - 1)
+            }
+            TaskModel::ForceStates(_) => None,
+        };
         for (i, tracks) in fo.predictions {
             out.sessions.insert(
                 sub[i].info.id.clone(),
@@ -792,6 +808,7 @@ pub fn held_out_tracks_with_taps(
                     },
                     trained_on: trained_on.clone(),
                     tracks,
+                    model: index,
                 },
             );
         }

@@ -425,6 +425,7 @@ impl App {
         let reaction = self.config.reaction_ns;
         let d = self.doc_mut().expect("doc_action needs an open session");
         let cursor = d.view.cursor;
+        let tap_mode = d.tap_mode;
         match a {
             Action::CursorLeft => self.move_cursor_to(cursor - col),
             Action::CursorRight => self.move_cursor_to(cursor + col),
@@ -694,6 +695,18 @@ impl App {
                     self.info(msg);
                 }
             }
+            Action::SetLabel(l) if tap_mode => self.tap(l, fx),
+            Action::SetLabelNumber(n) if tap_mode => {
+                let label = self
+                    .vocab
+                    .vocabulary("jigsaws")
+                    .and_then(|v| (n as usize).checked_sub(1).and_then(|i| v.labels.get(i)))
+                    .map(|l| l.name.clone());
+                match label {
+                    Some(l) => self.tap(l, fx),
+                    None => self.error(format!("the gesture vocabulary has no label {n}")),
+                }
+            }
             Action::SetLabel(l) => {
                 let Some(track) = self.edit_track() else {
                     return;
@@ -872,6 +885,9 @@ impl App {
             | Action::PrevDisagreement
             | Action::NextUnsure
             | Action::ToggleOverlay => self.ml_action(a, fx),
+            Action::TapMode => self.toggle_tap_mode(),
+            Action::TapDelete => self.tap_delete(fx),
+            Action::TapEarlier | Action::TapLater => self.tap_move(a == Action::TapLater, fx),
             // Handled by App::act before a document is needed.
             Action::RetrainAll
             | Action::RetrainQuick

@@ -255,6 +255,8 @@ pub struct Doc {
     pub begin_mark: Option<i64>,
     /// Label for the next segment made without a label.
     pub next_label: Option<String>,
+    /// Tap mode: gesture keys put taps (`tui::assist`) instead of labelling segments.
+    pub tap_mode: bool,
     /// Start and end of the session (end exclusive), ns.
     pub start: i64,
     pub end: i64,
@@ -316,6 +318,7 @@ impl Doc {
             loading: None,
             begin_mark: None,
             next_label: None,
+            tap_mode: false,
             start,
             end,
             images,

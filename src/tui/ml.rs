@@ -70,6 +70,17 @@ pub struct RetrainDone {
     pub held_out_stale: Vec<String>,
     /// Per task the held-out scheme in use and how many sessions it covers.
     pub held_out: Vec<(String, HeldOutScheme, usize)>,
+    /// Per open session id: the recording scored by the model that made its automatic track
+    /// (held out where that track is), for taps and propagation in the UI.
+    /// With the manual surgeme segments of the request (and no taps): the marks its automatic track
+    /// stands for as it is.
+    pub assist: HashMap<
+        String,
+        (
+            std::sync::Arc<crate::pipeline::assist::SessionAssist>,
+            crate::tui::assist::Marks,
+        ),
+    >,
 }
 
 /// What the skill HMMs of a task (paper 000 §III-D: one categorical HMM per level over FFT
@@ -144,6 +155,8 @@ pub struct MlState {
     pub review_scroll: usize,
     /// One line about the last finished job.
     pub last_job: Option<(String, bool)>,
+    /// Per open session id: its lattice for taps and propagation (`tui::assist`).
+    pub assist: HashMap<String, crate::tui::assist::AssistSession>,
 }
 
 impl MlState {
@@ -259,6 +272,14 @@ pub fn review_text(app: &App) -> Vec<String> {
     let mut automatic: Vec<String> = Vec::new();
     for d in &docs {
         for (a, r) in pairs(d) {
+            // The job's own track (held out), not the one re-decoded around the annotator's edits:
+            // agreement with clamped frames would be agreement with the annotator.
+            let a = app
+                .ml
+                .auto_tracks
+                .get(&d.session.meta.id)
+                .and_then(|ts| ts.iter().find(|t| t.name == a.name))
+                .unwrap_or(a);
             let key = format!("automatic {} vs {}", a.name, ref_desc(r));
             if !automatic.contains(&key) {
                 automatic.push(key.clone());
@@ -740,6 +761,9 @@ impl App {
     /// After an annotation change: count it and, with auto retrain on, schedule the debounced retrain.
     pub(crate) fn ml_changed(&mut self, fx: &mut Vec<Effect>) {
         self.ml.edits += 1;
+        if let Some(i) = self.current {
+            self.propagate(i);
+        }
         if self.ml.auto_retrain {
             fx.push(Effect::ScheduleRetrain {
                 edits: self.ml.edits,
@@ -830,6 +854,15 @@ impl App {
         }
         for i in 0..self.sessions.len() {
             self.attach_auto(i);
+        }
+        for (id, (assist, base)) in done.assist {
+            self.ml
+                .assist
+                .insert(id, crate::tui::assist::AssistSession { assist, base });
+        }
+        // Sessions with taps or edits since the request get their re-decoded tracks at once.
+        for i in 0..self.sessions.len() {
+            self.propagate(i);
         }
         let mut text = match (&done.report, done.kind) {
             (_, Some(RetrainKind::HeldOut)) => {
@@ -1646,6 +1679,7 @@ pub fn run_retrain(
     };
     if req.kind == RetrainKind::HeldOut {
         overlay_held_out(state, &items, true, ctx, &mut done)?;
+        session_assists(state, &items, req, &mut done);
         return Ok(Box::new(done));
     }
     let mode = match req.kind {
@@ -1709,7 +1743,69 @@ pub fn run_retrain(
         state.held_out_refit = true;
     }
     overlay_held_out(state, &items, false, ctx, &mut done)?;
+    session_assists(state, &items, req, &mut done);
     Ok(Box::new(done))
+}
+
+/// Score each open session once with the segmenter that made its automatic track (its fold's model
+/// where the track is held out, else the task model) for taps and propagation in the UI.
+fn session_assists(
+    state: &TrainerState,
+    items: &[TrainItem],
+    req: &RetrainRequest,
+    done: &mut RetrainDone,
+) {
+    use crate::pipeline::assist::SessionAssist;
+    use crate::pipeline::features::{extract, segmentation_groups};
+    use crate::train::retrain::TaskModel;
+    for (id, annotation) in &req.manual {
+        let mut base = crate::tui::assist::Marks::of(annotation);
+        base.taps.clear();
+        let Some(item) = items.iter().find(|i| i.info.id == *id) else {
+            continue;
+        };
+        let Some(m) = state.retrainer.model(&item.task) else {
+            continue;
+        };
+        let TaskModel::Segmenter(full) = &m.model else {
+            continue;
+        };
+        let held = state.held_out.get(&item.task).and_then(|(_, h)| {
+            let s = h.sessions.get(id)?;
+            Some((h.models.get(s.model?)?, s.provenance.describe()))
+        });
+        let (seg, provenance) = match held {
+            Some(x) => x,
+            None => (
+                full.as_ref(),
+                Provenance::of_model(id, &m.trained_on).describe(),
+            ),
+        };
+        let frames = match extract(&item.session, &segmentation_groups()) {
+            Ok(f) => f,
+            Err(e) => {
+                done.notes.push(format!("{id}: taps and propagation: {e}"));
+                continue;
+            }
+        };
+        match seg.lattice(&frames.data) {
+            Ok(lattice) => {
+                done.assist.insert(
+                    id.clone(),
+                    (
+                        std::sync::Arc::new(SessionAssist {
+                            lattice,
+                            labels: seg.labels.clone(),
+                            times_ns: frames.times_ns,
+                            provenance,
+                        }),
+                        base,
+                    ),
+                );
+            }
+            Err(e) => done.notes.push(format!("{id}: taps and propagation: {e}")),
+        }
+    }
 }
 
 /// Put the held-out automatic tracks of every task with a model over `done.auto` (sessions the

@@ -17,6 +17,7 @@
 
 pub mod actions;
 pub mod app;
+pub mod assist;
 pub mod escape;
 pub mod load;
 pub mod mark;

@@ -89,6 +89,7 @@ impl Widget for StatusBar<'_> {
                     app.config.reaction_ns / 1_000_000
                 )
             }
+            Mode::Normal if doc.is_some_and(|d| d.tap_mode) => " NORMAL · TAP ".to_string(),
             m => format!(" {} ", m.name().to_uppercase()),
         };
         if !app.pending.is_empty() {
