@@ -460,3 +460,97 @@ fn the_video_pane_shows_a_sample_sessions_simulated_endoscope() {
     t.keys("main", &["Escape"]);
     play_from_start_and_quit(&t, &["· #2 ", "· #3 ", "· #4 ", "· #5 ", "· #6 "]);
 }
+
+/// The sample sessions' suturing trials with a manifest of their own, in `dir`.
+fn suturing_dataset(dir: &Path) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_sessions");
+    let text = std::fs::read_to_string(root.join("manifest.json")).unwrap();
+    let mut m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let sessions = m["sessions"].as_array_mut().unwrap();
+    sessions.retain(|s| s["task"] == "suturing");
+    std::fs::create_dir_all(dir.join("suturing")).unwrap();
+    for s in sessions.iter() {
+        let mut files = vec![s["file"].as_str().unwrap().to_string()];
+        files.extend(
+            s["annotations"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a.as_str().unwrap().to_string()),
+        );
+        for f in files {
+            std::fs::copy(root.join(&f), dir.join(&f)).unwrap();
+        }
+    }
+    std::fs::write(dir.join("manifest.json"), m.to_string()).unwrap();
+    dir.join("suturing").join("suturing_E1_002.mcap")
+}
+
+/// The row of the automatic surgeme track on the screen.
+fn auto_row(screen: &str) -> String {
+    screen
+        .lines()
+        .find(|l| l.starts_with("surgemes (auto)"))
+        .unwrap_or_else(|| panic!("no automatic track row:\n{screen}"))
+        .to_string()
+}
+
+/// Labels drawn on a track row (`▏G2 61%` → G2).
+fn row_labels(row: &str) -> Vec<String> {
+    let mut out: Vec<String> = row
+        .split('▏')
+        .skip(1)
+        .filter_map(|p| p.split_whitespace().next())
+        .map(str::to_string)
+        .collect();
+    out.dedup();
+    out
+}
+
+#[test]
+fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
+    if skip_without_tmux() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = suturing_dataset(dir.path());
+    let t = open_loaded("taps", dir.path(), &file, "tapper");
+    // R: retrain everything; the held-out automatic tracks follow in their own job.
+    t.keys("main", &["R"]);
+    let long = Duration::from_secs(240);
+    let screen = t.wait_for("main", "held-out automatic tracks", long);
+    let free = row_labels(&auto_row(&screen));
+    assert!(free.len() >= 3, "a decoded suturing trial: {free:?}\n{screen}");
+    assert!(auto_row(&screen).contains('%'), "confidences: {screen}");
+    // g u: the least confident automatic segment.
+    t.keys("main", &["g", "u"]);
+    t.wait_for("main", "least confident 1/", TIMEOUT);
+    // Tap mode: one tap of G2 at the start is one segment over the whole trial, a tap of G3 later a
+    // second; the edges come from the model.
+    t.keys("main", &["g", "t"]);
+    t.wait_for("main", "NORMAL · TAP", TIMEOUT);
+    t.keys("main", &["Home", "2"]);
+    let s = t.wait_for("main", "1 taps; the model places the edges", TIMEOUT);
+    assert_eq!(row_labels(&auto_row(&s)), ["G2"], "{s}");
+    t.keys("main", &["End"]);
+    t.keys("main", &["3"]);
+    let s = t.wait_for("main", "2 taps;", TIMEOUT);
+    assert_eq!(row_labels(&auto_row(&s)), ["G2", "G3"], "{s}");
+    // Undo twice: back to no taps, and the job's own track is back.
+    t.keys("main", &["u"]);
+    t.wait_for("main", "undone", TIMEOUT);
+    let s = t.capture("main");
+    assert_eq!(row_labels(&auto_row(&s)), ["G2"], "{s}");
+    t.keys("main", &["u"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let s = t.capture("main");
+    assert_eq!(row_labels(&auto_row(&s)), free, "{s}");
+    // The session list: state, labelled share, confidence; s sorts by most useful next.
+    t.keys("main", &["S"]);
+    let s = t.wait_for("main", "· next: suturing_", TIMEOUT);
+    assert!(s.contains("automatic") || s.contains("manual"), "{s}");
+    t.keys("main", &["s"]);
+    t.wait_for("main", "most useful first", TIMEOUT);
+    t.keys("main", &["Escape", "q"]);
+    t.wait_for("main", "EXITED:0", TIMEOUT);
+}

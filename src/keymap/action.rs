@@ -138,6 +138,7 @@ actions! {
     // Lists (pickers, session list, help).
     ListUp = "list_up", "up", "Move the selection up";
     ListDown = "list_down", "down", "Move the selection down";
+    SortSessions = "sort_sessions", "sort", "Sort the session list by name or by most useful to annotate next (least confident first, surgeons in turn)";
     ListAccept = "list_accept", "ok", "Accept the selection (a picked channel set becomes a new plot)";
     PickerAcceptOverlay = "picker_accept_overlay", "overlay", "Add the picked channels to the focused plot instead of a new plot";
     PickerToggle = "picker_toggle", "toggle", "Mark or unmark the selected item (accept takes all marked items)";

@@ -342,8 +342,16 @@ pub fn evaluate_taps(
                 .and_then(|s| s.parse().ok())
                 .unwrap_or(1.0);
             let lattice = lattice.scaled(scale);
+            let lambda: f64 = std::env::var("SURGEMARK_TAP_LAMBDA")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(0.0);
+            let rounds: usize = std::env::var("SURGEMARK_TAP_ROUNDS")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(2);
             let segs = lattice
-                .align_tap_segments(&taps)
+                .align_taps_adapted(&taps, lambda, rounds)
                 .map_err(|e| fit_err(task, format!("{}: {e}", t.id)))?;
             let mut pred = vec![None; t.features.rows()];
             for &(a, b, l) in &segs {

@@ -905,6 +905,7 @@ impl App {
             | Action::ListUp
             | Action::ListDown
             | Action::ListAccept
+            | Action::SortSessions
             | Action::PickerAcceptOverlay
             | Action::PickerToggle
             | Action::DeleteChar

@@ -491,6 +491,8 @@ pub struct App {
     pub size: (u16, u16),
     /// Selection in the session list.
     pub session_selected: usize,
+    /// The session list sorted by "most useful to annotate next" (else by name).
+    pub sessions_by_suggestion: bool,
     pub jobs: Vec<JobStatus>,
     /// The last tick's time (playback anchors to it).
     pub last_tick: Option<Instant>,
@@ -535,6 +537,7 @@ impl App {
             message: None,
             size: (120, 40),
             session_selected: 0,
+            sessions_by_suggestion: false,
             jobs: Vec::new(),
             last_tick: None,
             dirty: true,
@@ -842,7 +845,9 @@ impl App {
                 }
             }
             Action::Cancel => self.cancel(fx),
-            Action::ListUp | Action::ListDown | Action::ListAccept => self.list_action(action, fx),
+            Action::ListUp | Action::ListDown | Action::ListAccept | Action::SortSessions => {
+                self.list_action(action, fx)
+            }
             Action::PickerAcceptOverlay => self.picker_accept(true, fx),
             Action::PickerToggle => {
                 if let Some(Popup::Picker { picker, .. }) = &mut self.popup {
@@ -907,12 +912,21 @@ impl App {
             },
             None if self.panel == Panel::Sessions => {
                 let n = self.sessions.len();
+                let order = self.session_order();
+                let pos = order
+                    .iter()
+                    .position(|&i| i == self.session_selected)
+                    .unwrap_or(0);
                 match action {
-                    Action::ListUp if n > 0 => {
-                        self.session_selected = (self.session_selected + n - 1) % n
-                    }
-                    Action::ListDown if n > 0 => {
-                        self.session_selected = (self.session_selected + 1) % n
+                    Action::ListUp if n > 0 => self.session_selected = order[(pos + n - 1) % n],
+                    Action::ListDown if n > 0 => self.session_selected = order[(pos + 1) % n],
+                    Action::SortSessions => {
+                        self.sessions_by_suggestion = !self.sessions_by_suggestion;
+                        if self.sessions_by_suggestion
+                            && let Some(&first) = self.session_order().first()
+                        {
+                            self.session_selected = first;
+                        }
                     }
                     Action::ListAccept => {
                         let i = self.session_selected;

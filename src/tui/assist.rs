@@ -13,6 +13,65 @@ use std::sync::Arc;
 /// The track taps are kept in: one-nanosecond segments `[t, t + 1)` labelled with the gesture.
 pub const TAP_TRACK: &str = "taps";
 
+/// What the session list shows of a dataset session before it is opened.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SessionFacts {
+    pub surgeon: Option<String>,
+    /// Fraction of the recording the manual surgeme track labels.
+    pub labelled: f64,
+}
+
+impl SessionFacts {
+    pub fn of(i: &crate::train::retrain::TrainItem) -> SessionFacts {
+        let labelled = i
+            .truth
+            .as_ref()
+            .and_then(crate::train::retrain::surgeme_track)
+            .map_or(0.0, |t| labelled_fraction(t, i.session.time_range()));
+        SessionFacts {
+            surgeon: i.info.surgeon.clone(),
+            labelled,
+        }
+    }
+}
+
+/// Share of `[start, end]` covered by the track's segments.
+pub fn labelled_fraction(t: &Track, range: Option<(i64, i64)>) -> f64 {
+    let Some((a, b)) = range.filter(|(a, b)| b > a) else {
+        return 0.0;
+    };
+    let covered: i64 = t
+        .segments
+        .iter()
+        .map(|s| (s.end_ns.min(b) - s.start_ns.max(a)).max(0))
+        .sum();
+    (covered as f64 / (b - a) as f64).clamp(0.0, 1.0)
+}
+
+/// Duration-weighted mean confidence (0..1) of an automatic track, if it has confidences.
+pub fn mean_confidence(t: &Track) -> Option<f64> {
+    if t.confidence.len() != t.segments.len() || t.segments.is_empty() {
+        return None;
+    }
+    let (mut num, mut den) = (0.0, 0.0);
+    for (s, &c) in t.segments.iter().zip(&t.confidence) {
+        let w = (s.end_ns - s.start_ns).max(1) as f64;
+        num += w * f64::from(c) / 100.0;
+        den += w;
+    }
+    Some(num / den)
+}
+
+/// One row of the session list's "what to do next".
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRow {
+    /// "manual", "automatic" or "none".
+    pub state: &'static str,
+    pub labelled: Option<f64>,
+    pub confidence: Option<f64>,
+    pub surgeon: Option<String>,
+}
+
 /// A session's lattice and the annotator's marks when it arrived (their automatic track is the
 /// job's own; back at these marks, e.g. after undo, that track is restored).
 #[derive(Debug, Clone)]
@@ -54,6 +113,76 @@ impl Marks {
 }
 
 impl App {
+    /// What the session list shows for entry `i`.
+    pub fn session_row(&self, i: usize) -> SessionRow {
+        let e = &self.sessions[i];
+        let (id, annotation, range) = match &e.state {
+            LoadState::Ready(d) => (
+                d.session.meta.id.clone(),
+                Some(&d.annotation),
+                d.session.time_range(),
+            ),
+            _ => (e.name.clone(), None, None),
+        };
+        let facts = self.ml.facts.get(&id);
+        let labelled = match annotation.and_then(|a| a.track(SURGEME_TRACK)) {
+            Some(t) => Some(labelled_fraction(t, range)),
+            None if annotation.is_some() => Some(0.0),
+            None => facts.map(|f| f.labelled),
+        };
+        let auto = self
+            .ml
+            .auto_tracks
+            .get(&id)
+            .and_then(|ts| ts.iter().find(|t| t.name == AUTO_SURGEME_TRACK));
+        let state = if labelled.is_some_and(|l| l > 0.0) {
+            "manual"
+        } else if auto.is_some() {
+            "automatic"
+        } else {
+            "none"
+        };
+        SessionRow {
+            state,
+            labelled,
+            confidence: auto.and_then(mean_confidence),
+            surgeon: facts.and_then(|f| f.surgeon.clone()),
+        }
+    }
+
+    /// Session entries in the order the list shows them: by name, or most useful to annotate
+    /// next (`pipeline::assist::suggestion_order`) when sorted so.
+    pub fn session_order(&self) -> Vec<usize> {
+        if !self.sessions_by_suggestion {
+            return (0..self.sessions.len()).collect();
+        }
+        self.suggestion_order()
+    }
+
+    pub fn suggestion_order(&self) -> Vec<usize> {
+        let candidates: Vec<crate::pipeline::assist::Candidate> = (0..self.sessions.len())
+            .map(|i| {
+                let r = self.session_row(i);
+                crate::pipeline::assist::Candidate {
+                    id: self.sessions[i].name.clone(),
+                    surgeon: r.surgeon,
+                    labelled: r.labelled.unwrap_or(0.0),
+                    confidence: r.confidence,
+                }
+            })
+            .collect();
+        crate::pipeline::assist::suggestion_order(&candidates)
+    }
+
+    /// The one session the status line suggests: the most useful to annotate next that has an
+    /// automatic track and is not fully labelled.
+    pub fn suggested_session(&self) -> Option<usize> {
+        self.suggestion_order().into_iter().find(|&i| {
+            let r = self.session_row(i);
+            r.confidence.is_some() && r.labelled.unwrap_or(0.0) < 0.999
+        })
+    }
+
     /// Re-decode the automatic surgeme track of session `i` from its marks (or restore the job's
     /// track when the marks are back where they were). Returns the time it took, for the status.
     pub(crate) fn propagate(&mut self, i: usize) -> Option<std::time::Duration> {

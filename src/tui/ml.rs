@@ -72,6 +72,9 @@ pub struct RetrainDone {
     pub held_out: Vec<(String, HeldOutScheme, usize)>,
     /// Per open session id: the recording scored by the model that made its automatic track
     /// (held out where that track is), for taps and propagation in the UI.
+    /// Per session id of the dataset: its surgeon and the fraction of it the annotation labels (the
+    /// session list's "what to annotate next").
+    pub facts: HashMap<String, crate::tui::assist::SessionFacts>,
     /// With the manual surgeme segments of the request (and no taps): the marks its automatic track
     /// stands for as it is.
     pub assist: HashMap<
@@ -157,6 +160,8 @@ pub struct MlState {
     pub last_job: Option<(String, bool)>,
     /// Per open session id: its lattice for taps and propagation (`tui::assist`).
     pub assist: HashMap<String, crate::tui::assist::AssistSession>,
+    /// Per session id of the dataset: surgeon and labelled fraction (the last job's).
+    pub facts: HashMap<String, crate::tui::assist::SessionFacts>,
 }
 
 impl MlState {
@@ -855,6 +860,7 @@ impl App {
         for i in 0..self.sessions.len() {
             self.attach_auto(i);
         }
+        self.ml.facts.extend(done.facts);
         for (id, (assist, base)) in done.assist {
             self.ml
                 .assist
@@ -1677,6 +1683,12 @@ pub fn run_retrain(
         kind: Some(req.kind),
         ..Default::default()
     };
+    for i in &items {
+        done.facts.insert(
+            i.info.id.clone(),
+            crate::tui::assist::SessionFacts::of(i),
+        );
+    }
     if req.kind == RetrainKind::HeldOut {
         overlay_held_out(state, &items, true, ctx, &mut done)?;
         session_assists(state, &items, req, &mut done);

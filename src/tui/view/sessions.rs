@@ -19,13 +19,19 @@ impl Widget for SessionList<'_> {
             return;
         }
         let w = area.width as usize;
-        buf.set_stringn(
-            area.x + 1,
-            area.y,
-            "sessions (Enter opens, j/k or arrows move)",
-            w - 1,
-            t.title(),
-        );
+        let title = match app.suggested_session() {
+            Some(i) => format!(
+                "sessions (Enter opens, j/k or arrows move, s sorts{}) · next: {}",
+                if app.sessions_by_suggestion {
+                    ": most useful first"
+                } else {
+                    ""
+                },
+                app.sessions[i].name
+            ),
+            None => "sessions (Enter opens, j/k or arrows move, s sorts)".to_string(),
+        };
+        buf.set_stringn(area.x + 1, area.y, &title, w - 1, t.title());
         if app.sessions.is_empty() {
             buf.set_stringn(
                 area.x + 1,
@@ -37,15 +43,14 @@ impl Widget for SessionList<'_> {
             return;
         }
         let rows = area.height as usize - 1;
-        let first = app.session_selected.saturating_sub(rows.saturating_sub(1));
-        for (row, (i, e)) in app
-            .sessions
+        let order = app.session_order();
+        let pos = order
             .iter()
-            .enumerate()
-            .skip(first)
-            .take(rows)
-            .enumerate()
-        {
+            .position(|&i| i == app.session_selected)
+            .unwrap_or(0);
+        let first = pos.saturating_sub(rows.saturating_sub(1));
+        for (row, &i) in order.iter().skip(first).take(rows).enumerate() {
+            let e = &app.sessions[i];
             let state = match &e.state {
                 LoadState::NotLoaded => String::new(),
                 LoadState::Loading { fraction } => format!("loading {:.0}%", fraction * 100.0),
@@ -67,7 +72,18 @@ impl Widget for SessionList<'_> {
                 LoadState::Failed(msg) => format!("failed: {msg}"),
             };
             let current = if app.current == Some(i) { "▸" } else { " " };
-            let line = format!("{current} {:<32} {state}", fit_label(&e.name, 32));
+            // What to do next: manual / automatic / none, the labelled share, the model's
+            // confidence on it.
+            let r = app.session_row(i);
+            let next = format!(
+                "{:<9} {:>4} {:>5}",
+                r.state,
+                r.labelled
+                    .map_or("-".to_string(), |l| format!("{:.0}%", 100.0 * l)),
+                r.confidence
+                    .map_or("-".to_string(), |c| format!("c{:.0}%", 100.0 * c)),
+            );
+            let line = format!("{current} {:<32} {next}  {state}", fit_label(&e.name, 32));
             let style = if i == app.session_selected {
                 t.selected()
             } else {

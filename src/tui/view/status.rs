@@ -244,7 +244,7 @@ fn hint_actions(mode: Mode) -> &'static [Action] {
             Cancel,
         ],
         Mode::Help => &[ListDown, ListUp, ToggleHelp],
-        Mode::Sessions => &[ListAccept, ListDown, ListUp, ToggleHelp, Quit],
+        Mode::Sessions => &[ListAccept, ListDown, ListUp, SortSessions, ToggleHelp, Quit],
         Mode::Review => &[
             ListDown,
             ListUp,
