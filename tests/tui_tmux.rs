@@ -520,7 +520,10 @@ fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
     let long = Duration::from_secs(240);
     let screen = t.wait_for("main", "held-out automatic tracks", long);
     let free = row_labels(&auto_row(&screen));
-    assert!(free.len() >= 3, "a decoded suturing trial: {free:?}\n{screen}");
+    assert!(
+        free.len() >= 3,
+        "a decoded suturing trial: {free:?}\n{screen}"
+    );
     assert!(auto_row(&screen).contains('%'), "confidences: {screen}");
     // g u: the least confident automatic segment.
     t.keys("main", &["g", "u"]);

@@ -65,7 +65,7 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
         annotator,
         reaction_ns: i64::from(args.reaction_ms) * 1_000_000,
         save_delay: std::time::Duration::from_millis(args.save_delay_ms),
-        dataset: crate::tui::ml::find_dataset(&paths),
+        dataset: crate::session::dataset::find_dataset(&paths),
         auto_retrain: args.auto_retrain,
         gmr_features,
         graphics: args.graphics,

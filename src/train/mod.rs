@@ -2,6 +2,7 @@
 //! Adapts `pipeline` (and through it `core`) to the UI. See src/lib.rs for the layering.
 
 pub mod assist;
+pub mod desk;
 pub mod evaluate;
 pub mod job;
 pub mod retrain;

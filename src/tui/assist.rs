@@ -10,43 +10,7 @@ use crate::pipeline::assist::SessionAssist;
 use crate::train::retrain::AUTO_SURGEME_TRACK;
 use std::sync::Arc;
 
-/// The track taps are kept in: one-nanosecond segments `[t, t + 1)` labelled with the gesture.
-pub const TAP_TRACK: &str = "taps";
-
-/// What the session list shows of a dataset session before it is opened.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct SessionFacts {
-    pub surgeon: Option<String>,
-    /// Fraction of the recording the manual surgeme track labels.
-    pub labelled: f64,
-}
-
-impl SessionFacts {
-    pub fn of(i: &crate::train::retrain::TrainItem) -> SessionFacts {
-        let labelled = i
-            .truth
-            .as_ref()
-            .and_then(crate::train::retrain::surgeme_track)
-            .map_or(0.0, |t| labelled_fraction(t, i.session.time_range()));
-        SessionFacts {
-            surgeon: i.info.surgeon.clone(),
-            labelled,
-        }
-    }
-}
-
-/// Share of `[start, end]` covered by the track's segments.
-pub fn labelled_fraction(t: &Track, range: Option<(i64, i64)>) -> f64 {
-    let Some((a, b)) = range.filter(|(a, b)| b > a) else {
-        return 0.0;
-    };
-    let covered: i64 = t
-        .segments
-        .iter()
-        .map(|s| (s.end_ns.min(b) - s.start_ns.max(a)).max(0))
-        .sum();
-    (covered as f64 / (b - a) as f64).clamp(0.0, 1.0)
-}
+pub use crate::train::desk::{Marks, SessionFacts, TAP_TRACK, labelled_fraction};
 
 /// Duration-weighted mean confidence (0..1) of an automatic track, if it has confidences.
 pub fn mean_confidence(t: &Track) -> Option<f64> {
@@ -78,38 +42,6 @@ pub struct SessionRow {
 pub struct AssistSession {
     pub assist: Arc<SessionAssist>,
     pub base: Marks,
-}
-
-/// The manual surgeme segments and the taps of a session.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct Marks {
-    pub manual: Vec<(i64, i64, String)>,
-    pub taps: Vec<(i64, String)>,
-}
-
-impl Marks {
-    pub fn of(annotation: &crate::annotate::Annotation) -> Marks {
-        Marks {
-            manual: annotation
-                .track(SURGEME_TRACK)
-                .map(|t| {
-                    t.segments
-                        .iter()
-                        .map(|s| (s.start_ns, s.end_ns, s.label.clone()))
-                        .collect()
-                })
-                .unwrap_or_default(),
-            taps: annotation
-                .track(TAP_TRACK)
-                .map(|t| {
-                    t.segments
-                        .iter()
-                        .map(|s| (s.start_ns, s.label.clone()))
-                        .collect()
-                })
-                .unwrap_or_default(),
-        }
-    }
 }
 
 impl App {
