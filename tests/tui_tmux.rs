@@ -490,7 +490,7 @@ fn suturing_dataset(dir: &Path) -> PathBuf {
 fn auto_row(screen: &str) -> String {
     screen
         .lines()
-        .find(|l| l.starts_with("surgemes (auto)"))
+        .find(|l| l.starts_with("surgemes (a"))
         .unwrap_or_else(|| panic!("no automatic track row:\n{screen}"))
         .to_string()
 }

@@ -210,10 +210,6 @@ pub struct Lattice {
     log_start: Vec<f64>,
     /// states × states, with the insertion penalty on every move between labels.
     log_trans: Vec<f64>,
-    /// The standardised features at the model's rate (frames × d) and the emission weight, for
-    /// the adaptation to the recording from its taps ([`Lattice::align_taps_adapted`]).
-    x: Option<crate::core::linalg::Matrix>,
-    weight: f64,
 }
 
 /// ln of a floor probability for moves the chain forbids, used only when nothing else can satisfy
@@ -244,31 +240,6 @@ impl Lattice {
             em,
             log_start,
             log_trans,
-            x: None,
-            weight: 1.0,
-        }
-    }
-
-    /// With the standardised model-rate features and the emission weight the scores were made
-    /// with (what [`align_taps_adapted`](Self::align_taps_adapted) needs).
-    pub fn with_features(mut self, x: crate::core::linalg::Matrix, weight: f64) -> Lattice {
-        if x.rows() == self.frames {
-            self.x = Some(x);
-            self.weight = weight;
-        }
-        self
-    }
-
-    /// The same lattice with the emission scores multiplied by `f` (a forced alignment knows the
-    /// label sequence, so the balance of evidence against durations differs from free decoding).
-    pub fn scaled(&self, f: f64) -> Lattice {
-        Lattice {
-            em: self
-                .em
-                .iter()
-                .map(|&e| crate::core::hmm::weighted(e, f))
-                .collect(),
-            ..self.clone()
         }
     }
 
@@ -401,105 +372,6 @@ impl Lattice {
             .zip(&taps)
             .map(|((a, b), t)| (a, b, t.label))
             .collect())
-    }
-
-    /// Forced alignment adapted to the recording: align, fit one Gaussian per tapped label to the
-    /// recording's own frames in the core of its aligned segments (the middle `1 − 2·edge` of each,
-    /// and the tap frames), with one covariance pooled over the labels (linear discriminant
-    /// analysis; shrunk towards its diagonal), add `λ · w · ln N(xₜ; μ_l, Σ)` to label l's scores,
-    /// align again; `rounds` times. The taps are the only labels of the recording it uses: this is
-    /// self-training on the recording being annotated, anchored by them (the surgeon's own
-    /// workspace and style are what the training surgeons' model lacks). `λ = 0` or no features is
-    /// [`align_tap_segments`](Self::align_tap_segments).
-    pub fn align_taps_adapted(
-        &self,
-        taps: &[Tap],
-        lambda: f64,
-        rounds: usize,
-    ) -> Result<Vec<(usize, usize, usize)>, AssistError> {
-        let mut segs = self.align_tap_segments(taps)?;
-        let Some(x) = self.x.as_ref().filter(|_| lambda > 0.0 && rounds > 0) else {
-            return Ok(segs);
-        };
-        let taps = self.check_taps(taps)?;
-        let (d, k, ns) = (x.cols(), self.substates, self.ns());
-        for _ in 0..rounds {
-            // Core frames of each tapped label, at the model's rate.
-            let mut members: Vec<Vec<usize>> = vec![Vec::new(); self.n_labels];
-            for (&(a, b, l), t) in segs.iter().zip(&taps) {
-                let (a, b) = (a / self.factor, (b / self.factor).min(self.frames));
-                let edge = ((b.saturating_sub(a)) as f64 * 0.2).floor() as usize;
-                members[l].extend(a + edge..b.saturating_sub(edge).max(a + edge));
-                members[l].push(self.block(t.frame));
-            }
-            let mut means: Vec<Option<Vec<f64>>> = vec![None; self.n_labels];
-            let mut cov = vec![0.0; d * d];
-            let mut n_all = 0usize;
-            for (l, m) in members.iter_mut().enumerate() {
-                m.sort_unstable();
-                m.dedup();
-                if m.is_empty() {
-                    continue;
-                }
-                let mut mu = vec![0.0; d];
-                for &t in m.iter() {
-                    for (j, v) in x.row(t).iter().enumerate() {
-                        mu[j] += v;
-                    }
-                }
-                mu.iter_mut().for_each(|v| *v /= m.len() as f64);
-                for &t in m.iter() {
-                    let r = x.row(t);
-                    for i in 0..d {
-                        for j in 0..d {
-                            cov[i * d + j] += (r[i] - mu[i]) * (r[j] - mu[j]);
-                        }
-                    }
-                }
-                n_all += m.len();
-                means[l] = Some(mu);
-            }
-            if n_all < 2 {
-                break;
-            }
-            // Pooled covariance shrunk halfway to its diagonal, with a floor (standardised units).
-            for i in 0..d {
-                for j in 0..d {
-                    cov[i * d + j] /= n_all as f64;
-                    if i != j {
-                        cov[i * d + j] *= 0.5;
-                    }
-                }
-                cov[i * d + i] += 1e-2;
-            }
-            let Ok(base) = crate::core::hmm::FullGaussian::from_mean_cov(vec![0.0; d], cov) else {
-                break;
-            };
-            let mut adapted = self.clone();
-            let mut scratch = vec![0.0; d];
-            let scale = lambda * self.weight;
-            for (l, mu) in means.iter().enumerate() {
-                let Some(mu) = mu else { continue };
-                let g = base.with_mean(mu.clone());
-                for t in 0..self.frames {
-                    let v = scale * g.log_pdf(x.row(t), &mut scratch);
-                    for s in l * k..(l + 1) * k {
-                        let e = &mut adapted.em[t * ns + s];
-                        if *e > f64::NEG_INFINITY {
-                            *e += v;
-                        }
-                    }
-                }
-            }
-            // Labels the model never saw get the trial's term alone on top of the frame floor.
-            segs = adapted
-                .align_segments(&taps)?
-                .into_iter()
-                .zip(&taps)
-                .map(|((a, b), t)| (a, b, t.label))
-                .collect();
-        }
-        Ok(segs)
     }
 
     /// Sorted, deduplicated taps (one per recording frame), checked against the lattice.

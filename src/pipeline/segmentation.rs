@@ -1437,8 +1437,7 @@ impl Segmenter {
             em,
             self.hmm.chain().log_start().to_vec(),
             log_trans,
-        )
-        .with_features(parts.x, w))
+        ))
     }
 
     /// One label per frame of `features` (at the trial's own rate).

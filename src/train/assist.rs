@@ -337,21 +337,8 @@ pub fn evaluate_taps(
                 return Ok(None);
             }
             let lattice = m.lattice(&t.features).map_err(|e| fit_err(task, e))?;
-            let scale: f64 = std::env::var("SURGEMARK_TAP_SCALE")
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(1.0);
-            let lattice = lattice.scaled(scale);
-            let lambda: f64 = std::env::var("SURGEMARK_TAP_LAMBDA")
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(0.0);
-            let rounds: usize = std::env::var("SURGEMARK_TAP_ROUNDS")
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .unwrap_or(2);
             let segs = lattice
-                .align_taps_adapted(&taps, lambda, rounds)
+                .align_tap_segments(&taps)
                 .map_err(|e| fit_err(task, format!("{}: {e}", t.id)))?;
             let mut pred = vec![None; t.features.rows()];
             for &(a, b, l) in &segs {

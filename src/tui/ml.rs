@@ -71,6 +71,9 @@ pub struct MlState {
     pub review_scroll: usize,
     /// One line about the last finished job.
     pub last_job: Option<(String, bool)>,
+    /// Where `next_unsure` last went: the cursor it left and the rank (least confident = 0) of that
+    /// segment; the next press goes one rank up if the cursor is still there.
+    pub unsure: Option<(i64, usize)>,
     /// Per open session id: its lattice for taps and propagation (`tui::assist`).
     pub assist: HashMap<String, crate::tui::assist::AssistSession>,
     /// Per session id of the dataset: surgeon and labelled fraction (the last job's).
@@ -971,8 +974,8 @@ impl App {
         }
     }
 
-    /// Walk the automatic track's segments from the least confident up: from a segment's start, the
-    /// next in that order; from anywhere else, the least confident of all.
+    /// Walk the automatic track's segments from the least confident up: pressed again where the last
+    /// press left the cursor, the next in that order; from anywhere else, the least confident of all.
     fn jump_unsure(&mut self) {
         let Some(d) = self.doc() else { return };
         let track = active_pair(d).map(|(a, _)| a).or_else(|| {
@@ -990,10 +993,10 @@ impl App {
         let mut order: Vec<usize> = (0..a.segments.len()).collect();
         order.sort_by_key(|&i| (a.confidence[i], a.segments[i].start_ns));
         let c = d.view.cursor;
-        let rank = order
-            .iter()
-            .position(|&i| a.segments[i].start_ns == c)
-            .map_or(0, |r| (r + 1) % order.len());
+        let rank = match self.ml.unsure {
+            Some((at, r)) if at == c => (r + 1) % order.len(),
+            _ => 0,
+        };
         let s = &a.segments[order[rank]];
         let msg = format!(
             "least confident {}/{}: {} at {:.2} s, confidence {} % ({})",
@@ -1006,6 +1009,8 @@ impl App {
         );
         let t = s.start_ns;
         self.move_cursor_to(t);
+        let at = self.doc().map_or(t, |d| d.view.cursor);
+        self.ml.unsure = Some((at, rank));
         self.info(msg);
     }
 
