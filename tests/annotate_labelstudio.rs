@@ -6,6 +6,7 @@
 
 use assert_cmd::Command;
 use serde_json::Value;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use surgemark::annotate::labelstudio::{self as ls, Clock, LsError, TaskOptions};
 use surgemark::annotate::store::{self, LoadCheck};
@@ -375,10 +376,12 @@ fn config_lists_the_vocabularies_and_channels() {
             ls::ConfigChannel {
                 column: "/PSM1/measured_cv/twist.linear.x".into(),
                 units: Some("m/s".into()),
+                display_format: ",.3f".into(),
             },
             ls::ConfigChannel {
                 column: "/PSM1/jaw/measured_js/position[0]".into(),
                 units: None,
+                display_format: String::new(),
             },
         ],
         &controls,
@@ -884,4 +887,398 @@ fn import_into_an_annotation_open_in_an_editor_is_refused() {
         "{err}"
     );
     assert!(!ap.exists());
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// Exports written by the real application: Label Studio 1.23.2, `scripts/labelstudio/make_real_exports.py`.
+
+fn real(name: &str) -> PathBuf {
+    exchange_support::fixture("labelstudio/real", name)
+}
+
+const REAL_SESSIONS: [&str; 4] = [
+    "suturing/suturing_E1_001",
+    "suturing/suturing_N1_001",
+    "knot_tying/knot_tying_I1_001",
+    "reconstructive_suturing/reconstructive_suturing_R1_001",
+];
+
+/// The sessions the script exported, with their simulator annotations, as it prepared them: the track
+/// "force_states PSM2" of reconstructive_suturing_R1_001 automatic (exported as a prediction).
+fn real_dataset() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    let samples = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_sessions");
+    for s in REAL_SESSIONS {
+        for ext in [".mcap", ".simulator.annotation.json"] {
+            let from = samples.join(format!("{s}{ext}"));
+            let to = data.join(from.file_name().unwrap());
+            std::fs::copy(&from, &to).unwrap();
+        }
+    }
+    let ap = data.join("reconstructive_suturing_R1_001.simulator.annotation.json");
+    let mut a: Value = serde_json::from_str(&std::fs::read_to_string(&ap).unwrap()).unwrap();
+    for t in a["tracks"].as_array_mut().unwrap() {
+        if t["name"] == "force_states PSM2" {
+            t["read_only"] = Value::Bool(true);
+        }
+    }
+    std::fs::write(&ap, serde_json::to_string_pretty(&a).unwrap()).unwrap();
+    (dir, data)
+}
+
+/// The tracks of a session's simulator annotation, with the edits the script made in Label Studio
+/// (`tests/fixtures/labelstudio/real/edits.json`).
+fn expected_tracks(data: &Path, id: &str) -> Vec<Track> {
+    let mut tracks = load_tracks(&data.join(format!("{id}.simulator.annotation.json")));
+    let session = surgemark::session::load_session(&data.join(format!("{id}.mcap"))).unwrap();
+    let o = session.time_range().unwrap().0;
+    let shift = |ns: i64, by: f64| ls::to_ns(ls::to_seconds(ns, o) + by, o).unwrap();
+    match id {
+        "suturing_E1_001" => {
+            let s = &mut tracks[0].segments;
+            s[1].label = "G4".into();
+            s[3] = Segment::new(shift(s[3].start_ns, 0.25), shift(s[3].end_ns, -0.25), &s[3].label);
+            let mut f = Track::new("force_states", TrackKind::ForceState, "force_states");
+            f.segments = vec![Segment::new(
+                ls::to_ns(0.5, o).unwrap(),
+                ls::to_ns(2.0, o).unwrap(),
+                "idle",
+            )];
+            tracks.push(f);
+        }
+        "suturing_N1_001" => {
+            tracks[0].segments.pop();
+        }
+        _ => {}
+    }
+    tracks
+}
+
+/// Import one of the real exports into a fresh copy of the sessions: the tracks per session and every warning.
+fn import_real(name: &str) -> (BTreeMap<String, Vec<Track>>, Vec<String>, PathBuf, tempfile::TempDir) {
+    let (dir, data) = real_dataset();
+    let (outcomes, general) =
+        surgemark::cli::labelstudio::import_labelstudio(&real(name), &data, "ls", false).unwrap();
+    let mut warnings = general;
+    let mut by_session = BTreeMap::new();
+    for o in outcomes {
+        warnings.extend(o.warnings);
+        let file = o.path.file_name().unwrap().to_string_lossy().to_string();
+        let id = file.strip_suffix(".ls.annotation.json").unwrap().to_string();
+        // What was written is what the import reported.
+        assert_eq!(load_tracks(&o.path), o.tracks, "{}", o.path.display());
+        by_session.insert(id, o.tracks);
+    }
+    let file = real(name).display().to_string();
+    let warnings = warnings.iter().map(|w| w.replace(&file, "FILE")).collect();
+    (by_session, warnings, data, dir)
+}
+
+fn segment_count(tracks: &BTreeMap<String, Vec<Track>>) -> usize {
+    tracks.values().flatten().map(|t| t.segments.len()).sum()
+}
+
+#[test]
+fn real_snapshot_export_round_trips_edits_and_the_prediction() {
+    let (tracks, warnings, data, _dir) = import_real("export_snapshot.json");
+    assert_eq!(tracks.len(), 4);
+    for (id, t) in &tracks {
+        assert_eq!(*t, expected_tracks(&data, id), "{id}");
+    }
+    let r1 = &tracks["reconstructive_suturing_R1_001"];
+    assert_eq!(
+        r1.iter()
+            .map(|t| (t.name.as_str(), t.read_only, t.segments.len()))
+            .collect::<Vec<_>>(),
+        [("force_states", false, 46), ("force_states PSM2", true, 31)]
+    );
+    // 11 + 77 + 21 (20 surgemes, 1 force state) + 18
+    assert_eq!(segment_count(&tracks), 127);
+    assert_eq!(
+        warnings,
+        [
+            "FILE: task 1 (id 1, session knot_tying_I1_001), annotation 2 (id 6) was cancelled (skipped) in Label \
+             Studio; not imported",
+            "FILE: task 4 (id 4, session suturing_N1_001) has 2 annotations; imported the last, annotation 2 (id \
+             5), not annotation 1 (id 4)",
+        ]
+    );
+}
+
+#[test]
+fn real_quick_export_skips_id_only_predictions_with_a_note() {
+    // The Export button's JSON: `"predictions": [1]`.
+    let text = std::fs::read_to_string(real("export_quick.json")).unwrap();
+    let doc: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(doc[1]["predictions"], serde_json::json!([1]));
+    for name in ["export_quick.json", "export_snapshot_ids.json"] {
+        let (tracks, warnings, data, _dir) = import_real(name);
+        for (id, t) in &tracks {
+            let mut want = expected_tracks(&data, id);
+            // The automatic track is not in this export.
+            want.retain(|t| !t.read_only);
+            assert_eq!(*t, want, "{name}: {id}");
+        }
+        assert_eq!(segment_count(&tracks), 127 - 31, "{name}");
+        assert_eq!(
+            warnings,
+            [
+                "FILE: task 1 (id 1, session knot_tying_I1_001), annotation 2 (id 6) was cancelled (skipped) in \
+                 Label Studio; not imported",
+                "FILE: task 2 (id 2, session reconstructive_suturing_R1_001): prediction listed by id only (1), as \
+                 Label Studio's quick export (the Export button) writes them; skipped: the annotation is what is \
+                 imported (a snapshot export, Export → Create New Snapshot, carries the predictions themselves)",
+                "FILE: task 2 (id 2, session reconstructive_suturing_R1_001): automatic track(s) \"force_states \
+                 PSM2\" left out: this export lists their predictions by id only",
+                "FILE: task 4 (id 4, session suturing_N1_001) has 2 annotations; imported the last, annotation 2 \
+                 (id 5), not annotation 1 (id 4)",
+            ],
+            "{name}"
+        );
+    }
+}
+
+#[test]
+fn real_json_min_export_places_the_regions_of_the_last_annotation() {
+    let (tracks, warnings, data, _dir) = import_real("export_min.json");
+    assert_eq!(tracks.len(), 4);
+    for (id, t) in &tracks {
+        let mut want = expected_tracks(&data, id);
+        want.retain(|t| !t.read_only);
+        assert_eq!(*t, want, "{id}");
+    }
+    assert_eq!(
+        warnings,
+        [
+            "FILE: task 2 (id 2, session reconstructive_suturing_R1_001): automatic track(s) \"force_states PSM2\" \
+             left out: a JSON-MIN export has no predictions",
+            "FILE: task 4 (id 4, session suturing_N1_001) has 2 annotations; imported the last, annotation 2 (id \
+             5), not annotation 1 (id 4)",
+        ]
+    );
+}
+
+#[test]
+fn real_csv_export_is_refused_naming_the_file() {
+    let (_dir, data) = real_dataset();
+    let e = surgemark::cli::labelstudio::import_labelstudio(&real("export.csv"), &data, "ls", false)
+        .unwrap_err();
+    let text = format!("{e:#}").replace(&real("export.csv").display().to_string(), "FILE");
+    assert_eq!(
+        text,
+        "FILE:1:16: not valid JSON: trailing characters at line 1 column 16 (import reads Label Studio's JSON or \
+         JSON-MIN export, not its CSV, TSV or other formats)"
+    );
+    assert_eq!(
+        std::fs::read_dir(&data).unwrap().count(),
+        8,
+        "nothing written"
+    );
+}
+
+#[test]
+fn real_config_lists_the_channels_every_task_has_with_units_and_formats() {
+    let config = std::fs::read_to_string(real("config.xml")).unwrap();
+    let doc = roxmltree::Document::parse(&config).unwrap();
+    let chans: Vec<(&str, Option<&str>, Option<&str>)> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("Channel"))
+        .map(|n| {
+            (
+                n.attribute("column").unwrap(),
+                n.attribute("units"),
+                n.attribute("displayFormat"),
+            )
+        })
+        .collect();
+    // PSM1 and PSM2 pose and twist: 2 × (7 + 6); the MTMs, jaws and wrenches are not in every session.
+    assert_eq!(chans.len(), 26);
+    assert_eq!(
+        chans[7],
+        ("/PSM1/measured_cv/twist.linear.x", Some("m/s"), Some(",.2f"))
+    );
+    assert_eq!(
+        chans[0],
+        ("/PSM1/measured_cp/pose.position.x", Some("m"), Some(",.2f"))
+    );
+    assert!(chans.iter().all(|c| c.2.is_some()), "{chans:?}");
+    let tasks: Value =
+        serde_json::from_str(&std::fs::read_to_string(real("tasks.json")).unwrap()).unwrap();
+    assert_eq!(tasks.as_array().unwrap().len(), 4);
+}
+
+#[test]
+fn export_of_sessions_with_different_channels_shares_them_or_splits_by_channel_set() {
+    let (dir, data) = real_dataset();
+    let out = dir.path().join("ls");
+    let msg = run_ok(
+        bin()
+            .args(["export", "labelstudio"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&out),
+    );
+    assert!(
+        msg.contains("the labelling config (26 channel(s))")
+            && msg.contains("left out 50 channel(s) that not every session has"),
+        "{msg}"
+    );
+    let config = std::fs::read_to_string(out.join("config.xml")).unwrap();
+    let channels: Vec<String> = roxmltree::Document::parse(&config)
+        .unwrap()
+        .descendants()
+        .filter(|n| n.has_tag_name("Channel"))
+        .map(|n| n.attribute("column").unwrap().to_string())
+        .collect();
+    let header = |p: &Path| -> Vec<String> {
+        let t = std::fs::read_to_string(p).unwrap();
+        t.lines().next().unwrap().split(',').skip(1).map(str::to_string).collect()
+    };
+    for s in REAL_SESSIONS {
+        let id = s.rsplit('/').next().unwrap();
+        // Every CSV has exactly the config's channels, so every task renders.
+        assert_eq!(header(&out.join(format!("{id}.csv"))), channels, "{id}");
+    }
+    // One project per channel set: the three 30 Hz bench-top trials (PSMs, MTMs, jaws, grippers: 64) and the
+    // dVRK session (PSMs, jaws and wrenches: 38).
+    let split = dir.path().join("split");
+    let msg = run_ok(
+        bin()
+            .args(["export", "labelstudio"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&split)
+            .arg("--split-by-channels"),
+    );
+    assert!(!msg.contains("left out"), "{msg}");
+    let projects: Vec<(usize, Vec<String>)> = ["channels-1", "channels-2"]
+        .iter()
+        .map(|d| {
+            let tasks: Value = serde_json::from_str(
+                &std::fs::read_to_string(split.join(d).join("tasks.json")).unwrap(),
+            )
+            .unwrap();
+            let ids: Vec<String> = tasks
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|t| t["data"]["session_id"].as_str().unwrap().to_string())
+                .collect();
+            let config = std::fs::read_to_string(split.join(d).join("config.xml")).unwrap();
+            let n = config.matches("<Channel ").count();
+            for id in &ids {
+                assert_eq!(
+                    header(&split.join(d).join(format!("{id}.csv"))).len(),
+                    n,
+                    "{d}/{id}"
+                );
+            }
+            (n, ids)
+        })
+        .collect();
+    assert_eq!(
+        projects,
+        [
+            (
+                64,
+                vec![
+                    "knot_tying_I1_001".to_string(),
+                    "suturing_E1_001".into(),
+                    "suturing_N1_001".into()
+                ]
+            ),
+            (38, vec!["reconstructive_suturing_R1_001".to_string()]),
+        ]
+    );
+    assert!(!split.join("channels-3").exists());
+}
+
+#[test]
+fn id_only_predictions_are_skipped_json_min_records_become_annotations() {
+    let p = Path::new("x.json");
+    let tasks = ls::parse(
+        r#"[{"id": 5, "data": {"session_id": "trial"}, "annotations": [], "predictions": [3, 4]}]"#,
+        p,
+    )
+    .unwrap();
+    assert_eq!(tasks[0].prediction_ids, [3, 4]);
+    assert!(tasks[0].predictions.is_empty() && tasks[0].annotation.is_none());
+    assert_eq!(
+        tasks[0].warnings,
+        ["x.json: task 1 (id 5, session trial): 2 predictions listed by id only (3, 4), as Label Studio's quick \
+          export (the Export button) writes them; skipped: the annotation is what is imported (a snapshot export, \
+          Export → Create New Snapshot, carries the predictions themselves)"]
+    );
+    // JSON-MIN: two records of task 5 (newest first, as Label Studio writes them), one of task 6 without regions.
+    let min = r#"[
+      {"session_id": "trial", "id": 5, "annotation_id": 12, "annotator": 1,
+       "surgemes": [{"start": 1, "end": 2, "instant": false, "timeserieslabels": ["G2"]}],
+       "notes": [{"start": 0.5, "end": 0.75, "instant": false, "timeserieslabels": ["slip"]}],
+       "quality": "good"},
+      {"session_id": "trial", "id": 5, "annotation_id": 11, "annotator": 1,
+       "surgemes": [{"start": 0, "end": 1, "instant": false, "timeserieslabels": ["G1"]}]},
+      {"session_id": "other", "id": 6, "annotation_id": 13, "annotator": 2}
+    ]"#;
+    let tasks = ls::parse(min, p).unwrap();
+    assert_eq!(tasks.len(), 2);
+    assert_eq!(tasks[0].format, ls::ExportFormat::JsonMin);
+    assert_eq!(
+        tasks[0].annotation.as_ref().unwrap().place,
+        "task 1 (id 5, session trial), annotation 2 (id 12)"
+    );
+    let mut w = tasks[0].warnings.clone();
+    let t = ls::tracks_of(&tasks[0], p, clock(), None, &mut w).unwrap();
+    assert_eq!(
+        t.iter()
+            .map(|t| (t.name.as_str(), t.segments.clone()))
+            .collect::<Vec<_>>(),
+        [
+            ("surgemes", vec![seg(1000, 2000, "G2")]),
+            ("force_states", vec![]),
+            ("notes", vec![seg(500, 750, "slip")]),
+        ]
+    );
+    assert_eq!(
+        w,
+        ["x.json: task 1 (id 5, session trial) has 2 annotations; imported the last, annotation 2 (id 12), not \
+          annotation 1 (id 11)"]
+    );
+    assert!(tasks[1].annotation.as_ref().unwrap().results.is_empty());
+    // A JSON-MIN region without an end is refused with its place.
+    let e = ls::parse(
+        r#"[{"session_id": "trial", "id": 5, "annotation_id": 1, "surgemes": [{"start": 1, "timeserieslabels": ["G1"]}]}]"#,
+        p,
+    )
+    .and_then(|t| ls::tracks_of(&t[0], p, clock(), None, &mut Vec::new()))
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "x.json: task 1 (id 5, session trial), annotation 1 (id 1), result 1: \"surgemes\": value has no end"
+    );
+    // A list mixing records and something else.
+    assert_eq!(
+        ls::parse(r#"[{"session_id": "trial", "id": 5}, 3]"#, p)
+            .unwrap_err()
+            .to_string(),
+        "x.json: record 2: is a number, not a task record (the other records are of Label Studio's JSON-MIN export)"
+    );
+}
+
+#[test]
+fn no_real_export_panics_when_cut_anywhere() {
+    let p = Path::new("t.json");
+    let v = Vocabularies::builtin();
+    for name in ["export_quick.json", "export_min.json", "export_snapshot.json"] {
+        let text = std::fs::read_to_string(real(name)).unwrap();
+        for cut in (0..text.len()).step_by(97) {
+            let Some(t) = text.get(..cut) else { continue };
+            if let Ok(tasks) = ls::parse(t, p) {
+                for task in &tasks {
+                    let _ = ls::tracks_of(task, p, clock(), Some(&v), &mut Vec::new());
+                }
+            }
+        }
+    }
 }

@@ -190,11 +190,31 @@ pub fn to_task(tracks: &[Track], opts: &TaskOptions<'_>) -> Value {
     Value::Object(task)
 }
 
-/// A channel of the `TimeSeries` object: the CSV column and its unit, when known.
+/// A channel of the `TimeSeries` object: the CSV column, its unit when known and the d3 number format of its
+/// axis ticks (`displayFormat`; empty: Label Studio's default `.1f`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ConfigChannel {
     pub column: String,
     pub units: Option<String>,
+    pub display_format: String,
+}
+
+/// The d3 number format of a channel's axis whose values lie in `[min, max]`: enough decimals to tell apart
+/// ticks a tenth of the range apart (Label Studio draws about ten ticks per channel; its default `.1f` prints
+/// every tick of a channel in m/s, ranging over a few cm/s, as `0.0`). `,.1f` for an empty or constant-zero
+/// channel.
+pub fn display_format(min: f64, max: f64) -> String {
+    let span = if max > min {
+        max - min
+    } else {
+        max.abs().max(min.abs())
+    };
+    if !span.is_finite() || span <= 0.0 {
+        return ",.1f".to_string();
+    }
+    // Decimals of a tick step of span / 10: 0.004 → 3, 0.4 → 1, 40 → 0.
+    let decimals = (-(span / 10.0).log10().floor()).clamp(0.0, 9.0) as usize;
+    format!(",.{decimals}f")
 }
 
 /// Distinct colours for labels and channels (Label Studio's `background` / `strokeColor`).
@@ -264,6 +284,9 @@ pub fn config_xml(
         if let Some(u) = &c.units {
             let _ = write!(x, " units=\"{}\"", xml_attr(u));
         }
+        if !c.display_format.is_empty() {
+            let _ = write!(x, " displayFormat=\"{}\"", xml_attr(&c.display_format));
+        }
         x.push_str("/>\n");
     }
     x.push_str("  </TimeSeries>\n</View>\n");
@@ -326,7 +349,10 @@ pub enum LsError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}:{line}:{column}: not valid JSON: {message}")]
+    #[error(
+        "{path}:{line}:{column}: not valid JSON: {message} (import reads Label Studio's JSON or JSON-MIN export, \
+         not its CSV, TSV or other formats)"
+    )]
     Json {
         path: PathBuf,
         line: usize,
@@ -394,6 +420,17 @@ pub struct ResultSet {
     pub results: Vec<Value>,
 }
 
+/// Which of Label Studio's JSON exports a file is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExportFormat {
+    /// `JSON`: a list of tasks with `data`, `annotations` and `predictions` (the quick export of the Export
+    /// button lists predictions by id, a snapshot as objects when asked to).
+    Json,
+    /// `JSON_MIN`: a record per annotation with the data keys and each control's regions at the top level; no
+    /// predictions, no cancelled annotations.
+    JsonMin,
+}
+
 /// A task of the export, before its session is known.
 #[derive(Debug, Clone)]
 pub struct Task {
@@ -408,6 +445,9 @@ pub struct Task {
     /// The annotation imported (`None`: the task has no annotation that was not cancelled).
     pub annotation: Option<ResultSet>,
     pub predictions: Vec<ResultSet>,
+    /// Predictions the export lists by id only (the quick export); they are not imported.
+    pub prediction_ids: Vec<i64>,
+    pub format: ExportFormat,
     pub warnings: Vec<LsWarning>,
 }
 
@@ -446,6 +486,101 @@ fn describe(v: &Value) -> &'static str {
     }
 }
 
+/// Keys of a JSON-MIN record that describe its annotation, not the task's data.
+const MIN_ANNOTATION_KEYS: [&str; 6] = [
+    "annotation_id",
+    "annotator",
+    "created_at",
+    "updated_at",
+    "lead_time",
+    "agreement",
+];
+
+/// A record of Label Studio's JSON-MIN export: the task's data keys, `id` and the annotation's keys at the top
+/// level, no `data`.
+fn is_min_record(v: &Value) -> bool {
+    v.as_object().is_some_and(|o| {
+        !o.contains_key("data")
+            && (o.contains_key(DATA_SESSION_ID) || o.contains_key("annotation_id"))
+    })
+}
+
+/// A JSON-MIN value holding a control's regions: a list of `{start, end, instant, timeserieslabels}`.
+fn is_min_regions(v: &Value) -> bool {
+    v.as_array().is_some_and(|a| {
+        !a.is_empty()
+            && a.iter().all(|r| {
+                r.get(RESULT_TYPE).is_some() || (r.get("start").is_some() && r.get("end").is_some())
+            })
+    })
+}
+
+/// JSON-MIN records (one per annotation, `{<data keys>, id, <control>: [regions], annotation_id, annotator, ...}`)
+/// → tasks of the JSON export: the records of one task `id` become its annotations, in order, each control's
+/// regions `timeserieslabels` results with that `from_name`. JSON-MIN leaves out cancelled annotations,
+/// predictions and region ids.
+fn from_json_min(records: Vec<Value>, path: &Path) -> Result<Vec<Value>, LsError> {
+    let mut tasks: Vec<(Option<i64>, Map<String, Value>, Vec<Value>)> = Vec::new();
+    for (i, r) in records.into_iter().enumerate() {
+        let Value::Object(r) = r else {
+            return Err(LsError::Invalid {
+                path: path.to_path_buf(),
+                place: format!("record {}", i + 1),
+                message: format!(
+                    "is {}, not a task record (the other records are of Label Studio's JSON-MIN export)",
+                    describe(&r)
+                ),
+            });
+        };
+        let id = r.get("id").and_then(Value::as_i64);
+        let mut data = Map::new();
+        let mut annotation = Map::new();
+        let mut result = Vec::new();
+        for (k, v) in r {
+            if k == "id" {
+                continue;
+            }
+            if MIN_ANNOTATION_KEYS.contains(&k.as_str()) {
+                annotation.insert(k, v);
+            } else if k != DATA_TRACKS && is_min_regions(&v) {
+                let Value::Array(regions) = v else {
+                    continue;
+                };
+                for region in regions {
+                    result.push(json!({
+                        "from_name": k,
+                        "to_name": TO_NAME,
+                        "type": RESULT_TYPE,
+                        "value": region,
+                    }));
+                }
+            } else {
+                data.insert(k, v);
+            }
+        }
+        let annotation = (!result.is_empty() || annotation.contains_key("annotation_id")).then(|| {
+            json!({
+                "id": annotation.get("annotation_id").cloned().unwrap_or(Value::Null),
+                "completed_by": annotation.get("annotator").cloned().unwrap_or(Value::Null),
+                "result": result,
+            })
+        });
+        match tasks.iter_mut().find(|t| id.is_some() && t.0 == id) {
+            Some(t) => t.2.extend(annotation),
+            None => tasks.push((id, data, annotation.into_iter().collect())),
+        }
+    }
+    Ok(tasks
+        .into_iter()
+        .map(|(id, data, mut annotations)| {
+            // JSON-MIN lists a task's annotations newest first; the JSON export (and the import's choice of
+            // the last one) oldest first. Ids grow as annotations are made.
+            annotations.sort_by_key(|a| a.get("id").and_then(Value::as_i64).unwrap_or(i64::MIN));
+            json!({ "id": id, "data": data, "annotations": annotations })
+        })
+        .collect())
+}
+
 /// Read a Label Studio JSON export (`[task, ...]`).
 pub fn read(path: &Path) -> Result<Vec<Task>, LsError> {
     let bytes = std::fs::read(path).map_err(|source| LsError::Io {
@@ -469,7 +604,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<Task>, LsError> {
         place,
         message,
     };
+    let mut format = ExportFormat::Json;
     let tasks = match doc {
+        Value::Array(a) if a.iter().any(is_min_record) => {
+            format = ExportFormat::JsonMin;
+            from_json_min(a, path)?
+        }
         Value::Array(a) => a,
         // A single task (Label Studio's export of one task, or a hand-made file).
         Value::Object(o) if o.contains_key("data") => vec![Value::Object(o)],
@@ -612,7 +752,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<Task>, LsError> {
             ));
         }
         let mut predictions = Vec::new();
+        let mut prediction_ids = Vec::new();
         for (pi, p) in list(&mut t, "predictions")?.into_iter().enumerate() {
+            // The quick export (`GET /api/projects/{id}/export`, the Export button) lists predictions by id.
+            if let Some(pid) = p.as_i64() {
+                prediction_ids.push(pid);
+                continue;
+            }
             let Value::Object(mut p) = p else {
                 return Err(invalid(
                     format!("{tp}, prediction {}", pi + 1),
@@ -638,6 +784,24 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<Task>, LsError> {
                 )),
             }
         }
+        if !prediction_ids.is_empty() {
+            warnings.push(format!(
+                "{}: {tp}: {} listed by id only ({}), as Label Studio's quick export (the Export button) writes \
+                 them; skipped: the annotation is what is imported (a snapshot export, Export → Create New \
+                 Snapshot, carries the predictions themselves)",
+                path.display(),
+                if prediction_ids.len() == 1 {
+                    "prediction".to_string()
+                } else {
+                    format!("{} predictions", prediction_ids.len())
+                },
+                prediction_ids
+                    .iter()
+                    .map(i64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
         out.push(Task {
             index,
             id,
@@ -646,6 +810,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<Task>, LsError> {
             declared,
             annotation: chosen,
             predictions,
+            prediction_ids,
+            format,
             warnings,
         });
     }
@@ -745,6 +911,28 @@ pub fn tracks_of(
         };
         tracks[i].segments =
             check_regions(&regions, path, clock, &tracks[i], vocabularies, warnings)?;
+    }
+    // Automatic tracks whose predictions the export lists by id only, or leaves out (JSON-MIN), are not in it:
+    // leave them out rather than import them empty.
+    if !task.prediction_ids.is_empty() || task.format == ExportFormat::JsonMin {
+        let missing: Vec<String> = tracks
+            .iter()
+            .filter(|t| t.read_only && !filled.contains(&t.name))
+            .map(|t| format!("{:?}", t.name))
+            .collect();
+        if !missing.is_empty() {
+            warnings.push(format!(
+                "{}: {}: automatic track(s) {} left out: {}",
+                path.display(),
+                task.place(),
+                missing.join(", "),
+                match task.format {
+                    ExportFormat::JsonMin => "a JSON-MIN export has no predictions",
+                    ExportFormat::Json => "this export lists their predictions by id only",
+                }
+            ));
+            tracks.retain(|t| !t.read_only || filled.contains(&t.name));
+        }
     }
     Ok(tracks)
 }
@@ -928,5 +1116,21 @@ mod tests {
             assert_eq!(to_ns(to_seconds(o + d, o), o), Some(o + d), "{d}");
         }
         assert_eq!(xml_attr("a<\"b\"&\u{7}"), "a&lt;&quot;b&quot;&amp;");
+    }
+
+    #[test]
+    fn display_formats_resolve_a_tenth_of_the_range() {
+        // A position over 4 cm: ticks every 5 mm need 3 decimals (2 print 0.03 twice).
+        assert_eq!(display_format(0.0, 0.04), ",.3f");
+        assert_eq!(display_format(-0.012, 0.008), ",.3f");
+        assert_eq!(display_format(0.0, 1.0), ",.1f");
+        assert_eq!(display_format(0.0, 0.9), ",.2f");
+        assert_eq!(display_format(-20.0, 180.0), ",.0f");
+        assert_eq!(display_format(1e-6, 6e-6), ",.7f");
+        // A constant channel: by its magnitude.
+        assert_eq!(display_format(0.05, 0.05), ",.3f");
+        assert_eq!(display_format(0.0, 0.0), ",.1f");
+        assert_eq!(display_format(f64::INFINITY, f64::NEG_INFINITY), ",.1f");
+        assert_eq!(display_format(0.0, 1e-30), ",.9f");
     }
 }

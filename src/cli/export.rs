@@ -104,10 +104,13 @@ as an RGB PNG; the frame's own time is printed."
     #[command(
         after_help = "Writes OUT/tasks.json (a task per session: data.csv, data.session_id, the annotation's \
 manual tracks as `annotations`, its automatic tracks as `predictions`, regions of type timeserieslabels), \
-OUT/config.xml (the labelling config: a TimeSeries `ts` over $csv with a Channel per column, TimeSeriesLabels \
-`surgemes` with G1..G15, `force_states`, and one per other track) and OUT/<session id>.csv (column `time` in \
-seconds from the session's first timestamp, a column per channel). Region times are seconds from the session's \
-first timestamp too. Import Label Studio's JSON export back with `surgemark import labelstudio`."
+OUT/config.xml (the labelling config: a TimeSeries `ts` over $csv with a Channel per column, with its unit and \
+number format, TimeSeriesLabels `surgemes` with G1..G15, `force_states`, and one per other track) and \
+OUT/<session id>.csv (column `time` in seconds from the session's first timestamp, a column per channel). The \
+channels are those every session has (Label Studio's time-series view stays blank for a task whose CSV lacks a \
+config channel); --split-by-channels writes one such project per distinct channel set into OUT/channels-<k>/. \
+Region times are seconds from the session's first timestamp too. Import Label Studio's JSON export (the Export \
+button's JSON, a snapshot's JSON, or JSON-MIN) back with `surgemark import labelstudio`."
     )]
     Labelstudio {
         /// A dataset folder (searched recursively for .mcap sessions) or one session file.
@@ -127,6 +130,10 @@ first timestamp too. Import Label Studio's JSON export back with `surgemark impo
         /// '/data/local-files/?d=labelstudio/' (default: the bare file name).
         #[arg(long, default_value = "")]
         csv_url: String,
+        /// One project per distinct channel set (OUT/channels-<k>/, each with its config, tasks and CSVs)
+        /// instead of one project of the channels every session has.
+        #[arg(long)]
+        split_by_channels: bool,
     },
 }
 
@@ -199,6 +206,7 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
             annotator,
             rate,
             csv_url,
+            split_by_channels,
         } => super::labelstudio::run_export(
             &dataset,
             &out,
@@ -207,6 +215,7 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
                 annotator: annotator.as_deref(),
                 rate,
                 csv_url: &csv_url,
+                split_by_channels,
             },
         ),
     }

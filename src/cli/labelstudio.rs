@@ -36,61 +36,68 @@ pub struct ExportOptions<'a> {
     pub rate: Option<f64>,
     /// Prefix of the CSV URLs in the tasks (`data.csv = PREFIX<id>.csv`).
     pub csv_url: &'a str,
+    /// One project per distinct channel set (`OUT/channels-<k>/`) instead of one of the shared channels.
+    pub split_by_channels: bool,
 }
 
-/// What an export wrote.
+/// What an export wrote: one Label Studio project (config, tasks, CSVs) or, with `split_by_channels`, one per
+/// distinct channel set.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Exported {
+    pub projects: Vec<ExportedProject>,
+    /// Channels left out of the one project because some session lacks them (none with `split_by_channels`).
+    pub left_out: Vec<String>,
+}
+
+/// One project of an export.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExportedProject {
+    pub dir: PathBuf,
     pub tasks: PathBuf,
     pub config: PathBuf,
     pub csvs: Vec<PathBuf>,
+    /// The config's channels (the CSV columns after `time`).
+    pub channels: Vec<String>,
     /// Sessions with an annotation in their task, as (session id, annotation file).
     pub annotated: Vec<(String, PathBuf)>,
 }
 
-/// The CSV of one session: header `time,<channel>...`, a row per sample time; and its channels for the config.
-fn session_csv(
+/// A session's samples as the task CSV will hold them: a time base and a column per channel.
+struct SessionTable {
+    channels: Vec<ConfigChannel>,
+    times: Vec<i64>,
+    columns: Vec<Vec<f64>>,
+}
+
+/// The samples of the chosen channels of one session, on one time base.
+fn session_table(
     session: &Session,
     session_path: &Path,
-    origin_ns: i64,
     opts: &ExportOptions<'_>,
-) -> anyhow::Result<(Vec<u8>, Vec<ConfigChannel>)> {
+) -> anyhow::Result<SessionTable> {
     let refs = select_channels(session, opts.channels)
         .with_context(|| format!("{}", session_path.display()))?;
-    let names: Vec<String> = refs
+    let channels: Vec<ConfigChannel> = refs
         .iter()
         .map(|c| {
             let st = &session.streams[c.stream];
-            st.full_name(&st.channels[c.channel])
-        })
-        .collect();
-    let channels: Vec<ConfigChannel> = refs
-        .iter()
-        .zip(&names)
-        .map(|(c, n)| {
-            let st = &session.streams[c.stream];
             ConfigChannel {
-                column: n.clone(),
+                column: st.full_name(&st.channels[c.channel]),
                 units: channel_unit(st, &st.channels[c.channel].name).map(str::to_string),
+                display_format: String::new(),
             }
         })
         .collect();
-    let time = |t: i64| ls::csv_seconds(t, origin_ns);
-    let mut buf = Vec::new();
     match opts.rate {
         Some(r) => {
             let rs = resample(session, &refs, &Resampler::new(r)).with_context(|| {
                 format!("{}: cannot resample at {r} Hz", session_path.display())
             })?;
-            let cols: Vec<&[f64]> = rs.columns.iter().map(Vec::as_slice).collect();
-            write_columns(
-                &mut buf,
-                ls::TIME_COLUMN,
-                &names,
-                &rs.timestamps,
-                &cols,
-                &time,
-            )?;
+            Ok(SessionTable {
+                channels,
+                times: rs.timestamps,
+                columns: rs.columns,
+            })
         }
         None => {
             let tables = wide_tables(session, &refs);
@@ -108,18 +115,30 @@ fn session_csv(
                     topics.join(", ")
                 );
             }
-            let times = &session.streams[refs[0].stream].timestamps;
-            write_columns(
-                &mut buf,
-                ls::TIME_COLUMN,
-                &names,
-                times,
-                &table_columns(session, &refs),
-                &time,
-            )?;
+            Ok(SessionTable {
+                channels,
+                times: session.streams[refs[0].stream].timestamps.clone(),
+                columns: table_columns(session, &refs)
+                    .into_iter()
+                    .map(<[f64]>::to_vec)
+                    .collect(),
+            })
         }
     }
-    Ok((buf, channels))
+}
+
+/// The CSV of one session with the columns `channels` (all of which it has): header `time,<channel>...`, a row
+/// per sample time.
+fn session_csv(table: &SessionTable, channels: &[String], origin_ns: i64) -> anyhow::Result<Vec<u8>> {
+    let cols: Vec<&[f64]> = channels
+        .iter()
+        .filter_map(|c| table.channels.iter().position(|x| x.column == *c))
+        .map(|i| table.columns[i].as_slice())
+        .collect();
+    let time = |t: i64| ls::csv_seconds(t, origin_ns);
+    let mut buf = Vec::new();
+    write_columns(&mut buf, ls::TIME_COLUMN, channels, &table.times, &cols, &time)?;
+    Ok(buf)
 }
 
 /// The annotation file of a session to export: `--annotator`'s, else the only one.
@@ -148,7 +167,28 @@ pub(crate) fn annotation_for(
     }
 }
 
+/// A session read for the export.
+struct Prepared {
+    id: String,
+    origin_ns: i64,
+    session_hash: String,
+    table: SessionTable,
+    tracks: Vec<Track>,
+    annotator: String,
+    annotation_file: Option<PathBuf>,
+}
+
+/// Name of the sub-folder of the project of the `k`th distinct channel set (from 1) with `split_by_channels`.
+pub fn channel_set_dir(k: usize) -> String {
+    format!("channels-{k}")
+}
+
 /// Export the sessions under `dataset` (a folder, searched recursively, or one session file) into `out`.
+///
+/// Label Studio's time-series view fails for a task whose CSV lacks a channel of the config (the page stays
+/// blank), so a project's config lists only channels every one of its sessions has: by default one project in
+/// `out` with the channels all sessions share (the others are in `Exported::left_out`); with
+/// `split_by_channels` one project per distinct channel set in `out/channels-<k>/`, each with all its channels.
 pub fn export_labelstudio(
     dataset: &Path,
     out: &Path,
@@ -164,12 +204,7 @@ pub fn export_labelstudio(
     }
     let vocabularies = Vocabularies::load_default().unwrap_or_else(|_| Vocabularies::builtin());
     let files = session_files(&[dataset.to_path_buf()])?;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut tasks = Vec::new();
-    let mut all_tracks: Vec<Track> = Vec::new();
-    let mut channels: Vec<ConfigChannel> = Vec::new();
-    let mut csvs = Vec::new();
-    let mut annotated = Vec::new();
+    let mut prepared: Vec<Prepared> = Vec::new();
     let mut ids: BTreeMap<String, PathBuf> = BTreeMap::new();
     for path in &files {
         let id = store::session_id(path);
@@ -188,17 +223,8 @@ pub fn export_labelstudio(
                 path.display()
             );
         };
-        let (csv, chans) = session_csv(&session, path, origin_ns, opts)?;
-        for c in chans {
-            if !channels.iter().any(|x| x.column == c.column) {
-                channels.push(c);
-            }
-        }
-        let csv_path = out.join(format!("{id}.csv"));
-        store::write_atomic(&csv_path, &csv)
-            .with_context(|| format!("cannot write {}", csv_path.display()))?;
-        csvs.push(csv_path);
-        let (tracks, annotator) = match annotation_for(path, opts.annotator)? {
+        let table = session_table(&session, path, opts)?;
+        let (tracks, annotator, annotation_file) = match annotation_for(path, opts.annotator)? {
             Some(ap) => {
                 let loaded = store::load(
                     &ap,
@@ -210,10 +236,13 @@ pub fn export_labelstudio(
                 for w in &loaded.warnings {
                     eprintln!("warning: {w}");
                 }
-                annotated.push((id.clone(), ap));
-                (loaded.annotation.tracks, loaded.annotation.annotator)
+                (
+                    loaded.annotation.tracks,
+                    loaded.annotation.annotator,
+                    Some(ap),
+                )
             }
-            None => (Vec::new(), String::new()),
+            None => (Vec::new(), String::new(), None),
         };
         for t in &tracks {
             if let Some(s) = t.segments.iter().find(|s| s.start_ns < origin_ns) {
@@ -228,34 +257,142 @@ pub fn export_labelstudio(
                 );
             }
         }
-        let csv_url = format!("{}{id}.csv", opts.csv_url);
-        tasks.push(ls::to_task(
-            &tracks,
-            &TaskOptions {
-                origin_ns,
-                session_id: &id,
-                session_hash: &session.meta.content_hash,
-                annotator: &annotator,
-                csv: &csv_url,
-            },
-        ));
-        all_tracks.extend(tracks);
+        prepared.push(Prepared {
+            id,
+            origin_ns,
+            session_hash: session.meta.content_hash.clone(),
+            table,
+            tracks,
+            annotator,
+            annotation_file,
+        });
     }
-    let config = ls::config_xml(&channels, &ls::controls_for(&all_tracks, &vocabularies));
-    let config_path = out.join(CONFIG_FILE);
-    store::write_atomic(&config_path, config.as_bytes())
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let mut text = serde_json::to_string_pretty(&tasks).context("cannot serialise the tasks")?;
-    text.push('\n');
-    let tasks_path = out.join(TASKS_FILE);
-    store::write_atomic(&tasks_path, text.as_bytes())
-        .with_context(|| format!("cannot write {}", tasks_path.display()))?;
-    Ok(Exported {
-        tasks: tasks_path,
-        config: config_path,
-        csvs,
-        annotated,
-    })
+    let names = |p: &Prepared| -> Vec<String> {
+        p.table.channels.iter().map(|c| c.column.clone()).collect()
+    };
+    // (channels of the project, its sessions)
+    let mut groups: Vec<(Vec<String>, Vec<usize>)> = Vec::new();
+    let mut left_out: Vec<String> = Vec::new();
+    if opts.split_by_channels {
+        for (i, p) in prepared.iter().enumerate() {
+            let mut key = names(p);
+            key.sort();
+            match groups.iter_mut().find(|(c, _)| {
+                let mut k = c.clone();
+                k.sort();
+                k == key
+            }) {
+                Some(g) => g.1.push(i),
+                None => groups.push((names(p), vec![i])),
+            }
+        }
+    } else if let Some(first) = prepared.first() {
+        let shared: Vec<String> = names(first)
+            .into_iter()
+            .filter(|c| {
+                prepared
+                    .iter()
+                    .all(|p| p.table.channels.iter().any(|x| x.column == *c))
+            })
+            .collect();
+        for p in &prepared {
+            for c in names(p) {
+                if !shared.contains(&c) && !left_out.contains(&c) {
+                    left_out.push(c);
+                }
+            }
+        }
+        if shared.is_empty() {
+            bail!(
+                "the {} sessions under {} have no channel in common, and a Label Studio project shows only \
+                 channels every task's CSV has: export one project per channel set with --split-by-channels, or \
+                 choose channels with --channels",
+                prepared.len(),
+                dataset.display()
+            );
+        }
+        groups.push((shared, (0..prepared.len()).collect()));
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut projects = Vec::with_capacity(groups.len());
+    for (k, (channels, members)) in groups.iter().enumerate() {
+        let (dir, url_prefix) = if opts.split_by_channels {
+            let sub = channel_set_dir(k + 1);
+            (out.join(&sub), format!("{}{sub}/", opts.csv_url))
+        } else {
+            (out.to_path_buf(), opts.csv_url.to_string())
+        };
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let config_channels: Vec<ConfigChannel> = channels
+            .iter()
+            .map(|c| {
+                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                let mut units = None;
+                for p in members.iter().map(|&i| &prepared[i]) {
+                    if let Some(j) = p.table.channels.iter().position(|x| x.column == *c) {
+                        units = units.or_else(|| p.table.channels[j].units.clone());
+                        for v in p.table.columns[j].iter().filter(|v| v.is_finite()) {
+                            lo = lo.min(*v);
+                            hi = hi.max(*v);
+                        }
+                    }
+                }
+                ConfigChannel {
+                    column: c.clone(),
+                    units,
+                    display_format: ls::display_format(lo, hi),
+                }
+            })
+            .collect();
+        let mut tasks = Vec::with_capacity(members.len());
+        let mut csvs = Vec::with_capacity(members.len());
+        let mut annotated = Vec::new();
+        let mut all_tracks: Vec<&Track> = Vec::new();
+        for p in members.iter().map(|&i| &prepared[i]) {
+            let csv = session_csv(&p.table, channels, p.origin_ns)?;
+            let csv_path = dir.join(format!("{}.csv", p.id));
+            store::write_atomic(&csv_path, &csv)
+                .with_context(|| format!("cannot write {}", csv_path.display()))?;
+            csvs.push(csv_path);
+            if let Some(a) = &p.annotation_file {
+                annotated.push((p.id.clone(), a.clone()));
+            }
+            let csv_url = format!("{url_prefix}{}.csv", p.id);
+            tasks.push(ls::to_task(
+                &p.tracks,
+                &TaskOptions {
+                    origin_ns: p.origin_ns,
+                    session_id: &p.id,
+                    session_hash: &p.session_hash,
+                    annotator: &p.annotator,
+                    csv: &csv_url,
+                },
+            ));
+            all_tracks.extend(&p.tracks);
+        }
+        let config = ls::config_xml(
+            &config_channels,
+            &ls::controls_for(all_tracks, &vocabularies),
+        );
+        let config_path = dir.join(CONFIG_FILE);
+        store::write_atomic(&config_path, config.as_bytes())
+            .with_context(|| format!("cannot write {}", config_path.display()))?;
+        let mut text =
+            serde_json::to_string_pretty(&tasks).context("cannot serialise the tasks")?;
+        text.push('\n');
+        let tasks_path = dir.join(TASKS_FILE);
+        store::write_atomic(&tasks_path, text.as_bytes())
+            .with_context(|| format!("cannot write {}", tasks_path.display()))?;
+        projects.push(ExportedProject {
+            dir,
+            tasks: tasks_path,
+            config: config_path,
+            csvs,
+            channels: channels.clone(),
+            annotated,
+        });
+    }
+    Ok(Exported { projects, left_out })
 }
 
 /// Import a Label Studio JSON export into the annotations (of `annotator`) of the sessions under `dataset`.
@@ -425,13 +562,39 @@ pub fn import_report(file: &Path, outcomes: &[Outcome]) -> String {
 /// `export labelstudio`: export and print what was written.
 pub fn run_export(dataset: &Path, out: &Path, opts: &ExportOptions<'_>) -> anyhow::Result<()> {
     let e = export_labelstudio(dataset, out, opts)?;
-    println!(
-        "wrote {} task(s) ({} with an annotation) to {}, the labelling config to {} and {} CSV file(s)",
-        e.csvs.len(),
-        e.annotated.len(),
-        e.tasks.display(),
-        e.config.display(),
-        e.csvs.len()
-    );
+    print!("{}", export_report(&e));
     Ok(())
+}
+
+/// The text `surgemark export labelstudio` prints.
+pub fn export_report(e: &Exported) -> String {
+    let mut r = String::new();
+    for p in &e.projects {
+        let _ = writeln!(
+            r,
+            "wrote {} task(s) ({} with an annotation) to {}, the labelling config ({} channel(s)) to {} and {} \
+             CSV file(s)",
+            p.csvs.len(),
+            p.annotated.len(),
+            p.tasks.display(),
+            p.channels.len(),
+            p.config.display(),
+            p.csvs.len()
+        );
+    }
+    if !e.left_out.is_empty() {
+        let _ = writeln!(
+            r,
+            "left out {} channel(s) that not every session has (Label Studio shows a blank page for a task \
+             whose CSV lacks a config channel): {}; export one project per channel set with \
+             --split-by-channels to label them",
+            e.left_out.len(),
+            if e.left_out.len() > 6 {
+                format!("{}, …", e.left_out[..6].join(", "))
+            } else {
+                e.left_out.join(", ")
+            }
+        );
+    }
+    r
 }
