@@ -1101,7 +1101,7 @@ fn real_config_lists_the_channels_every_task_has_with_units_and_formats() {
     );
     assert_eq!(
         chans[0],
-        ("/PSM1/measured_cp/pose.position.x", Some("m"), Some(",.2f"))
+        ("/PSM1/measured_cp/pose.position.x", Some("m"), Some(",.3f"))
     );
     assert!(chans.iter().all(|c| c.2.is_some()), "{chans:?}");
     let tasks: Value =

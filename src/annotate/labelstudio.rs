@@ -1,5 +1,6 @@
 //! Label Studio time-series tasks: export of annotations as tasks (with the labelling config) and import of
-//! Label Studio's JSON export.
+//! Label Studio's JSON export (the quick export of the Export button, which lists predictions by id; a snapshot,
+//! with prediction objects when asked) and of its JSON-MIN export (a record per annotation).
 //!
 //! The mapping (also in `docs/annotation-format.md`, "Label Studio"):
 //!

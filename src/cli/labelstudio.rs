@@ -1,11 +1,14 @@
 //! `surgemark export labelstudio DATASET --out DIR [--channels GLOB] [--annotator NAME] [--rate HZ]
-//! [--csv-url PREFIX]` and `surgemark import labelstudio EXPORT.json --dataset DIR [--annotator NAME] [--force]`.
+//! [--csv-url PREFIX] [--split-by-channels]` and `surgemark import labelstudio EXPORT.json --dataset DIR
+//! [--annotator NAME] [--force]`.
 //!
 //! Export writes `DIR/tasks.json` (a task per session: its CSV, session id, the annotation's manual tracks as an
-//! annotation, its automatic tracks as predictions), `DIR/config.xml` (the labelling config) and `DIR/<id>.csv`
-//! per session (`time` in seconds from the session's first timestamp, a column per channel). Import reads Label
-//! Studio's JSON export of such tasks back into `<session>.<annotator>.annotation.json` next to each session,
-//! through the annotation store as `import eaf` does. The mapping is in `annotate::labelstudio`.
+//! annotation, its automatic tracks as predictions), `DIR/config.xml` (the labelling config: the channels every
+//! session has, each with unit and number format) and `DIR/<id>.csv` per session (`time` in seconds from the
+//! session's first timestamp, a column per config channel); with `--split-by-channels` one such project per
+//! distinct channel set in `DIR/channels-<k>/`. Import reads Label Studio's JSON or JSON-MIN export of such tasks
+//! back into `<session>.<annotator>.annotation.json` next to each session, through the annotation store as
+//! `import eaf` does. The mapping is in `annotate::labelstudio`.
 
 use super::export_data::{select_channels, table_columns, wide_tables, write_columns};
 use super::import_eaf::{Outcome, annotation_exists, replace_tracks, session_span};
