@@ -939,7 +939,11 @@ fn expected_tracks(data: &Path, id: &str) -> Vec<Track> {
         "suturing_E1_001" => {
             let s = &mut tracks[0].segments;
             s[1].label = "G4".into();
-            s[3] = Segment::new(shift(s[3].start_ns, 0.25), shift(s[3].end_ns, -0.25), &s[3].label);
+            s[3] = Segment::new(
+                shift(s[3].start_ns, 0.25),
+                shift(s[3].end_ns, -0.25),
+                &s[3].label,
+            );
             let mut f = Track::new("force_states", TrackKind::ForceState, "force_states");
             f.segments = vec![Segment::new(
                 ls::to_ns(0.5, o).unwrap(),
@@ -957,7 +961,14 @@ fn expected_tracks(data: &Path, id: &str) -> Vec<Track> {
 }
 
 /// Import one of the real exports into a fresh copy of the sessions: the tracks per session and every warning.
-fn import_real(name: &str) -> (BTreeMap<String, Vec<Track>>, Vec<String>, PathBuf, tempfile::TempDir) {
+fn import_real(
+    name: &str,
+) -> (
+    BTreeMap<String, Vec<Track>>,
+    Vec<String>,
+    PathBuf,
+    tempfile::TempDir,
+) {
     let (dir, data) = real_dataset();
     let (outcomes, general) =
         surgemark::cli::labelstudio::import_labelstudio(&real(name), &data, "ls", false).unwrap();
@@ -966,7 +977,10 @@ fn import_real(name: &str) -> (BTreeMap<String, Vec<Track>>, Vec<String>, PathBu
     for o in outcomes {
         warnings.extend(o.warnings);
         let file = o.path.file_name().unwrap().to_string_lossy().to_string();
-        let id = file.strip_suffix(".ls.annotation.json").unwrap().to_string();
+        let id = file
+            .strip_suffix(".ls.annotation.json")
+            .unwrap()
+            .to_string();
         // What was written is what the import reported.
         assert_eq!(load_tracks(&o.path), o.tracks, "{}", o.path.display());
         by_session.insert(id, o.tracks);
@@ -1063,8 +1077,9 @@ fn real_json_min_export_places_the_regions_of_the_last_annotation() {
 #[test]
 fn real_csv_export_is_refused_naming_the_file() {
     let (_dir, data) = real_dataset();
-    let e = surgemark::cli::labelstudio::import_labelstudio(&real("export.csv"), &data, "ls", false)
-        .unwrap_err();
+    let e =
+        surgemark::cli::labelstudio::import_labelstudio(&real("export.csv"), &data, "ls", false)
+            .unwrap_err();
     let text = format!("{e:#}").replace(&real("export.csv").display().to_string(), "FILE");
     assert_eq!(
         text,
@@ -1097,7 +1112,11 @@ fn real_config_lists_the_channels_every_task_has_with_units_and_formats() {
     assert_eq!(chans.len(), 26);
     assert_eq!(
         chans[7],
-        ("/PSM1/measured_cv/twist.linear.x", Some("m/s"), Some(",.2f"))
+        (
+            "/PSM1/measured_cv/twist.linear.x",
+            Some("m/s"),
+            Some(",.2f")
+        )
     );
     assert_eq!(
         chans[0],
@@ -1134,7 +1153,13 @@ fn export_of_sessions_with_different_channels_shares_them_or_splits_by_channel_s
         .collect();
     let header = |p: &Path| -> Vec<String> {
         let t = std::fs::read_to_string(p).unwrap();
-        t.lines().next().unwrap().split(',').skip(1).map(str::to_string).collect()
+        t.lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .skip(1)
+            .map(str::to_string)
+            .collect()
     };
     for s in REAL_SESSIONS {
         let id = s.rsplit('/').next().unwrap();
@@ -1207,9 +1232,11 @@ fn id_only_predictions_are_skipped_json_min_records_become_annotations() {
     assert!(tasks[0].predictions.is_empty() && tasks[0].annotation.is_none());
     assert_eq!(
         tasks[0].warnings,
-        ["x.json: task 1 (id 5, session trial): 2 predictions listed by id only (3, 4), as Label Studio's quick \
+        [
+            "x.json: task 1 (id 5, session trial): 2 predictions listed by id only (3, 4), as Label Studio's quick \
           export (the Export button) writes them; skipped: the annotation is what is imported (a snapshot export, \
-          Export → Create New Snapshot, carries the predictions themselves)"]
+          Export → Create New Snapshot, carries the predictions themselves)"
+        ]
     );
     // JSON-MIN: two records of task 5 (newest first, as Label Studio writes them), one of task 6 without regions.
     let min = r#"[
@@ -1242,8 +1269,10 @@ fn id_only_predictions_are_skipped_json_min_records_become_annotations() {
     );
     assert_eq!(
         w,
-        ["x.json: task 1 (id 5, session trial) has 2 annotations; imported the last, annotation 2 (id 12), not \
-          annotation 1 (id 11)"]
+        [
+            "x.json: task 1 (id 5, session trial) has 2 annotations; imported the last, annotation 2 (id 12), not \
+          annotation 1 (id 11)"
+        ]
     );
     assert!(tasks[1].annotation.as_ref().unwrap().results.is_empty());
     // A JSON-MIN region without an end is refused with its place.
@@ -1270,7 +1299,11 @@ fn id_only_predictions_are_skipped_json_min_records_become_annotations() {
 fn no_real_export_panics_when_cut_anywhere() {
     let p = Path::new("t.json");
     let v = Vocabularies::builtin();
-    for name in ["export_quick.json", "export_min.json", "export_snapshot.json"] {
+    for name in [
+        "export_quick.json",
+        "export_min.json",
+        "export_snapshot.json",
+    ] {
         let text = std::fs::read_to_string(real(name)).unwrap();
         for cut in (0..text.len()).step_by(97) {
             let Some(t) = text.get(..cut) else { continue };

@@ -559,13 +559,14 @@ fn from_json_min(records: Vec<Value>, path: &Path) -> Result<Vec<Value>, LsError
                 data.insert(k, v);
             }
         }
-        let annotation = (!result.is_empty() || annotation.contains_key("annotation_id")).then(|| {
-            json!({
-                "id": annotation.get("annotation_id").cloned().unwrap_or(Value::Null),
-                "completed_by": annotation.get("annotator").cloned().unwrap_or(Value::Null),
-                "result": result,
-            })
-        });
+        let annotation =
+            (!result.is_empty() || annotation.contains_key("annotation_id")).then(|| {
+                json!({
+                    "id": annotation.get("annotation_id").cloned().unwrap_or(Value::Null),
+                    "completed_by": annotation.get("annotator").cloned().unwrap_or(Value::Null),
+                    "result": result,
+                })
+            });
         match tasks.iter_mut().find(|t| id.is_some() && t.0 == id) {
             Some(t) => t.2.extend(annotation),
             None => tasks.push((id, data, annotation.into_iter().collect())),

@@ -132,7 +132,11 @@ fn session_table(
 
 /// The CSV of one session with the columns `channels` (all of which it has): header `time,<channel>...`, a row
 /// per sample time.
-fn session_csv(table: &SessionTable, channels: &[String], origin_ns: i64) -> anyhow::Result<Vec<u8>> {
+fn session_csv(
+    table: &SessionTable,
+    channels: &[String],
+    origin_ns: i64,
+) -> anyhow::Result<Vec<u8>> {
     let cols: Vec<&[f64]> = channels
         .iter()
         .filter_map(|c| table.channels.iter().position(|x| x.column == *c))
@@ -140,7 +144,14 @@ fn session_csv(table: &SessionTable, channels: &[String], origin_ns: i64) -> any
         .collect();
     let time = |t: i64| ls::csv_seconds(t, origin_ns);
     let mut buf = Vec::new();
-    write_columns(&mut buf, ls::TIME_COLUMN, channels, &table.times, &cols, &time)?;
+    write_columns(
+        &mut buf,
+        ls::TIME_COLUMN,
+        channels,
+        &table.times,
+        &cols,
+        &time,
+    )?;
     Ok(buf)
 }
 
@@ -325,7 +336,8 @@ pub fn export_labelstudio(
         } else {
             (out.to_path_buf(), opts.csv_url.to_string())
         };
-        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
         let config_channels: Vec<ConfigChannel> = channels
             .iter()
             .map(|c| {
