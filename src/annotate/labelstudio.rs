@@ -521,7 +521,9 @@ fn is_min_regions(v: &Value) -> bool {
 /// regions `timeserieslabels` results with that `from_name`. JSON-MIN leaves out cancelled annotations,
 /// predictions and region ids.
 fn from_json_min(records: Vec<Value>, path: &Path) -> Result<Vec<Value>, LsError> {
-    let mut tasks: Vec<(Option<i64>, Map<String, Value>, Vec<Value>)> = Vec::new();
+    // (task id, data, annotations)
+    type MinTask = (Option<i64>, Map<String, Value>, Vec<Value>);
+    let mut tasks: Vec<MinTask> = Vec::new();
     for (i, r) in records.into_iter().enumerate() {
         let Value::Object(r) = r else {
             return Err(LsError::Invalid {

@@ -137,11 +137,14 @@ fn session_csv(
     channels: &[String],
     origin_ns: i64,
 ) -> anyhow::Result<Vec<u8>> {
-    let cols: Vec<&[f64]> = channels
+    let cols = channels
         .iter()
-        .filter_map(|c| table.channels.iter().position(|x| x.column == *c))
-        .map(|i| table.columns[i].as_slice())
-        .collect();
+        .map(|c| {
+            let i = table.channels.iter().position(|x| x.column == *c);
+            i.map(|i| table.columns[i].as_slice())
+                .with_context(|| format!("the session has no channel {c}"))
+        })
+        .collect::<anyhow::Result<Vec<&[f64]>>>()?;
     let time = |t: i64| ls::csv_seconds(t, origin_ns);
     let mut buf = Vec::new();
     write_columns(
@@ -364,7 +367,8 @@ pub fn export_labelstudio(
         let mut annotated = Vec::new();
         let mut all_tracks: Vec<&Track> = Vec::new();
         for p in members.iter().map(|&i| &prepared[i]) {
-            let csv = session_csv(&p.table, channels, p.origin_ns)?;
+            let csv = session_csv(&p.table, channels, p.origin_ns)
+                .with_context(|| format!("session {}", p.id))?;
             let csv_path = dir.join(format!("{}.csv", p.id));
             store::write_atomic(&csv_path, &csv)
                 .with_context(|| format!("cannot write {}", csv_path.display()))?;
