@@ -246,6 +246,18 @@ fn every_change_is_journalled_and_saved() {
     );
     cursor_at(&mut app, 20.0);
     let fx = press(&mut app, "]");
+    // The work log goes along with every save: one edit so far, every key counted.
+    let work: Vec<_> = fx
+        .iter()
+        .filter_map(|e| match e {
+            Effect::RecordWork { session: 0, work } => Some(*work),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(work.len(), 1, "{fx:?}");
+    assert_eq!(work[0].edits, 1);
+    assert!(work[0].keystrokes >= 3, "{:?}", work[0]);
+    let fx = no_work(fx);
     match fx.as_slice() {
         [
             Effect::Journal {
@@ -266,7 +278,7 @@ fn every_change_is_journalled_and_saved() {
         }
         other => panic!("{other:?}"),
     }
-    let fx = press(&mut app, "u");
+    let fx = no_work(press(&mut app, "u"));
     assert_eq!(
         fx,
         vec![
@@ -281,7 +293,7 @@ fn every_change_is_journalled_and_saved() {
             }
         ]
     );
-    let fx = press(&mut app, "<C-r>");
+    let fx = no_work(press(&mut app, "<C-r>"));
     assert_eq!(
         fx,
         vec![
@@ -321,9 +333,16 @@ fn every_change_is_journalled_and_saved() {
     assert!(press(&mut app, "s").is_empty());
     // Ctrl-s saves on demand.
     assert!(matches!(
-        press(&mut app, "<C-s>").as_slice(),
+        no_work(press(&mut app, "<C-s>")).as_slice(),
         [Effect::Save { .. }]
     ));
+}
+
+/// The effects without the work-log records that accompany saves.
+fn no_work(fx: Vec<Effect>) -> Vec<Effect> {
+    fx.into_iter()
+        .filter(|e| !matches!(e, Effect::RecordWork { .. }))
+        .collect()
 }
 
 #[test]

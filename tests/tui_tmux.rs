@@ -495,13 +495,16 @@ fn auto_row(screen: &str) -> String {
         .to_string()
 }
 
-/// Labels drawn on a track row (`▏G2 61%` → G2).
+/// Labels drawn on a track row (`▏G2 61%` → G2; disagreement marks `×` may follow a label).
 fn row_labels(row: &str) -> Vec<String> {
     let mut out: Vec<String> = row
         .split('▏')
         .skip(1)
-        .filter_map(|p| p.split_whitespace().next())
-        .map(str::to_string)
+        .map(|p| {
+            p.chars()
+                .take_while(|c| c.is_ascii_alphanumeric())
+                .collect()
+        })
         .collect();
     out.dedup();
     out

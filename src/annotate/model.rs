@@ -105,6 +105,28 @@ pub struct Annotation {
     pub session_id: String,
     pub annotator: String,
     pub tracks: Vec<Track>,
+    /// What annotating this session has cost so far (the TUI counts it; `work` in the file).
+    #[serde(default, skip_serializing_if = "WorkLog::is_empty")]
+    pub work: WorkLog,
+}
+
+/// Annotation effort as the TUI measured it, so that a lab can measure its own savings: active
+/// time (the gaps between consecutive keys of this session, each counted up to 30 s, so that a
+/// pause or a coffee is not work), keys pressed, and annotation changes (edits, undo, redo).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WorkLog {
+    pub active_ms: u64,
+    pub keystrokes: u64,
+    pub edits: u64,
+}
+
+impl WorkLog {
+    pub fn is_empty(&self) -> bool {
+        *self == WorkLog::default()
+    }
+
+    /// Longest gap between two keys still counted as work, in ms.
+    pub const IDLE_MS: u64 = 30_000;
 }
 
 impl Annotation {
@@ -118,6 +140,7 @@ impl Annotation {
             session_id: session_id.into(),
             annotator: annotator.into(),
             tracks: Vec::new(),
+            work: WorkLog::default(),
         }
     }
 

@@ -244,6 +244,8 @@ struct FileV1 {
     #[serde(default)]
     journal_seq: u64,
     tracks: Vec<Track>,
+    #[serde(default)]
+    work: crate::annotate::model::WorkLog,
 }
 
 fn json_error(path: &Path, e: serde_json::Error) -> StoreError {
@@ -277,6 +279,7 @@ pub fn parse(text: &str, path: &Path, check: &LoadCheck<'_>) -> Result<Loaded, S
     let file: FileV1 = serde_json::from_str(text).map_err(|e| json_error(path, e))?;
     let mut annotation = Annotation::new(file.session_id, file.session_hash, file.annotator);
     annotation.tracks = file.tracks;
+    annotation.work = file.work;
     validate(&mut annotation, path)?;
     let mut warnings = Vec::new();
     if let Some(h) = check.session_hash
@@ -445,16 +448,25 @@ pub fn to_json(a: &Annotation, generation: u64, journal_seq: u64) -> String {
             );
         }
         o.push_str(if t.segments.is_empty() {
-            "]\n    }"
+            "]"
         } else {
-            "\n      ]\n    }"
+            "\n      ]"
         });
+        if !t.confidence.is_empty() {
+            let c: Vec<String> = t.confidence.iter().map(|c| c.to_string()).collect();
+            let _ = write!(o, ",\n      \"confidence\": [{}]", c.join(", "));
+        }
+        o.push_str("\n    }");
     }
-    o.push_str(if a.tracks.is_empty() {
-        "]\n}\n"
-    } else {
-        "\n  ]\n}\n"
-    });
+    o.push_str(if a.tracks.is_empty() { "]" } else { "\n  ]" });
+    if !a.work.is_empty() {
+        let _ = write!(
+            o,
+            ",\n  \"work\": {{\"active_ms\": {}, \"keystrokes\": {}, \"edits\": {}}}",
+            a.work.active_ms, a.work.keystrokes, a.work.edits
+        );
+    }
+    o.push_str("\n}\n");
     o
 }
 
@@ -1023,6 +1035,12 @@ impl Workspace {
     }
 
     /// A snapshot of the current state to save on another thread.
+    /// The work log the next save writes (the TUI's count of active time, keys and edits; it is not
+    /// an edit, so it is neither journalled nor undone).
+    pub fn set_work(&mut self, work: crate::annotate::WorkLog) {
+        self.annotation.work = work;
+    }
+
     pub fn save_job(&mut self) -> SaveJob {
         self.allocated_generation += 1;
         SaveJob {

@@ -85,6 +85,11 @@ pub enum Effect {
         generation: u64,
         now: bool,
     },
+    /// The session's work log (active time, keys, edits) goes into its next save.
+    RecordWork {
+        session: usize,
+        work: crate::annotate::WorkLog,
+    },
     /// Start or stop the playback timer.
     SetTicking(bool),
     /// Run a retrain job (see `tui::ml`); its events come back as `Event::Job`.
@@ -257,6 +262,8 @@ pub struct Doc {
     pub next_label: Option<String>,
     /// Tap mode: gesture keys put taps (`tui::assist`) instead of labelling segments.
     pub tap_mode: bool,
+    /// When the last key for this session came (its work log counts the gaps).
+    pub last_key: Option<std::time::Instant>,
     /// Start and end of the session (end exclusive), ns.
     pub start: i64,
     pub end: i64,
@@ -319,6 +326,7 @@ impl Doc {
             begin_mark: None,
             next_label: None,
             tap_mode: false,
+            last_key: None,
             start,
             end,
             images,
@@ -791,6 +799,20 @@ impl App {
             return;
         };
         self.dirty = true;
+        if self.panel == Panel::Annotate
+            && let Some(d) = self.doc_mut()
+        {
+            let now = std::time::Instant::now();
+            let w = &mut d.annotation.work;
+            w.keystrokes += 1;
+            if let Some(last) = d.last_key {
+                let gap = now.duration_since(last).as_millis() as u64;
+                if gap <= crate::annotate::WorkLog::IDLE_MS {
+                    w.active_ms += gap;
+                }
+            }
+            d.last_key = Some(now);
+        }
         let mode = self.mode();
         let mut keys = std::mem::take(&mut self.pending);
         keys.push(key);
@@ -825,6 +847,24 @@ impl App {
         match action {
             Action::Quit => {
                 self.stop_playback(fx);
+                // The work log since the last save goes with a last save of each session.
+                for (i, e) in self.sessions.iter_mut().enumerate() {
+                    if let LoadState::Ready(d) = &mut e.state
+                        && d.loading.is_none()
+                        && !d.annotation.work.is_empty()
+                    {
+                        d.save.generation += 1;
+                        fx.push(Effect::RecordWork {
+                            session: i,
+                            work: d.annotation.work,
+                        });
+                        fx.push(Effect::Save {
+                            session: i,
+                            generation: d.save.generation,
+                            now: true,
+                        });
+                    }
+                }
                 fx.push(Effect::Quit);
             }
             Action::ToggleHelp => {
@@ -985,6 +1025,10 @@ impl App {
         let Some(i) = self.current else { return };
         let Some(d) = self.doc_mut() else { return };
         d.save.generation += 1;
+        fx.push(Effect::RecordWork {
+            session: i,
+            work: d.annotation.work,
+        });
         fx.push(Effect::Save {
             session: i,
             generation: d.save.generation,

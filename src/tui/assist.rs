@@ -34,6 +34,8 @@ pub struct SessionRow {
     pub labelled: Option<f64>,
     pub confidence: Option<f64>,
     pub surgeon: Option<String>,
+    /// Active annotation time so far (the annotation's work log), once the session is loaded.
+    pub active_s: Option<f64>,
 }
 
 /// A session's lattice and the annotator's marks when it arrived (their automatic track is the
@@ -79,6 +81,7 @@ impl App {
             labelled,
             confidence: auto.and_then(mean_confidence),
             surgeon: facts.and_then(|f| f.surgeon.clone()),
+            active_s: annotation.map(|a| a.work.active_ms as f64 / 1000.0),
         }
     }
 

@@ -246,6 +246,11 @@ impl Runtime {
     fn effect(&mut self, app: &mut App, e: Effect) -> Vec<Effect> {
         match e {
             Effect::Quit => self.quit = true,
+            Effect::RecordWork { session, work } => {
+                if let Some(ws) = self.workspaces.get_mut(&session) {
+                    ws.set_work(work);
+                }
+            }
             Effect::SetTicking(on) => self.ticking.store(on, Ordering::Relaxed),
             Effect::Load { session, path } => self.spawn_load(app, session, path),
             Effect::StartRetrain(req) => {

@@ -76,12 +76,17 @@ impl Widget for SessionList<'_> {
             // confidence on it.
             let r = app.session_row(i);
             let next = format!(
-                "{:<9} {:>4} {:>5}",
+                "{:<9} {:>4} {:>5} {:>6}",
                 r.state,
                 r.labelled
                     .map_or("-".to_string(), |l| format!("{:.0}%", 100.0 * l)),
                 r.confidence
                     .map_or("-".to_string(), |c| format!("c{:.0}%", 100.0 * c)),
+                r.active_s.map_or("-".to_string(), |s| format!(
+                    "{}:{:02}",
+                    (s / 60.0) as u64,
+                    (s % 60.0) as u64
+                )),
             );
             let line = format!("{current} {:<32} {next}  {state}", fit_label(&e.name, 32));
             let style = if i == app.session_selected {
