@@ -693,7 +693,23 @@ fn help_quit_sessions_and_unbound_keys() {
     assert_eq!(app.mode(), Mode::Sessions);
     press(&mut app, "<Esc>");
     assert_eq!(app.mode(), Mode::Normal);
-    assert_eq!(press(&mut app, "q"), vec![Effect::Quit]);
+    // q quits after a last save that carries the session's work log (5 keys so far, no edit).
+    let fx = press(&mut app, "q");
+    match fx.as_slice() {
+        [
+            Effect::RecordWork { session: 0, work },
+            Effect::Save {
+                session: 0,
+                now: true,
+                ..
+            },
+            Effect::Quit,
+        ] => {
+            assert_eq!(work.edits, 0);
+            assert!(work.keystrokes >= 5, "{work:?}");
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

@@ -538,7 +538,11 @@ fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
     t.keys("main", &["Home", "2"]);
     let s = t.wait_for("main", "1 taps; the model places the edges", TIMEOUT);
     assert_eq!(row_labels(&auto_row(&s)), ["G2"], "{s}");
+    // The middle of the trial: from the end, 50 columns back.
     t.keys("main", &["End"]);
+    for _ in 0..5 {
+        t.keys("main", &["S-Left"]);
+    }
     t.keys("main", &["3"]);
     let s = t.wait_for("main", "2 taps;", TIMEOUT);
     assert_eq!(row_labels(&auto_row(&s)), ["G2", "G3"], "{s}");
