@@ -10,27 +10,13 @@ use crate::pipeline::labels::{LabelSet, runs};
 use crate::pipeline::protocol::{Fold, Protocol, cross_val_predict};
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, Scores, review};
 use crate::pipeline::segmentation::{SegTrial, SegmentationParams};
-use crate::train::evaluate::MethodResult;
+use crate::train::evaluate::{MethodResult, fit_err, go, start_s};
 use crate::train::retrain::{Report, RetrainError, TrainItem, seg_trial, surgeme_labels};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::ops::ControlFlow;
-
-fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
-    RetrainError::Fit {
-        task: task.to_string(),
-        message: e.to_string(),
-    }
-}
-
-fn go(c: ControlFlow<()>) -> Result<(), RetrainError> {
-    match c {
-        ControlFlow::Continue(()) => Ok(()),
-        ControlFlow::Break(()) => Err(RetrainError::Cancelled),
-    }
-}
 
 /// The correction effort of one method at one tolerance: pooled, per fold (the worst named) and
 /// per session.
@@ -177,11 +163,7 @@ pub fn calibration(
         |train| {
             k += 1;
             go(report.part(k, n))?;
-            let tr = annotated(&trials, train);
-            let m = params
-                .fit(&tr, &labels, &mut |_| ControlFlow::Continue(()))
-                .map_err(|e| fit_err(task, e))?;
-            Ok(Some(m))
+            fit_fold(task, params, &trials, train, &labels).map(Some)
         },
         |m, i| {
             let t = &trials[i];
@@ -200,6 +182,21 @@ pub fn calibration(
     Ok(cal.finish())
 }
 
+/// The segmenter of one fold, fitted on its training indices' annotated trials.
+fn fit_fold(
+    task: &str,
+    params: &SegmentationParams,
+    trials: &[SegTrial],
+    train: &[usize],
+    labels: &LabelSet,
+) -> Result<crate::pipeline::segmentation::Segmenter, RetrainError> {
+    params
+        .fit(&annotated(trials, train), labels, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .map_err(|e| fit_err(task, e))
+}
+
 fn seg_trials(items: &[&TrainItem], labels: &LabelSet) -> Result<Vec<SegTrial>, RetrainError> {
     items.iter().map(|i| seg_trial(i, labels)).collect()
 }
@@ -209,13 +206,6 @@ fn annotated(trials: &[SegTrial], idx: &[usize]) -> Vec<SegTrial> {
         .filter(|&&i| trials[i].truth.is_some())
         .map(|&i| trials[i].clone())
         .collect()
-}
-
-fn start_s(item: &TrainItem, times_ns: &[i64]) -> f64 {
-    match (item.session.time_range(), times_ns.first()) {
-        (Some((t0, _)), Some(&t)) => (t - t0) as f64 * 1e-9,
-        _ => 0.0,
-    }
 }
 
 /// One tap inside each manual segment of `truth` (labelled runs), at a uniformly drawn frame.
@@ -320,11 +310,7 @@ pub fn evaluate_taps(
         |train| {
             k += 1;
             go(report.part(k, n))?;
-            let tr = annotated(&trials, train);
-            let m = params
-                .fit(&tr, &labels, &mut |_| ControlFlow::Continue(()))
-                .map_err(|e| fit_err(task, e))?;
-            Ok(Some(m))
+            fit_fold(task, params, &trials, train, &labels).map(Some)
         },
         |m, i| -> Result<Option<Pred>, RetrainError> {
             let t = &trials[i];

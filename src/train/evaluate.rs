@@ -73,14 +73,14 @@ pub fn transfer_template(task: &str, train: &[GenTrial]) -> Option<Vec<String>> 
 }
 
 /// Seconds from an item's session start to `t_ns` (where its review frames start on a figure).
-fn start_s(item: &TrainItem, times_ns: &[i64]) -> f64 {
+pub(crate) fn start_s(item: &TrainItem, times_ns: &[i64]) -> f64 {
     match (item.session.time_range(), times_ns.first()) {
         (Some((t0, _)), Some(&t)) => (t - t0) as f64 * 1e-9,
         _ => 0.0,
     }
 }
 
-fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
+pub(crate) fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
     RetrainError::Fit {
         task: task.to_string(),
         message: e.to_string(),
@@ -88,7 +88,7 @@ fn fit_err(task: &str, e: impl std::fmt::Display) -> RetrainError {
 }
 
 /// Cancel from a report's `Break`.
-fn go(c: ControlFlow<()>) -> Result<(), RetrainError> {
+pub(crate) fn go(c: ControlFlow<()>) -> Result<(), RetrainError> {
     match c {
         ControlFlow::Continue(()) => Ok(()),
         ControlFlow::Break(()) => Err(RetrainError::Cancelled),

@@ -117,17 +117,8 @@ impl App {
     fn changed(&mut self, fx: &mut Vec<Effect>) {
         let Some(i) = self.current else { return };
         let Some(d) = self.doc_mut() else { return };
-        d.save.generation += 1;
         d.annotation.work.edits += 1;
-        fx.push(Effect::RecordWork {
-            session: i,
-            work: d.annotation.work,
-        });
-        fx.push(Effect::Save {
-            session: i,
-            generation: d.save.generation,
-            now: false,
-        });
+        d.push_save(i, false, fx);
         self.ml_changed(fx);
     }
 

@@ -333,6 +333,20 @@ impl Doc {
         }
     }
 
+    /// A new generation of session `i` (this document) to save, with its work log.
+    pub(crate) fn push_save(&mut self, i: usize, now: bool, fx: &mut Vec<Effect>) {
+        self.save.generation += 1;
+        fx.push(Effect::RecordWork {
+            session: i,
+            work: self.annotation.work,
+        });
+        fx.push(Effect::Save {
+            session: i,
+            generation: self.save.generation,
+            now,
+        });
+    }
+
     pub fn active_track(&self) -> Option<&Track> {
         self.annotation.tracks.get(self.view.active_track)
     }
@@ -853,16 +867,7 @@ impl App {
                         && d.loading.is_none()
                         && !d.annotation.work.is_empty()
                     {
-                        d.save.generation += 1;
-                        fx.push(Effect::RecordWork {
-                            session: i,
-                            work: d.annotation.work,
-                        });
-                        fx.push(Effect::Save {
-                            session: i,
-                            generation: d.save.generation,
-                            now: true,
-                        });
+                        d.push_save(i, true, fx);
                     }
                 }
                 fx.push(Effect::Quit);
@@ -1024,16 +1029,7 @@ impl App {
     fn save_now(&mut self, fx: &mut Vec<Effect>) {
         let Some(i) = self.current else { return };
         let Some(d) = self.doc_mut() else { return };
-        d.save.generation += 1;
-        fx.push(Effect::RecordWork {
-            session: i,
-            work: d.annotation.work,
-        });
-        fx.push(Effect::Save {
-            session: i,
-            generation: d.save.generation,
-            now: true,
-        });
+        d.push_save(i, true, fx);
         self.info("saving");
     }
 
