@@ -228,7 +228,7 @@ impl Lattice {
         log_trans: Vec<f64>,
     ) -> Lattice {
         let ns = n_labels * substates;
-        let frames = if ns == 0 { 0 } else { em.len() / ns };
+        let frames = em.len().checked_div(ns).unwrap_or(0);
         debug_assert_eq!(log_trans.len(), ns * ns);
         debug_assert_eq!(log_start.len(), ns);
         Lattice {
@@ -447,8 +447,8 @@ impl Lattice {
         let mut next = vec![f64::NEG_INFINITY; width];
         // Backpointers: the previous (segment, sub-state) index, per frame.
         let mut back = vec![u32::MAX; t_len * width];
-        for a in 0..k {
-            delta[a] = chains[0].entry[a] + self.score(0, taps[0].label, a);
+        for (a, d) in delta.iter_mut().take(k).enumerate() {
+            *d = chains[0].entry[a] + self.score(0, taps[0].label, a);
         }
         // Segments active at t form a window [first, last]: advance it as t grows.
         let mut first = 0usize;
@@ -518,9 +518,7 @@ impl Lattice {
         let mut starts = vec![0usize; n];
         for t in 1..t_len {
             if seg_of[t] != seg_of[t - 1] {
-                for s in seg_of[t - 1] + 1..=seg_of[t] {
-                    starts[s] = t * self.factor;
-                }
+                starts[seg_of[t - 1] + 1..=seg_of[t]].fill(t * self.factor);
             }
         }
         for i in 1..n {
@@ -657,9 +655,8 @@ impl Lattice {
         // Sparse moves: predecessors of each j and successors of each i.
         let mut preds: Vec<Vec<(usize, f64)>> = vec![Vec::new(); ns];
         let mut succs: Vec<Vec<(usize, f64)>> = vec![Vec::new(); ns];
-        for i in 0..ns {
-            for j in 0..ns {
-                let a = self.log_trans[i * ns + j];
+        for (i, row) in self.log_trans.chunks(ns).enumerate() {
+            for (j, &a) in row.iter().enumerate() {
                 if a > f64::NEG_INFINITY {
                     preds[j].push((i, a));
                     succs[i].push((j, a));

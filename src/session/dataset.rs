@@ -326,6 +326,26 @@ fn parse_error(path: &Path, e: &serde_json::Error) -> DatasetError {
     }
 }
 
+/// Find the dataset folder of the paths given to `surgemark open` (or any command): a given folder with `manifest.json`, or
+/// the nearest ancestor of a given file or folder that has one.
+pub fn find_dataset(paths: &[PathBuf]) -> Option<PathBuf> {
+    for p in paths {
+        let start: &Path = if p.is_dir() {
+            p
+        } else {
+            p.parent().unwrap_or(p)
+        };
+        let mut cur = Some(start);
+        while let Some(dir) = cur {
+            if dir.join("manifest.json").is_file() {
+                return Some(dir.to_path_buf());
+            }
+            cur = dir.parent();
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -421,24 +441,4 @@ mod tests {
         );
         assert_eq!(r, PathBuf::from("suturing/a.mcap"));
     }
-}
-
-/// Find the dataset folder of the paths given to `surgemark open` (or any command): a given folder with `manifest.json`, or
-/// the nearest ancestor of a given file or folder that has one.
-pub fn find_dataset(paths: &[PathBuf]) -> Option<PathBuf> {
-    for p in paths {
-        let start: &Path = if p.is_dir() {
-            p
-        } else {
-            p.parent().unwrap_or(p)
-        };
-        let mut cur = Some(start);
-        while let Some(dir) = cur {
-            if dir.join("manifest.json").is_file() {
-                return Some(dir.to_path_buf());
-            }
-            cur = dir.parent();
-        }
-    }
-    None
 }

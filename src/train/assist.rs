@@ -125,12 +125,11 @@ impl Calibration {
                 .unwrap_or(last);
             let bin = &mut self.bins[b];
             bin.segments += 1;
-            for f in s.start..s.end.min(reference.len()) {
-                if let Some(r) = reference[f] {
-                    bin.frames += 1;
-                    if r == s.label {
-                        bin.correct += 1;
-                    }
+            let end = s.end.min(reference.len());
+            for r in reference[s.start.min(end)..end].iter().flatten() {
+                bin.frames += 1;
+                if *r == s.label {
+                    bin.correct += 1;
                 }
             }
         }

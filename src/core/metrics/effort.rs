@@ -113,8 +113,8 @@ pub fn correction_effort(
     for i in 0..=nr {
         d[i * w] = i as u64 * COST_MISSED;
     }
-    for j in 0..=np {
-        d[j] = j as u64 * COST_INVENTED;
+    for (j, v) in d.iter_mut().take(np + 1).enumerate() {
+        *v = j as u64 * COST_INVENTED;
     }
     for i in 1..=nr {
         for j in 1..=np {
