@@ -101,8 +101,27 @@ pub fn export_mcap(
             }
         }
     }
+    // A ROS 1 bag is written as MCAP first (its streams, as loaded), then copied with the annotation added.
+    let converted = if session_path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("bag"))
+    {
+        let dir = match out.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let tmp = tempfile::Builder::new()
+            .suffix(".mcap")
+            .tempfile_in(dir)
+            .with_context(|| format!("cannot create a temporary file in {}", dir.display()))?;
+        crate::session::mcap::write_session(&session, tmp.path(), Default::default())
+            .with_context(|| format!("{}: writing it as MCAP", session_path.display()))?;
+        Some(tmp)
+    } else {
+        None
+    };
     let copy = export_annotated(
-        session_path,
+        converted.as_ref().map_or(session_path, |t| t.path()),
         out,
         &Embed {
             annotation: a,

@@ -16,9 +16,10 @@
 //!   orientation `pose.orientation.{x,y,z,w}` / `transform.rotation.*` / `orientation.*`, or a rotation
 //!   matrix `rotation[0..9]` (row-major); linear velocity `twist.linear.*` / `linear_velocity.*` /
 //!   `velocity.linear.*`; angular velocity `twist.angular.*` / `angular_velocity.*` / `velocity.angular.*`;
-//!   force `wrench.force.*` / `force.*`; torque `wrench.torque.*` / `torque.*`; jaw `position[0]` of a
-//!   `jaw/` or `gripper/` joint state, or a channel named `jaw`, `jaw_angle`, `gripper` or `gripper_angle`;
-//!   joint positions `position[i]` of `measured_js`.
+//!   force `wrench.force.*` / `force.*`; torque `wrench.torque.*` / `torque.*`; jaw `position[0]` (or the
+//!   first `position <joint>`, a joint state with names) of a `jaw/` or `gripper/` joint state, or a channel
+//!   named `jaw`, `jaw_angle`, `gripper` or `gripper_angle`; joint positions `position[i]` of `measured_js`, or
+//!   its `position <joint>` channels in message order.
 
 use super::{Arm, ChannelRef, Group, GroupChannels, Session, Stream};
 
@@ -119,13 +120,37 @@ pub fn stream_groups(topic: &str, names: &[&str]) -> Vec<(Arm, Group, u8, Vec<us
             out.push((arm, g, rank, c));
         }
     };
+    // Joint-state channels named by joint (`position outer_yaw`), in message order.
+    let named = |field: &str| -> Vec<usize> {
+        names
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| {
+                n.strip_prefix(field)
+                    .and_then(|r| r.strip_prefix(' '))
+                    .is_some_and(|j| !j.is_empty())
+            })
+            .map(|(i, _)| i)
+            .collect()
+    };
     match source {
-        Source::Joints => add(Group::JointPosition, Some(find_indexed(names, "position"))),
+        Source::Joints => {
+            let indexed = find_indexed(names, "position");
+            add(
+                Group::JointPosition,
+                Some(if indexed.is_empty() {
+                    named("position")
+                } else {
+                    indexed
+                }),
+            )
+        }
         Source::Jaw => add(
             Group::Jaw,
             names
                 .iter()
                 .position(|n| *n == "position[0]")
+                .or_else(|| named("position").first().copied())
                 .map(|i| vec![i]),
         ),
         Source::Pose | Source::Twist | Source::Wrench | Source::Other => {}

@@ -1,6 +1,7 @@
 //! Loading a recorded session from a file path.
 //!
-//! `.mcap` files are read with [`crate::session::mcap::read_mcap`] from a memory map; the session gets its id
+//! `.mcap` files are read with [`crate::session::mcap::read_mcap`] from a memory map, ROS 1 `.bag` files with
+//! [`crate::session::rosbag::read_bag`]; the session gets its id
 //! (the file stem), source path, content hash (hex SHA-256 of the file's bytes, which annotation files refer to),
 //! the semantic channel groups ([`crate::session::groups`]) and every non-fatal problem as a warning. A file whose
 //! channels are all skipped (unsupported encodings, such as rosbag2's `wrong_rmw_test` bag) is an error naming the
@@ -46,9 +47,15 @@ pub enum LoadError {
         /// The loader's warnings, one per skipped channel, joined by `; `.
         problems: String,
     },
+    #[error("{path}: {source}")]
+    Bag {
+        path: PathBuf,
+        #[source]
+        source: crate::session::rosbag::BagError,
+    },
     #[error(
-        "{path}: unknown session format `{extension}`: surgemark loads `.mcap` recordings (import JIGSAWS \
-         folders with `surgemark import jigsaws`)"
+        "{path}: unknown session format `{extension}`: surgemark loads `.mcap` (ROS 2, Foxglove) and `.bag` \
+         (ROS 1) recordings (import JIGSAWS folders with `surgemark import jigsaws`)"
     )]
     UnknownFormat { path: PathBuf, extension: String },
 }
@@ -63,20 +70,25 @@ pub fn load_session_with_progress(
     path: &Path,
     progress: &mut dyn FnMut(f64),
 ) -> Result<Session, LoadError> {
-    check_extension(path)?;
+    let format = check_extension(path)?;
     let map = map_file(path)?;
     let bytes: &[u8] = map.as_deref().unwrap_or(&[]);
-    let out = read_mcap(
-        Source {
-            bytes,
-            map: map.as_ref(),
-        },
-        progress,
-    )
-    .map_err(|source| LoadError::Mcap {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let src = Source {
+        bytes,
+        map: map.as_ref(),
+    };
+    let out = match format {
+        Format::Mcap => read_mcap(src, progress).map_err(|source| LoadError::Mcap {
+            path: path.to_path_buf(),
+            source,
+        })?,
+        Format::Bag => crate::session::rosbag::read_bag(src, progress).map_err(|source| {
+            LoadError::Bag {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?,
+    };
     session_from(path, out)
 }
 
@@ -87,7 +99,10 @@ pub const FIRST_LOOK_NS: u64 = 120_000_000_000;
 /// whole file loads; `None` when that is not quicker than [`load_session`] (no chunk index, or every chunk starts
 /// in the window). The session has no content hash (empty) and ends early; use it for display only.
 pub fn load_first(path: &Path, window_ns: u64) -> Result<Option<Session>, LoadError> {
-    check_extension(path)?;
+    if check_extension(path)? == Format::Bag {
+        // A bag is read whole (its chunk index is not used to skip ahead).
+        return Ok(None);
+    }
     let map = map_file(path)?;
     let bytes: &[u8] = map.as_deref().unwrap_or(&[]);
     let out = read_mcap_first(
@@ -105,23 +120,42 @@ pub fn load_first(path: &Path, window_ns: u64) -> Result<Option<Session>, LoadEr
     out.map(|out| session_from(path, out)).transpose()
 }
 
-/// Only `.mcap` files are sessions.
-fn check_extension(path: &Path) -> Result<(), LoadError> {
+/// The file extensions of recordings surgemark loads (lower case).
+pub const RECORDING_EXTENSIONS: &[&str] = &["mcap", "bag"];
+
+/// Whether `path` names a recording by its extension (`.mcap`, `.bag`, any case): what folder scans collect.
+pub fn is_recording(path: &Path) -> bool {
+    path.extension().is_some_and(|x| {
+        RECORDING_EXTENSIONS
+            .iter()
+            .any(|e| x.eq_ignore_ascii_case(e))
+    })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Mcap,
+    Bag,
+}
+
+/// Only `.mcap` and `.bag` files are sessions.
+fn check_extension(path: &Path) -> Result<Format, LoadError> {
     let extension = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    if extension != "mcap" {
-        return Err(LoadError::UnknownFormat {
+    match extension.as_str() {
+        "mcap" => Ok(Format::Mcap),
+        "bag" => Ok(Format::Bag),
+        _ => Err(LoadError::UnknownFormat {
             path: path.to_path_buf(),
             extension: if extension.is_empty() {
                 "(none)".to_string()
             } else {
                 format!(".{extension}")
             },
-        });
+        }),
     }
-    Ok(())
 }
 
 /// A read-only memory map of the file (`None` for an empty file).

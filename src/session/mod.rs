@@ -9,6 +9,7 @@ pub mod load;
 pub mod mcap;
 pub mod model;
 pub mod resample;
+pub mod rosbag;
 pub mod simulate;
 pub mod timeline;
 pub mod units;

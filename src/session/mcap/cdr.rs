@@ -44,8 +44,9 @@ enum Op {
     Strings { n: u32 },
     /// A sequence of primitives; element `i` goes to column `{seq name}[i]`.
     SeqPrim { kind: Prim, slot: u32 },
-    /// A sequence of strings, read past.
-    SeqStrings,
+    /// A sequence of strings, read past; with `names`, the root's `string[] name`, whose values are kept in the
+    /// [`ColMap`] (the first time they are seen, and whenever their count changes).
+    SeqStrings { names: bool },
     /// A sequence of messages decoded with `block`.
     SeqComplex { block: u32, slot: u32 },
     /// `n` messages decoded with `block` without output (fixed arrays beyond [`MAX_ARRAY_CHANNELS`]).
@@ -69,6 +70,22 @@ pub struct Program {
     blocks: Vec<Block>,
     /// Whether the root has a `header.stamp` that is returned as the message stamp.
     pub has_stamp: bool,
+    /// The wire format the program decodes.
+    pub wire: Wire,
+    /// Whether the root has a `string[] name` field (`sensor_msgs/JointState`): its values name the elements of
+    /// the root's `position`, `velocity` and `effort` sequences ([`ColMap::element_names`]).
+    pub has_names: bool,
+}
+
+/// The serialisation a [`Program`] decodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wire {
+    /// ROS 2: CDR with its 4-byte encapsulation header, primitives aligned to their size, empty messages one byte.
+    Cdr,
+    /// ROS 1 (`roscpp` serialisation, as bags store it): little-endian, no header, no alignment, strings a
+    /// `uint32` length and the bytes without a NUL, empty messages no bytes. The root's `header.seq` is read past
+    /// (a counter, not a signal).
+    Ros1,
 }
 
 /// A schema that can be parsed but not decoded.
@@ -191,6 +208,17 @@ pub struct ColMap {
     leaves: Vec<u32>,
     pseqs: Vec<Vec<u32>>,
     cseqs: Vec<Vec<ColMap>>,
+    /// The values of the root's `string[] name` ([`Program::has_names`]) in the first message that had them.
+    names: Option<Vec<String>>,
+}
+
+impl ColMap {
+    /// The element names of the root's `position`, `velocity` and `effort` sequences: the values of its
+    /// `string[] name` field in the first message decoded with this map (`None` when the schema has no such
+    /// field or no message was decoded).
+    pub fn element_names(&self) -> Option<&[String]> {
+        self.names.as_deref()
+    }
 }
 
 #[inline(always)]
@@ -236,6 +264,8 @@ struct Compiler<'s> {
     size: usize,
     /// Bytes of the channel names they may get (bounded by [`MAX_PROGRAM_NAME_BYTES`]).
     name_bytes: usize,
+    wire: Wire,
+    has_names: bool,
 }
 
 /// Fields and flattened array elements one schema may compile into. Nested fixed-size arrays multiply
@@ -288,6 +318,9 @@ impl Compiler<'_> {
         let def = self.schema.def(type_name).ok_or_else(|| {
             CompileError(format!("type `{type_name}` is not defined in the schema"))
         })?;
+        if def.fields.is_empty() && self.wire == Wire::Ros1 {
+            return Ok(());
+        }
         if def.fields.is_empty() {
             self.push_op(
                 b,
@@ -312,10 +345,31 @@ impl Compiler<'_> {
                 for hf in &hdef.fields {
                     if is_stamp(hf) {
                         self.push_op(b, Op::Stamp);
+                    } else if self.wire == Wire::Ros1
+                        && hf.name == "seq"
+                        && hf.array == ArrayKind::Single
+                        && hf.base == BaseType::Prim(Prim::UInt32)
+                    {
+                        self.push_op(
+                            b,
+                            Op::SkipPrims {
+                                kind: Prim::UInt32,
+                                n: 1,
+                            },
+                        );
                     } else {
                         self.compile_field(b, hf, &format!("{path}.{}", hf.name), depth)?;
                     }
                 }
+                continue;
+            }
+            if is_root
+                && field.name == "name"
+                && matches!(field.array, ArrayKind::Unbounded | ArrayKind::Bounded(_))
+                && matches!(field.base, BaseType::String { .. })
+            {
+                self.has_names = true;
+                self.blocks[b].ops.push(Op::SeqStrings { names: true });
                 continue;
             }
             self.compile_field(b, field, &path, depth)?;
@@ -385,7 +439,7 @@ impl Compiler<'_> {
                 Ok(())
             }
             (BaseType::String { .. }, _) => {
-                self.blocks[b].ops.push(Op::SeqStrings);
+                self.blocks[b].ops.push(Op::SeqStrings { names: false });
                 Ok(())
             }
             (BaseType::Complex(t), ArrayKind::Single) => {
@@ -432,19 +486,28 @@ pub struct Decoded {
 }
 
 impl Program {
-    /// Compile `schema` (its root type) into a decoding program.
+    /// Compile `schema` (its root type) into a program decoding ROS 2 CDR.
     pub fn compile(schema: &MsgSchema) -> Result<Program, CompileError> {
+        Self::compile_for(schema, Wire::Cdr)
+    }
+
+    /// Compile `schema` (its root type) into a program decoding `wire`.
+    pub fn compile_for(schema: &MsgSchema, wire: Wire) -> Result<Program, CompileError> {
         let mut c = Compiler {
             schema,
             blocks: vec![Block::default()],
             has_stamp: false,
             size: 0,
             name_bytes: 0,
+            wire,
+            has_names: false,
         };
         c.compile_message(0, &schema.root, "", 0, true)?;
         Ok(Program {
             blocks: c.blocks,
             has_stamp: c.has_stamp,
+            wire,
+            has_names: c.has_names,
         })
     }
 
@@ -470,17 +533,33 @@ impl Program {
             leaves,
             pseqs: vec![Vec::new(); block.pseq_names.len()],
             cseqs: vec![Vec::new(); block.cseq_names.len()],
+            names: None,
         }
     }
 
-    /// Decode one message (with its 4-byte encapsulation header) into the current row of `out` and end the row.
-    /// On error the row is discarded.
+    /// Decode one message into the current row of `out` and end the row: with its 4-byte encapsulation header
+    /// ([`Wire::Cdr`]), or as it is ([`Wire::Ros1`]). On error the row is discarded.
     pub fn decode(
         &self,
         data: &[u8],
         map: &mut ColMap,
         out: &mut Columns,
     ) -> Result<Decoded, DecodeError> {
+        if self.wire == Wire::Ros1 {
+            let mut pos = 0usize;
+            let mut stamp = None;
+            return match self.run::<LittleEndian, false>(0, Some(map), data, &mut pos, out, &mut stamp)
+            {
+                Ok(()) => {
+                    out.end_row();
+                    Ok(Decoded { stamp })
+                }
+                Err(e) => {
+                    out.abort_row();
+                    Err(e)
+                }
+            };
+        }
         if data.len() < 4 {
             return Err(DecodeError::Short {
                 len: data.len(),
@@ -492,8 +571,8 @@ impl Program {
         let mut pos = 0usize;
         let mut stamp = None;
         let res = match (data[0], data[1]) {
-            (0, 1) => self.run::<LittleEndian>(0, Some(map), body, &mut pos, out, &mut stamp),
-            (0, 0) => self.run::<BigEndian>(0, Some(map), body, &mut pos, out, &mut stamp),
+            (0, 1) => self.run::<LittleEndian, true>(0, Some(map), body, &mut pos, out, &mut stamp),
+            (0, 0) => self.run::<BigEndian, true>(0, Some(map), body, &mut pos, out, &mut stamp),
             (a, b) => Err(DecodeError::Encapsulation { kind: [a, b] }),
         };
         match res {
@@ -521,7 +600,7 @@ impl Program {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn run<E: ByteOrder>(
+    fn run<E: ByteOrder, const ALIGN: bool>(
         &self,
         b: usize,
         mut map: Option<&mut ColMap>,
@@ -539,7 +618,7 @@ impl Program {
             match *op {
                 Op::Prims { kind, n, leaf } => {
                     let size = kind.size();
-                    let start = align(*pos, size);
+                    let start = align_if::<ALIGN>(*pos, size);
                     let total = size * n as usize;
                     let bytes = buf
                         .get(start..start + total)
@@ -554,7 +633,7 @@ impl Program {
                 }
                 Op::SkipPrims { kind, n } => {
                     let size = kind.size();
-                    let start = align(*pos, size);
+                    let start = align_if::<ALIGN>(*pos, size);
                     let total = size * n as usize;
                     if start + total > buf.len() {
                         return Err(short(start, total));
@@ -562,26 +641,42 @@ impl Program {
                     *pos = start + total;
                 }
                 Op::Stamp => {
-                    let start = align(*pos, 4);
+                    let start = align_if::<ALIGN>(*pos, 4);
                     let bytes = buf.get(start..start + 8).ok_or_else(|| short(start, 8))?;
                     *stamp = Some((E::read_i32(&bytes[0..4]), E::read_u32(&bytes[4..8])));
                     *pos = start + 8;
                 }
                 Op::Strings { n } => {
                     for _ in 0..n {
-                        skip_string::<E>(buf, pos)?;
+                        skip_string::<E, ALIGN>(buf, pos)?;
                     }
                 }
-                Op::SeqStrings => {
-                    let count = read_count::<E>(buf, pos)?;
+                Op::SeqStrings { names } => {
+                    let count = read_count::<E, ALIGN>(buf, pos)?;
+                    let keep = names
+                        && map
+                            .as_deref()
+                            .is_some_and(|m| m.names.as_ref().is_none_or(|n| n.len() != count));
+                    let mut kept = Vec::new();
                     for _ in 0..count {
-                        skip_string::<E>(buf, pos)?;
+                        let start = *pos;
+                        skip_string::<E, ALIGN>(buf, pos)?;
+                        if keep {
+                            // The length field precedes the bytes (aligned to 4 in CDR); CDR counts a NUL.
+                            let text_start = align_if::<ALIGN>(start, 4) + 4;
+                            let text = &buf[text_start..*pos];
+                            let text = text.strip_suffix(&[0]).unwrap_or(text);
+                            kept.push(String::from_utf8_lossy(text).into_owned());
+                        }
+                    }
+                    if keep && let Some(m) = map.as_deref_mut() {
+                        m.names = Some(kept);
                     }
                 }
                 Op::SeqPrim { kind, slot } => {
-                    let count = read_count::<E>(buf, pos)?;
+                    let count = read_count::<E, ALIGN>(buf, pos)?;
                     let size = kind.size();
-                    let start = if count > 0 { align(*pos, size) } else { *pos };
+                    let start = if count > 0 { align_if::<ALIGN>(*pos, size) } else { *pos };
                     let total = size * count;
                     let bytes = buf
                         .get(start..start + total)
@@ -608,7 +703,7 @@ impl Program {
                     *pos = start + total;
                 }
                 Op::SeqComplex { block, slot } => {
-                    let count = read_count::<E>(buf, pos)?;
+                    let count = read_count::<E, ALIGN>(buf, pos)?;
                     match map.as_deref_mut() {
                         Some(m) => {
                             let shown = count.min(MAX_ARRAY_CHANNELS);
@@ -626,19 +721,19 @@ impl Program {
                             }
                             for i in 0..count {
                                 let child = m.cseqs[slot as usize].get_mut(i);
-                                self.run::<E>(block as usize, child, buf, pos, out, stamp)?;
+                                self.run::<E, ALIGN>(block as usize, child, buf, pos, out, stamp)?;
                             }
                         }
                         None => {
                             for _ in 0..count {
-                                self.run::<E>(block as usize, None, buf, pos, out, stamp)?;
+                                self.run::<E, ALIGN>(block as usize, None, buf, pos, out, stamp)?;
                             }
                         }
                     }
                 }
                 Op::SkipComplex { block, n } => {
                     for _ in 0..n {
-                        self.run::<E>(block as usize, None, buf, pos, out, stamp)?;
+                        self.run::<E, ALIGN>(block as usize, None, buf, pos, out, stamp)?;
                     }
                 }
             }
@@ -647,9 +742,17 @@ impl Program {
     }
 }
 
+#[inline(always)]
+fn align_if<const ALIGN: bool>(pos: usize, size: usize) -> usize {
+    if ALIGN { align(pos, size) } else { pos }
+}
+
 #[inline]
-fn read_count<E: ByteOrder>(buf: &[u8], pos: &mut usize) -> Result<usize, DecodeError> {
-    let start = align(*pos, 4);
+fn read_count<E: ByteOrder, const ALIGN: bool>(
+    buf: &[u8],
+    pos: &mut usize,
+) -> Result<usize, DecodeError> {
+    let start = align_if::<ALIGN>(*pos, 4);
     let bytes = buf.get(start..start + 4).ok_or(DecodeError::Short {
         len: buf.len(),
         offset: start,
@@ -669,8 +772,11 @@ fn read_count<E: ByteOrder>(buf: &[u8], pos: &mut usize) -> Result<usize, Decode
 }
 
 #[inline]
-fn skip_string<E: ByteOrder>(buf: &[u8], pos: &mut usize) -> Result<(), DecodeError> {
-    let len = read_count::<E>(buf, pos)?;
+fn skip_string<E: ByteOrder, const ALIGN: bool>(
+    buf: &[u8],
+    pos: &mut usize,
+) -> Result<(), DecodeError> {
+    let len = read_count::<E, ALIGN>(buf, pos)?;
     *pos += len;
     Ok(())
 }

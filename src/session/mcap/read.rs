@@ -136,8 +136,8 @@ struct SchemaRec {
     data: Vec<u8>,
 }
 
-/// One stream being filled.
-struct StreamAcc {
+/// One stream being filled (also by the ROS 1 bag reader, [`crate::session::rosbag`]).
+pub(crate) struct StreamAcc {
     topic: String,
     schema: String,
     names: Vec<String>,
@@ -154,9 +154,57 @@ struct StreamAcc {
     arrays_truncated: bool,
     columns_capped: bool,
     rename: HashMap<String, String>,
+    /// Joint names of a `sensor_msgs/JointState`-like stream (its `string[] name`), from the first batch that
+    /// has them: `position[i]` becomes `position <name i>` (and so for `velocity`, `effort`).
+    element_names: Option<Vec<String>>,
 }
 
 impl StreamAcc {
+    /// An empty stream of `topic` whose messages have the schema `schema` (its fixed channels come first).
+    pub(crate) fn new(topic: &str, schema: &str, program: Option<&Program>, with_stamp: bool) -> Self {
+        let mut acc = StreamAcc {
+            topic: topic.to_string(),
+            schema: schema.to_string(),
+            names: Vec::new(),
+            name_index: HashMap::new(),
+            cols: Vec::new(),
+            ts: Vec::new(),
+            expected: 0,
+            seen: 0,
+            with_stamp,
+            stamp_fallbacks: 0,
+            decode_errors: 0,
+            first_error: None,
+            arrays_truncated: false,
+            columns_capped: false,
+            rename: HashMap::new(),
+            element_names: None,
+        };
+        if let Some(p) = program {
+            for n in p.fixed_channel_names() {
+                acc.column(n);
+            }
+        }
+        acc
+    }
+
+    /// Reserve room for `more` messages (a count from the file's index).
+    pub(crate) fn reserve(&mut self, more: usize) {
+        self.expected += more;
+        let _ = self.ts.try_reserve_exact(self.expected);
+        for c in &mut self.cols {
+            let _ = c.try_reserve_exact(self.expected);
+        }
+    }
+
+    pub(crate) fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    pub(crate) fn schema(&self) -> &str {
+        &self.schema
+    }
+
     fn column(&mut self, name: &str) -> usize {
         if let Some(&i) = self.name_index.get(name) {
             return i;
@@ -172,7 +220,13 @@ impl StreamAcc {
         self.cols.len() - 1
     }
 
-    fn append(&mut self, batch: ChannelBatch) {
+    pub(crate) fn append(&mut self, batch: ChannelBatch) {
+        if self.element_names.is_none()
+            && let BatchState::Cdr(map) = &batch.state
+            && let Some(names) = map.element_names()
+        {
+            self.element_names = Some(names.to_vec());
+        }
         let n = batch.ts.len();
         let mut present = vec![false; self.cols.len()];
         for (name, col) in batch.cols.names.iter().zip(batch.cols.cols) {
@@ -200,8 +254,15 @@ impl StreamAcc {
         self.columns_capped |= batch.cols.columns_capped;
     }
 
-    fn finish(mut self, warnings: &mut Vec<String>) -> Stream {
+    pub(crate) fn finish(mut self, warnings: &mut Vec<String>) -> Stream {
         let topic = self.topic.clone();
+        if let Some(joints) = &self.element_names {
+            for name in &self.names {
+                if let Some(joint) = joint_channel_name(name, joints) {
+                    self.rename.entry(name.clone()).or_insert(joint);
+                }
+            }
+        }
         if self.decode_errors > 0 {
             warnings.push(format!(
                 "topic {topic}: {} of {} messages could not be decoded and were skipped; first: {}",
@@ -250,6 +311,34 @@ impl StreamAcc {
     }
 }
 
+/// `position <joint>` for `position[i]` (and `velocity`, `effort`) when `joints` names element `i` with a usable
+/// name (not empty, no whitespace at its ends, not repeated).
+fn joint_channel_name(name: &str, joints: &[String]) -> Option<String> {
+    let (field, rest) = name.split_once('[')?;
+    if !matches!(field, "position" | "velocity" | "effort") {
+        return None;
+    }
+    let i: usize = rest.strip_suffix(']')?.parse().ok()?;
+    let joint = joints.get(i)?;
+    let usable = !joint.is_empty()
+        && joint.trim() == joint
+        && joints.iter().filter(|j| *j == joint).count() == 1;
+    usable.then(|| format!("{field} {joint}"))
+}
+
+/// A message's time from its `header.stamp` (ns, when the type has one) and the record's log time `base` (see
+/// the module docs): `(time, the stamp was replaced by the log time)`.
+pub(crate) fn message_time(stamp: Option<i64>, base: i64) -> (i64, bool) {
+    match stamp {
+        // A stamp equal to the log time (also 0 = 0, a recording that starts at time 0) is simply used.
+        Some(s) if s == base || s != 0 && (base == 0 || (s - base).abs() <= STAMP_WINDOW_NS) => {
+            (s, false)
+        }
+        Some(_) => (base, true),
+        None => (base, false),
+    }
+}
+
 fn fmt_ns(ns: i64) -> String {
     let s = ns as f64 * 1e-9;
     if s.abs() >= 1.0 {
@@ -260,7 +349,7 @@ fn fmt_ns(ns: i64) -> String {
 }
 
 /// Drop time-0 outliers, sort a stream that goes backward, report long gaps (see the module docs).
-fn fix_time_order(
+pub(crate) fn fix_time_order(
     topic: &str,
     ts: &mut Vec<i64>,
     cols: &mut [Vec<f64>],
@@ -547,38 +636,17 @@ impl Registry {
                 return;
             }
             None => {
-                let mut acc = StreamAcc {
-                    topic: topic.clone(),
-                    schema: schema_name.clone(),
-                    names: Vec::new(),
-                    name_index: HashMap::new(),
-                    cols: Vec::new(),
-                    ts: Vec::new(),
-                    expected: 0,
-                    seen: 0,
-                    with_stamp,
-                    stamp_fallbacks: 0,
-                    decode_errors: 0,
-                    first_error: None,
-                    arrays_truncated: false,
-                    columns_capped: false,
-                    rename: HashMap::new(),
+                let program = match &kind {
+                    DecoderKind::Cdr(p) => Some(p.as_ref()),
+                    _ => None,
                 };
-                if let DecoderKind::Cdr(p) = &kind {
-                    for n in p.fixed_channel_names() {
-                        acc.column(n);
-                    }
-                }
+                let acc = StreamAcc::new(&topic, &schema_name, program, with_stamp);
                 self.streams.push(acc);
                 self.streams.len() - 1
             }
         };
         let acc = &mut self.streams[stream];
-        acc.expected += self.expected.get(&ch.id).copied().unwrap_or(0) as usize;
-        let _ = acc.ts.try_reserve_exact(acc.expected);
-        for c in &mut acc.cols {
-            let _ = c.try_reserve_exact(acc.expected);
-        }
+        acc.reserve(self.expected.get(&ch.id).copied().unwrap_or(0) as usize);
         if let Some(map) = ch.metadata.get(CHANNEL_NAMES_KEY) {
             match serde_json::from_str::<HashMap<String, String>>(map) {
                 Ok(m) => acc.rename.extend(m),
@@ -656,7 +724,7 @@ enum UnpackError {
     Other(String),
 }
 
-fn read_partial(mut r: impl Read, cap: usize) -> Vec<u8> {
+pub(crate) fn read_partial(mut r: impl Read, cap: usize) -> Vec<u8> {
     let mut out = Vec::with_capacity(cap.min(64 << 20));
     let mut buf = vec![0u8; 64 << 10];
     while let Ok(n) = r.read(&mut buf) {
@@ -781,18 +849,18 @@ fn unpack<'a>(job: Job<'a>) -> Result<Unpacked<'a>, UnpackError> {
 }
 
 /// Decoded messages of one channel within one job.
-struct ChannelBatch {
-    channel: u16,
-    cols: Columns,
-    state: BatchState,
-    ts: Vec<i64>,
-    seen: usize,
-    stamp_fallbacks: usize,
-    errors: usize,
-    first_error: Option<(usize, String)>,
+pub(crate) struct ChannelBatch {
+    pub(crate) channel: u16,
+    pub(crate) cols: Columns,
+    pub(crate) state: BatchState,
+    pub(crate) ts: Vec<i64>,
+    pub(crate) seen: usize,
+    pub(crate) stamp_fallbacks: usize,
+    pub(crate) errors: usize,
+    pub(crate) first_error: Option<(usize, String)>,
 }
 
-enum BatchState {
+pub(crate) enum BatchState {
     Cdr(ColMap),
     Json(JsonState),
 }
@@ -986,21 +1054,8 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
         let base = base.min(i64::MAX as u64) as i64;
         match stamp {
             Ok(stamp) => {
-                let t = match stamp {
-                    // A stamp equal to the log time (also 0 = 0, a recording that starts at time 0) is
-                    // simply used.
-                    Some(s)
-                        if s == base
-                            || s != 0 && (base == 0 || (s - base).abs() <= STAMP_WINDOW_NS) =>
-                    {
-                        s
-                    }
-                    Some(_) => {
-                        b.stamp_fallbacks += 1;
-                        base
-                    }
-                    None => base,
-                };
+                let (t, fallback) = message_time(stamp, base);
+                b.stamp_fallbacks += usize::from(fallback);
                 b.ts.push(t);
             }
             Err(e) => {
@@ -1171,7 +1226,7 @@ impl<'a> Jobs<'a> {
     }
 }
 
-fn hex_prefix(bytes: &[u8]) -> String {
+pub(crate) fn hex_prefix(bytes: &[u8]) -> String {
     let shown: Vec<String> = bytes.iter().take(8).map(|b| format!("{b:02x}")).collect();
     if shown.is_empty() {
         "nothing".to_string()

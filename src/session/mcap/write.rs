@@ -11,10 +11,13 @@
 //! | `twist.linear.{x,y,z}`, `twist.angular.{x,y,z}`               | `geometry_msgs/msg/TwistStamped`   |
 //! | `wrench.force.{x,y,z}`, `wrench.torque.{x,y,z}`               | `geometry_msgs/msg/WrenchStamped`  |
 //! | `position[0..n]`, `velocity[0..m]`, `effort[0..k]` (any may be absent) | `sensor_msgs/msg/JointState` |
+//! | `position <joint>`, `velocity <joint>`, `effort <joint>` (named joints, as the readers name them) | `sensor_msgs/msg/JointState` |
 //!
 //! (dVRK topics: `measured_cp`, `measured_cv`, `body/measured_cf`, `measured_js`, `jaw/measured_js`,
-//! `gripper/measured_js`.) JointState joint names are the dVRK names for the arm when the topic and the joint
-//! count match (`outer_yaw`, …, `jaw`, `gripper`), else `joint_<i>`. Any other stream gets a generated type
+//! `gripper/measured_js`.) JointState joint names are the channels' joint names when they have them, else the
+//! dVRK names for the arm when the topic and the joint count match (`outer_yaw`, …, `jaw`, `gripper`), else
+//! `joint_<i>`; in that last case [`super::read::CHANNEL_NAMES_KEY`] keeps the indexed names (`position[0]`), which
+//! the reader would otherwise replace by the joint names. Any other stream gets a generated type
 //! `surgemark_msgs/msg/<Topic>` with a `std_msgs/Header header` and one `float64` per channel, nested messages
 //! generated from the dotted paths; path components are made valid ROS field names (lower case, `[a-z0-9_]`),
 //! and when that changes a name the channel metadata key [`super::read::CHANNEL_NAMES_KEY`] maps the generated
@@ -388,6 +391,8 @@ enum Layout {
         position: Vec<usize>,
         velocity: Vec<usize>,
         effort: Vec<usize>,
+        /// The channels are indexed (`position[0]`): the file maps the indexed names to themselves.
+        indexed: bool,
     },
     /// A generated message type: f64 fields in `cols` order.
     Generated {
@@ -505,7 +510,63 @@ fn dvrk_joint_names(topic: &str, n: usize) -> Option<Vec<String>> {
     (names.len() == n).then(|| names.iter().map(|s| s.to_string()).collect())
 }
 
+/// A JointState layout for channels named `position <joint>` (and `velocity`, `effort`): joints in the order
+/// they first appear; every field present has every joint.
+fn named_joint_state_layout(stream: &Stream) -> Option<Layout> {
+    let mut names: Vec<String> = Vec::new();
+    let mut arrays: [Vec<(usize, usize)>; 3] = Default::default();
+    for (ci, ch) in stream.channels.iter().enumerate() {
+        let (field, joint) = ch.name.split_once(' ')?;
+        if joint.is_empty() || joint.trim() != joint {
+            return None;
+        }
+        let slot = match field {
+            "position" => 0,
+            "velocity" => 1,
+            "effort" => 2,
+            _ => return None,
+        };
+        let j = match names.iter().position(|n| n == joint) {
+            Some(j) => j,
+            None => {
+                names.push(joint.to_string());
+                names.len() - 1
+            }
+        };
+        if arrays[slot].iter().any(|&(k, _)| k == j) {
+            return None;
+        }
+        arrays[slot].push((j, ci));
+    }
+    if stream.channels.is_empty() {
+        return None;
+    }
+    let n = names.len();
+    let mut out: [Vec<usize>; 3] = Default::default();
+    for (a, o) in arrays.iter_mut().zip(out.iter_mut()) {
+        if a.is_empty() {
+            continue;
+        }
+        if a.len() != n {
+            return None;
+        }
+        a.sort();
+        *o = a.iter().map(|&(_, ci)| ci).collect();
+    }
+    let [position, velocity, effort] = out;
+    Some(Layout::JointState {
+        names,
+        position,
+        velocity,
+        effort,
+        indexed: false,
+    })
+}
+
 fn joint_state_layout(stream: &Stream) -> Option<Layout> {
+    if let Some(l) = named_joint_state_layout(stream) {
+        return Some(l);
+    }
     let mut arrays: [Vec<Option<usize>>; 3] = Default::default();
     for (ci, ch) in stream.channels.iter().enumerate() {
         let (field, rest) = ch.name.split_once('[')?;
@@ -540,6 +601,7 @@ fn joint_state_layout(stream: &Stream) -> Option<Layout> {
         position,
         velocity,
         effort,
+        indexed: true,
     })
 }
 
@@ -837,6 +899,7 @@ fn encode(stream: &Stream, layout: &Layout, row: usize, frame: &str, cdr: &mut C
             position,
             velocity,
             effort,
+            ..
         } => {
             cdr.u32(names.len() as u32);
             for n in names {
@@ -894,11 +957,31 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
             Layout::Fixed {
                 type_name, schema, ..
             } => (type_name.to_string(), schema.clone(), BTreeMap::new()),
-            Layout::JointState { .. } => (
-                "sensor_msgs/msg/JointState".to_string(),
-                joint_state_schema(),
-                BTreeMap::new(),
-            ),
+            Layout::JointState {
+                indexed,
+                position,
+                velocity,
+                effort,
+                ..
+            } => {
+                let mut meta = BTreeMap::new();
+                if *indexed {
+                    let keep: BTreeMap<String, String> = [position, velocity, effort]
+                        .iter()
+                        .flat_map(|a| a.iter())
+                        .map(|&ci| (stream.channels[ci].name.clone(), stream.channels[ci].name.clone()))
+                        .collect();
+                    meta.insert(
+                        CHANNEL_NAMES_KEY.to_string(),
+                        serde_json::to_string(&keep).context("channel name map")?,
+                    );
+                }
+                (
+                    "sensor_msgs/msg/JointState".to_string(),
+                    joint_state_schema(),
+                    meta,
+                )
+            }
             Layout::Generated {
                 type_name,
                 schema,
