@@ -108,6 +108,8 @@ def journals():
 def main():
     for p in mcap_files():
         from_mcap(p)
+    for p in sorted((ROOT / "tests" / "fixtures" / "rosbag").glob("*.bag")):
+        put("bag_read", p.name, p.read_bytes())
     texts("jigsaws_kinematics", "tests/fixtures/jigsaws/*/kinematics/AllGestures/*.txt", 8192)
     texts("jigsaws_transcription", "tests/fixtures/jigsaws/*/transcriptions/*.txt")
     texts("jigsaws_meta", "tests/fixtures/jigsaws/*/meta_file_*.txt")

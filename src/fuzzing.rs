@@ -154,6 +154,7 @@ pub type Entry = fn(&[u8]);
 /// entry.
 pub const TARGETS: &[(&str, Entry)] = &[
     ("mcap_read", mcap_read),
+    ("bag_read", bag_read),
     ("ros2msg_schema", ros2msg_schema),
     ("cdr_decode", cdr_decode),
     ("json_decode", json_decode),
@@ -184,6 +185,20 @@ fn text(data: &[u8]) -> Option<&str> {
 /// groups found in what was decoded.
 pub fn mcap_read(data: &[u8]) {
     if let Ok(out) = read_mcap(
+        Source {
+            bytes: data,
+            map: None,
+        },
+        &mut |_| {},
+    ) {
+        let _ = find_groups(&out.streams);
+    }
+}
+
+/// A whole ROS 1 bag, as `load_session` reads it (its index, or the in-memory reindex of a bag without one),
+/// then the channel groups found in what was decoded.
+pub fn bag_read(data: &[u8]) {
+    if let Ok(out) = crate::session::rosbag::read_bag(
         Source {
             bytes: data,
             map: None,

@@ -220,3 +220,30 @@ fn bad_files_are_errors_naming_the_file() {
     let e = load_session(&cut).unwrap_err().to_string();
     assert!(e.contains("bag header record at byte 13"), "{e}");
 }
+
+#[test]
+fn cut_and_corrupted_bags_never_panic() {
+    // Every prefix (in steps) and single-byte corruptions of a compressed and of a garbled bag: an error or a
+    // session with warnings, never a panic.
+    for name in ["dvrk_bz2.bag", "dvrk_lz4.bag", "garbled.bag"] {
+        let bytes = std::fs::read(fixture(name)).expect("read fixture");
+        let read = |b: &[u8]| {
+            let _ = surgemark::session::rosbag::read_bag(
+                surgemark::session::mcap::Source {
+                    bytes: b,
+                    map: None,
+                },
+                &mut |_| {},
+            );
+        };
+        for len in (0..bytes.len()).step_by(97) {
+            read(&bytes[..len]);
+        }
+        let mut b = bytes.clone();
+        for at in (0..bytes.len()).step_by(41) {
+            b[at] ^= 0xa5;
+            read(&b);
+            b[at] = bytes[at];
+        }
+    }
+}

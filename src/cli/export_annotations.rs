@@ -40,7 +40,11 @@ pub fn session_of(annotation_path: &Path, loaded: &Loaded) -> Option<PathBuf> {
         .into_iter()
         .flatten()
         .filter(|id| !id.is_empty())
-        .map(|id| dir.join(format!("{id}.mcap")))
+        .flat_map(|id| {
+            crate::session::load::RECORDING_EXTENSIONS
+                .iter()
+                .map(move |ext| dir.join(format!("{id}.{ext}")))
+        })
         .find(|p| p.is_file())
 }
 
@@ -110,7 +114,7 @@ fn export_eaf(
         Some(s) => s.to_path_buf(),
         None => session_of(path, loaded).with_context(|| {
             format!(
-                "{}: no session {}.mcap next to it; name the session with --session (its first timestamp \
+                "{}: no session {}.mcap or .bag next to it; name the session with --session (its first timestamp \
                  becomes ELAN time 0)",
                 path.display(),
                 loaded.annotation.session_id

@@ -246,6 +246,7 @@ pub fn import_jigsaws_with(
             split: None,
             simulated: false,
             scores,
+            metadata: BTreeMap::new(),
         });
     }
     dataset::write_manifest(out, &manifest)?;

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
 #[command(
-    after_help = "Folders are searched (recursively) for .mcap files. With --json the output is one JSON \
+    after_help = "Folders are searched (recursively) for .mcap and .bag files. With --json the output is one JSON \
 array with an object per session: path, id, duration_s, message_count, streams (topic, schema, message_count, \
 rate_hz, channels), groups, annotations (path, annotator, tracks; `embedded` says where inside the session file an \
 embedded annotation is), dataset entry fields when a manifest.json \
@@ -102,7 +102,7 @@ pub struct SessionInfo {
     pub warnings: Vec<String>,
 }
 
-/// Session files under `paths`: files as given, folders searched recursively for `.mcap`, sorted.
+/// Session files under `paths`: files as given, folders searched recursively for `.mcap` and `.bag`, sorted.
 pub fn session_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in paths {
@@ -111,7 +111,7 @@ pub fn session_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
             walk(p, &mut found)?;
             found.sort();
             if found.is_empty() {
-                bail!("{}: no .mcap session files in this folder", p.display());
+                bail!("{}: no .mcap or .bag session files in this folder", p.display());
             }
             out.extend(found);
         } else if p.exists() {
@@ -134,10 +134,7 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> anyhow::Result<()> {
         }
         if p.is_dir() {
             walk(&p, out)?;
-        } else if p
-            .extension()
-            .is_some_and(|x| x.eq_ignore_ascii_case("mcap"))
-        {
+        } else if crate::session::load::is_recording(&p) {
             out.push(p);
         }
     }

@@ -12,6 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::ops::ControlFlow;
 use std::path::Path;
 
+pub mod dataset;
 pub mod export;
 pub mod export_annotations;
 pub mod export_data;
@@ -48,6 +49,9 @@ pub enum Command {
     /// Import recordings from another layout.
     #[command(subcommand)]
     Import(import::ImportCommand),
+    /// Make a dataset of a folder of recordings (manifest.json), or check one.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
     /// Export annotations, channel data, Label Studio tasks, or a recording with its annotation inside (MCAP).
     #[command(subcommand)]
     Export(export::ExportCommand),
@@ -72,6 +76,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => info::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Import(c) => import::run(c),
+        Command::Dataset(c) => dataset::run(c),
         Command::Export(c) => export::run(c),
         Command::Open(a) => open::run(a),
         Command::Keys(a) => keys::run(a),

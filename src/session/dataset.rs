@@ -15,6 +15,9 @@
 //! }
 //! ```
 //!
+//! The format is documented, with its JSON Schema (`docs/manifest.schema.json`), in docs/datasets.md.
+//! `surgemark dataset init` writes manifests for folders of recordings ([`crate::session::dataset_init`]).
+//!
 //! Paths are relative to the folder holding the manifest, with `/` separators. The first annotation file of
 //! an entry is its ground truth (the simulator's, or the manual annotation of an import). `split` is `train` or
 //! `evaluation`; it is absent for imports such as JIGSAWS, which are evaluated by cross-validation
@@ -89,6 +92,9 @@ pub struct Entry {
     /// Further scores, e.g. JIGSAWS GRS (`grs_total`, `grs_respect_for_tissue`, ...).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub scores: BTreeMap<String, f64>,
+    /// Other columns of the metadata CSV (`surgemark dataset init --meta`), by column name, as written.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub metadata: BTreeMap<String, String>,
 }
 
 /// The manifest file's content.
@@ -96,7 +102,8 @@ pub struct Entry {
 pub struct Manifest {
     pub format: String,
     pub version: u32,
-    /// True when any session in the dataset is simulated (then every file says so too).
+    /// True when any session in the dataset is simulated (then every file says so too); false when absent.
+    #[serde(default)]
     pub simulated: bool,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub generator: Option<Generator>,
@@ -119,7 +126,7 @@ impl Manifest {
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error(
-        "cannot read {path}: {source} (a dataset folder holds a manifest.json; `surgemark simulate --out DIR` or `surgemark import jigsaws TASK_DIR --out DIR` write one)"
+        "cannot read {path}: {source} (a dataset folder holds a manifest.json; `surgemark dataset init DIR` writes one for a folder of recordings; `surgemark simulate --out DIR` and `surgemark import jigsaws TASK_DIR --out DIR` write their own)"
     )]
     Read {
         path: PathBuf,
@@ -341,6 +348,7 @@ mod tests {
             split: Some(Split::Train),
             simulated: true,
             scores: BTreeMap::new(),
+            metadata: BTreeMap::new(),
         }
     }
 

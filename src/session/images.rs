@@ -169,3 +169,54 @@ mod tests {
         assert_eq!(ImageKind::of_schema("geometry_msgs/msg/PoseStamped"), None);
     }
 }
+
+/// The message's own time (sensor_msgs: `header.stamp`; Foxglove: `timestamp`) in ns, when it can be read
+/// cheaply; `None` when the message is too short or not of the expected shape. Both layouts start with the time:
+/// CDR `int32 sec, uint32 nanosec` right after the 4-byte encapsulation header; JSON `timestamp` or
+/// `header.stamp` with `sec` and `nsec` (or `nanosec`). The readers index image frames with it.
+pub fn stamp_ns(data: &[u8], encoding: MessageEncoding) -> Option<i64> {
+    let (sec, nsec) = match encoding {
+        MessageEncoding::Cdr => {
+            use byteorder::{BigEndian, ByteOrder, LittleEndian};
+            let t = data.get(4..12)?;
+            match (data[0], data[1]) {
+                (0, 1) => (
+                    LittleEndian::read_i32(&t[0..4]) as i64,
+                    LittleEndian::read_u32(&t[4..8]) as i64,
+                ),
+                (0, 0) => (
+                    BigEndian::read_i32(&t[0..4]) as i64,
+                    BigEndian::read_u32(&t[4..8]) as i64,
+                ),
+                _ => return None,
+            }
+        }
+        MessageEncoding::Json => {
+            let m: JsonStamp = serde_json::from_slice(data).ok()?;
+            let t = m.timestamp.or(m.header.map(|h| h.stamp))?;
+            (t.sec, t.nsec)
+        }
+    };
+    Some(sec.saturating_mul(1_000_000_000).saturating_add(nsec))
+}
+
+#[derive(serde::Deserialize)]
+struct JsonTime {
+    #[serde(default)]
+    sec: i64,
+    #[serde(default, alias = "nanosec")]
+    nsec: i64,
+}
+
+#[derive(serde::Deserialize)]
+struct JsonHeader {
+    stamp: JsonTime,
+}
+
+#[derive(serde::Deserialize)]
+struct JsonStamp {
+    #[serde(default)]
+    timestamp: Option<JsonTime>,
+    #[serde(default)]
+    header: Option<JsonHeader>,
+}

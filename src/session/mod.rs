@@ -1,7 +1,9 @@
 //! Recorded sessions: the column-store model, loaders (MCAP, JIGSAWS), the simulator.
 
 pub mod dataset;
+pub mod dataset_init;
 pub mod decimate;
+pub mod derive;
 pub mod groups;
 pub mod images;
 pub mod jigsaws;

@@ -24,14 +24,14 @@ pub fn channel_unit(stream: &Stream, name: &str) -> Option<&'static str> {
         "torque" => return Some("N*m"),
         _ => {}
     }
-    // JointState arrays: `position[0]`, `velocity[0]`, `effort[0]`.
+    // JointState arrays: `position[0]`, `velocity[0]`, `effort[0]`, or named by joint (`position jaw`).
     let revolute = stream.schema.ends_with("JointState")
         && stream
             .topic
             .split('/')
             .any(|p| p == "jaw" || p == "gripper");
     if revolute {
-        let base = name.split('[').next().unwrap_or(name);
+        let base = name.split(['[', ' ']).next().unwrap_or(name);
         return match base {
             "position" => Some("rad"),
             "velocity" => Some("rad/s"),
@@ -97,6 +97,7 @@ mod tests {
             Some("rad/s")
         );
         assert_eq!(unit("/PSM1/jaw/measured_js", js, "effort[0]"), Some("N*m"));
+        assert_eq!(unit("/PSM1/jaw/measured_js", js, "position jaw"), Some("rad"));
         // A PSM's joints mix revolute and prismatic: unknown.
         assert_eq!(unit("/PSM1/measured_js", js, "position[2]"), None);
         // A bare `position` (a scalar message) says nothing about its quantity.

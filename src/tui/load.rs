@@ -81,10 +81,7 @@ fn walk(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) -> Result<(), Discover
             if depth < 4 && !hidden {
                 walk(&p, depth + 1, out)?;
             }
-        } else if p
-            .extension()
-            .is_some_and(|x| x.eq_ignore_ascii_case("mcap"))
-        {
+        } else if crate::session::load::is_recording(&p) {
             out.push(p);
         }
     }

@@ -139,40 +139,8 @@ impl<'a> Cdr<'a> {
     }
 }
 
-/// The message's own time (sensor_msgs: `header.stamp`; Foxglove: `timestamp`) in ns, when it can be
-/// read cheaply; `None` when the message is too short or not of the expected shape.
-pub fn stamp_ns(data: &[u8], encoding: MessageEncoding) -> Option<i64> {
-    let (sec, nsec) = match encoding {
-        MessageEncoding::Cdr => Cdr::new(data).ok()?.time().ok()?,
-        MessageEncoding::Json => {
-            let m: JsonStamp = serde_json::from_slice(data).ok()?;
-            let t = m.timestamp.or(m.header.map(|h| h.stamp))?;
-            (t.sec, t.nsec)
-        }
-    };
-    Some(sec.saturating_mul(1_000_000_000).saturating_add(nsec))
-}
-
-#[derive(serde::Deserialize)]
-struct JsonTime {
-    #[serde(default)]
-    sec: i64,
-    #[serde(default, alias = "nanosec")]
-    nsec: i64,
-}
-
-#[derive(serde::Deserialize)]
-struct JsonHeader {
-    stamp: JsonTime,
-}
-
-#[derive(serde::Deserialize)]
-struct JsonStamp {
-    #[serde(default)]
-    timestamp: Option<JsonTime>,
-    #[serde(default)]
-    header: Option<JsonHeader>,
-}
+/// The message's own time: moved down to the session model, where the readers use it.
+pub use crate::session::images::stamp_ns;
 
 #[derive(serde::Deserialize)]
 struct JsonImage {

@@ -860,6 +860,72 @@ mod tests {
     }
 
     #[test]
+    fn ros1_wire_has_no_header_alignment_or_nul_and_skips_header_seq() {
+        let text = "Header header\nuint8 a\nfloat64 b\nstring[] name\nfloat64[] position\nE e\n\
+                    ================================================================================\n\
+                    MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n\
+                    ================================================================================\n\
+                    MSG: pkg/E\n";
+        let schema = parse_schema("pkg/T", text).unwrap();
+        let prog = Program::compile_for(&schema, Wire::Ros1).unwrap();
+        assert!(prog.has_stamp && prog.has_names);
+        let mut out = Columns::new();
+        let mut map = prog.new_colmap(&mut out);
+        assert_eq!(out.names, vec!["a", "b"]);
+        let mut msg = Vec::new();
+        msg.extend_from_slice(&41u32.to_le_bytes()); // seq: read past
+        msg.extend_from_slice(&5u32.to_le_bytes());
+        msg.extend_from_slice(&6u32.to_le_bytes());
+        msg.extend_from_slice(&1u32.to_le_bytes());
+        msg.push(b'w'); // frame_id "w", no NUL
+        msg.push(3); // a, then b unaligned at byte 18
+        msg.extend_from_slice(&2.5f64.to_le_bytes());
+        msg.extend_from_slice(&2u32.to_le_bytes());
+        for n in ["jaw", "x"] {
+            msg.extend_from_slice(&(n.len() as u32).to_le_bytes());
+            msg.extend_from_slice(n.as_bytes());
+        }
+        msg.extend_from_slice(&2u32.to_le_bytes());
+        msg.extend_from_slice(&0.5f64.to_le_bytes());
+        msg.extend_from_slice(&(-1.0f64).to_le_bytes());
+        // The empty message `E` takes no byte in ROS 1.
+        let d = prog.decode(&msg, &mut map, &mut out).unwrap();
+        assert_eq!(d.stamp, Some((5, 6)));
+        assert_eq!(out.names, vec!["a", "b", "position[0]", "position[1]"]);
+        let row: Vec<f64> = out.cols.iter().map(|c| c[0]).collect();
+        assert_eq!(row, vec![3.0, 2.5, 0.5, -1.0]);
+        assert_eq!(
+            map.element_names(),
+            Some(&["jaw".to_string(), "x".to_string()][..])
+        );
+        // One byte short.
+        let e = prog
+            .decode(&msg[..msg.len() - 1], &mut map, &mut out)
+            .unwrap_err();
+        assert!(matches!(e, DecodeError::Short { .. }), "{e}");
+        assert_eq!(out.nrows, 1);
+    }
+
+    #[test]
+    fn cdr_joint_names_are_kept_without_their_nul() {
+        let text = "string[] name\nfloat64[] position\n";
+        let schema = parse_schema("sensor_msgs/msg/JointState", text).unwrap();
+        let prog = Program::compile(&schema).unwrap();
+        let mut out = Columns::new();
+        let mut map = prog.new_colmap(&mut out);
+        let mut body: Vec<&[u8]> = Vec::new();
+        let count = 1u32.to_le_bytes();
+        let len = 4u32.to_le_bytes();
+        let n = 1u32.to_le_bytes();
+        let v = 0.25f64.to_le_bytes();
+        // count at 0, length at 4, "jaw\0" at 8, position count at 12, the float64 at 16 (aligned).
+        body.extend([&count[..], &len[..], b"jaw\0", &n[..], &v[..]]);
+        prog.decode(&le(&body), &mut map, &mut out).unwrap();
+        assert_eq!(map.element_names(), Some(&["jaw".to_string()][..]));
+        assert_eq!(out.cols[0], vec![0.25]);
+    }
+
+    #[test]
     fn short_message_is_an_error_and_leaves_no_row() {
         let schema = parse_schema("pkg/msg/T", "float64 a\nfloat64 b\n").unwrap();
         let prog = Program::compile(&schema).unwrap();

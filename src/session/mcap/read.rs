@@ -993,7 +993,7 @@ fn decode_job(unpacked: &Unpacked<'_>, decoders: &[Option<Arc<ChannelDecoder>>])
                 publish_time
             };
             let base = base.min(i64::MAX as u64) as i64;
-            let (time_ns, fallback) = match crate::video::decode::stamp_ns(data, encoding) {
+            let (time_ns, fallback) = match crate::session::images::stamp_ns(data, encoding) {
                 Some(s)
                     if s == base
                         || s != 0 && (base == 0 || (s - base).abs() <= STAMP_WINDOW_NS) =>

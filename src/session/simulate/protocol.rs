@@ -203,5 +203,6 @@ fn write_one(p: &Planned, out: &Path, opts: WriteOptions) -> Result<Entry, Simul
         split: Some(p.split),
         simulated: true,
         scores: BTreeMap::new(),
+        metadata: BTreeMap::new(),
     })
 }

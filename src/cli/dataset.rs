@@ -1,0 +1,175 @@
+//! `surgemark dataset init DIR` and `surgemark dataset check DIR`: a manifest for a folder of recordings, and
+//! its validation. The pairing, CSV and checks are [`crate::session::dataset_init`]; this module imports the
+//! ELAN and Label Studio files found on the way and prints.
+
+use crate::annotate::store;
+use crate::session::dataset::{MANIFEST_FILE, write_manifest};
+use crate::session::dataset_init::{self, find_recordings, plan, read_meta, summary_table};
+use anyhow::bail;
+use clap::{Args, Subcommand};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Subcommand)]
+pub enum DatasetCommand {
+    /// Write DIR/manifest.json for the recordings (.mcap, .bag) under DIR, with their annotations.
+    #[command(after_help = "Each recording <stem>.mcap/.bag is paired with the annotation files beside it \
+(<stem>.<annotator>.annotation.json). An ELAN file beside a recording (<stem>.eaf, or <stem>.<annotator>.eaf) and \
+a Label Studio JSON export in DIR are imported first (annotator `elan`, `labelstudio` or the one in the name) \
+unless that annotation exists. --meta names a CSV with a header: the session column is `session`, `trial`, `id`, \
+`file` or `stem` (the recording's file stem); `task`, `surgeon`, `skill` (expert/intermediate/novice or E/I/N) and \
+`grs` are read by name, other columns are kept as metadata. Rows without a recording and recordings without a row \
+are listed. The manifest is written atomically; an existing one needs --force. See docs/datasets.md.")]
+    Init(InitArgs),
+    /// Check DIR/manifest.json: missing files, duplicate ids, unknown skill names, sessions without annotations.
+    Check(CheckArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct InitArgs {
+    /// The folder of recordings.
+    pub dir: PathBuf,
+    /// Metadata CSV (task, surgeon, skill, GRS per session).
+    #[arg(long)]
+    pub meta: Option<PathBuf>,
+    /// Task of the sessions whose CSV row names none (default: the recording's folder name).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Replace an existing manifest.json.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// The dataset folder (or its manifest file).
+    pub dir: PathBuf,
+}
+
+pub fn run(c: DatasetCommand) -> anyhow::Result<()> {
+    match c {
+        DatasetCommand::Init(a) => {
+            print!("{}", init(&a.dir, a.meta.as_deref(), a.task.as_deref(), a.force)?);
+            Ok(())
+        }
+        DatasetCommand::Check(a) => {
+            let findings = dataset_init::check(&a.dir);
+            for f in &findings {
+                println!("{f}");
+            }
+            if !findings.is_empty() {
+                bail!("{} problems in the manifest of {}", findings.len(), a.dir.display());
+            }
+            println!("{}: the manifest is fine", a.dir.display());
+            Ok(())
+        }
+    }
+}
+
+/// ELAN files beside `recording`: `(file, annotator)`.
+fn eaf_beside(recording: &Path) -> Vec<(PathBuf, String)> {
+    let dir = recording.parent().unwrap_or(Path::new("."));
+    let stem = store::session_id(recording);
+    let mut out: Vec<(PathBuf, String)> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .filter_map(|e| {
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    let rest = name.strip_prefix(&stem)?.strip_suffix(".eaf")?;
+                    let annotator = match rest {
+                        "" => "elan".to_string(),
+                        r => r.strip_prefix('.').filter(|a| !a.contains('.'))?.to_string(),
+                    };
+                    Some((e.path(), annotator))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    out.sort();
+    out
+}
+
+/// Label Studio exports directly in `dir`: JSON files that are neither annotations nor the manifest and read
+/// as a Label Studio export.
+fn labelstudio_in(dir: &Path) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .filter(|p| {
+                    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                    name.ends_with(".json")
+                        && !name.ends_with(store::SUFFIX)
+                        && name != MANIFEST_FILE
+                        && crate::annotate::labelstudio::read(p).is_ok_and(|t| !t.is_empty())
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    out.sort();
+    out
+}
+
+/// Import what is beside the recordings, write the manifest and return the report.
+pub fn init(dir: &Path, meta: Option<&Path>, task: Option<&str>, force: bool) -> anyhow::Result<String> {
+    use std::fmt::Write as _;
+    let manifest_path = dir.join(MANIFEST_FILE);
+    if manifest_path.exists() && !force {
+        bail!(
+            "{} exists: pass --force to replace it (or check it with `surgemark dataset check {}`)",
+            manifest_path.display(),
+            dir.display()
+        );
+    }
+    let recordings = find_recordings(dir)?;
+    // The CSV is read before anything is imported: a bad CSV leaves every file as it was.
+    let table = meta.map(read_meta).transpose()?;
+    let mut r = String::new();
+    for rec in &recordings {
+        for (eaf, annotator) in eaf_beside(rec) {
+            if super::import_eaf::annotation_exists(rec, &annotator) {
+                writeln!(
+                    r,
+                    "{}: not imported, {} exists",
+                    eaf.display(),
+                    store::annotation_path(rec, &annotator).display()
+                )?;
+                continue;
+            }
+            let o = super::import_eaf::import_eaf(&eaf, rec, &annotator, false)?;
+            writeln!(r, "imported {} → {} ({} tracks)", eaf.display(), o.path.display(), o.tracks.len())?;
+            for w in &o.warnings {
+                writeln!(r, "  warning: {w}")?;
+            }
+        }
+    }
+    for ls in labelstudio_in(dir) {
+        match super::labelstudio::import_labelstudio(&ls, dir, "labelstudio", false) {
+            Ok((outcomes, warnings)) => {
+                writeln!(r, "imported {} → {} annotations", ls.display(), outcomes.len())?;
+                for w in warnings {
+                    writeln!(r, "  warning: {w}")?;
+                }
+            }
+            Err(e) => writeln!(r, "{}: not imported: {e:#}", ls.display())?,
+        }
+    }
+    let p = plan(dir, &recordings, table.as_ref(), task)?;
+    if let Some(t) = &table {
+        for (line, s) in &p.rows_without_recording {
+            writeln!(r, "{}:{line}: session {s:?} has no recording under {}", t.path.display(), dir.display())?;
+        }
+        for f in &p.recordings_without_row {
+            writeln!(r, "{}: no row in {} (task, surgeon and skill unknown)", f.display(), t.path.display())?;
+        }
+    }
+    write_manifest(dir, &p.manifest)?;
+    let annotated = p.manifest.sessions.iter().filter(|e| !e.annotations.is_empty()).count();
+    writeln!(
+        r,
+        "wrote {}: {} sessions, {annotated} annotated",
+        manifest_path.display(),
+        p.manifest.sessions.len()
+    )?;
+    r.push_str(&summary_table(&p.manifest));
+    Ok(r)
+}
