@@ -121,7 +121,8 @@ fn rosbags_rosbag2_writer_uncompressed_transform_stamped() {
 fn rosbags_big_endian_cdr_lz4_with_nan_and_short_joint_states() {
     let s = check("rosbags_cdr_be_lz4.mcap");
     let js = s.stream("/PSM3/measured_js").unwrap();
-    let p5 = &js.channel("position[5]").unwrap().values;
+    // Channels are named by joint (the messages carry names); the sixth joint is the PSM's wrist yaw.
+    let p5 = &js.channel("position outer_wrist_yaw").unwrap().values;
     assert!(
         p5.iter().any(|v| v.is_nan()),
         "messages with 5 joints give NaN"

@@ -139,7 +139,27 @@ pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, Fea
     let sid = || session.meta.id.clone();
     // Columns as (stream index, channel index, full name).
     let mut refs: Vec<(usize, usize, String)> = Vec::new();
+    // Columns computed here rather than read (a linear velocity derived from positions), by column index.
+    let mut derived: Vec<Option<Vec<f64>>> = Vec::new();
     for &(arm, group) in groups {
+        if group == Group::LinearVelocity
+            && session.group(arm, group).is_none()
+            && let Some(d) = crate::session::derive::derived_linear_velocity(session, arm)
+        {
+            // A recording with poses but no `measured_cv`: central differences of the positions, named as
+            // derived (`session::derive`).
+            let stream = &session.streams[d.stream];
+            for (axis, values) in ["x", "y", "z"].into_iter().zip(d.columns) {
+                refs.push((
+                    d.stream,
+                    usize::MAX,
+                    format!("{}/derived twist.linear.{axis}", stream.topic),
+                ));
+                derived.resize(refs.len() - 1, None);
+                derived.push(Some(values));
+            }
+            continue;
+        }
         let g = session
             .group(arm, group)
             .ok_or_else(|| FeatureError::MissingGroup {
@@ -196,7 +216,10 @@ pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, Fea
     let mut data = vec![0.0; n * d];
     for (j, (si, ci, name)) in refs.iter().enumerate() {
         let stream = &session.streams[*si];
-        let values = &stream.channels[*ci].values;
+        let values: &[f64] = match derived.get(j) {
+            Some(Some(v)) => v,
+            _ => &stream.channels[*ci].values,
+        };
         let column: std::borrow::Cow<'_, [f64]> =
             if *si == ref_stream || stream.timestamps.as_slice() == ts_all.as_slice() {
                 std::borrow::Cow::Borrowed(&values[a..b.max(a)])
@@ -400,6 +423,48 @@ pub fn upsample_labels<L: Copy>(labels: &[L], factor: usize, n: usize) -> Vec<L>
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn poses_without_twists_give_derived_velocity_columns() {
+        use crate::session::{Channel, Stream, groups::find_groups};
+        // PSM1 at 100 Hz moving 0.5 m/s along x and -0.25 m/s along z, and a jaw; no measured_cv.
+        let ts: Vec<i64> = (0..40).map(|i| i * 10_000_000).collect();
+        let mut cp = Stream::new("/PSM1/measured_cp", "geometry_msgs/PoseStamped");
+        cp.timestamps = ts.clone();
+        for (a, v) in [("x", 0.5), ("y", 0.0), ("z", -0.25)] {
+            cp.channels.push(Channel {
+                name: format!("pose.position.{a}"),
+                values: ts.iter().map(|&t| v * t as f64 * 1e-9).collect(),
+            });
+        }
+        let mut jaw = Stream::new("/PSM1/jaw/measured_js", "sensor_msgs/JointState");
+        jaw.timestamps = ts.clone();
+        jaw.channels.push(Channel {
+            name: "position jaw".into(),
+            values: vec![0.3; 40],
+        });
+        let mut s = Session {
+            streams: vec![cp, jaw],
+            ..Session::default()
+        };
+        s.groups = find_groups(&s.streams);
+        let groups = [
+            (Arm::PSM1, Group::Position),
+            (Arm::PSM1, Group::LinearVelocity),
+            (Arm::PSM1, Group::Jaw),
+        ];
+        let f = super::extract(&s, &groups).expect("derived velocity");
+        assert_eq!(f.names[3], "/PSM1/measured_cp/derived twist.linear.x");
+        assert_eq!(f.names[6], "/PSM1/jaw/measured_js/position jaw");
+        for i in 0..40 {
+            assert!((f.data.get(i, 3) - 0.5).abs() < 1e-9);
+            assert!(f.data.get(i, 4).abs() < 1e-12);
+            assert!((f.data.get(i, 5) + 0.25).abs() < 1e-9);
+        }
+        // No positions either: the missing group is still an error naming it.
+        let e = super::extract(&s, &[(Arm::PSM2, Group::LinearVelocity)]).unwrap_err();
+        assert!(e.to_string().contains("no PSM2 linear velocity channels"), "{e}");
+    }
+
     #[test]
     fn feature_lists_parse_and_errors_name_the_item() {
         assert_eq!(

@@ -1,10 +1,11 @@
 //! Channels derived from others when a recording lacks them: linear velocity from positions.
 //!
 //! The models' segmentation features need each PSM's linear velocity (METHODS.md: position, linear velocity and
-//! jaw of both arms). A recording with poses (`measured_cp`) but no `measured_cv` gets, per arm, a stream
-//! `<pose topic's folder>/derived/measured_cv` with schema [`DERIVED_SCHEMA`] and channels `twist.linear.{x,y,z}`
-//! on the pose stream's clock, so that the groups ([`crate::session::groups`]) find its linear velocity. The
-//! session says so in a warning; the schema and the `derived/` topic mark it as computed, not recorded.
+//! jaw of both arms). For a recording with poses (`measured_cp`) but no `measured_cv`, the feature extraction
+//! ([`crate::pipeline::features::extract`]) takes the velocity from [`derived_linear_velocity`] and names its
+//! columns `<pose topic>/derived twist.linear.{x,y,z}`; the recording itself is loaded as it is.
+//! [`derive_missing_velocities`] adds such streams to a session (topic `<pose topic's folder>/derived/measured_cv`,
+//! schema [`DERIVED_SCHEMA`]) for tools that want them as channels.
 //!
 //! The velocity is a central difference over a window of ±k samples, `v_i = (p_{i+k} − p_{i−k}) / (t_{i+k} −
 //! t_{i−k})`, one-sided (`i` and `i ± k` clipped to the stream) at the ends. That is the mean of the 2k one-step
@@ -52,40 +53,66 @@ pub fn central_difference(ts: &[i64], x: &[f64], k: usize) -> Vec<f64> {
         .collect()
 }
 
+/// A linear velocity derived from an arm's positions: on the clock of the position stream `stream`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DerivedVelocity {
+    /// Index of the position stream in the session.
+    pub stream: usize,
+    /// The half window, samples.
+    pub k: usize,
+    /// vx, vy, vz (units of the positions per second).
+    pub columns: [Vec<f64>; 3],
+}
+
+/// The linear velocity of `arm` derived from its position group, when the session has positions (three
+/// channels of one stream with at least two messages) and no linear velocity of its own.
+pub fn derived_linear_velocity(session: &Session, arm: Arm) -> Option<DerivedVelocity> {
+    if session.group(arm, Group::LinearVelocity).is_some() {
+        return None;
+    }
+    let pos = session.group(arm, Group::Position)?;
+    if pos.channels.len() != 3 || pos.channels.iter().any(|c| c.stream != pos.channels[0].stream) {
+        return None;
+    }
+    let si = pos.channels[0].stream;
+    let src = &session.streams[si];
+    if src.len() < 2 {
+        return None;
+    }
+    let k = half_window(&src.timestamps);
+    let col = |i: usize| central_difference(&src.timestamps, &src.channels[pos.channels[i].channel].values, k);
+    Some(DerivedVelocity {
+        stream: si,
+        k,
+        columns: [col(0), col(1), col(2)],
+    })
+}
+
 /// Add a derived linear-velocity stream for every arm that has a position group but no linear velocity, and
 /// refresh the session's groups. Returns one warning per derived stream.
 pub fn derive_missing_velocities(session: &mut Session) -> Vec<String> {
     let mut warnings = Vec::new();
     let mut added = Vec::new();
     for arm in Arm::ALL {
-        let (Some(pos), None) = (
-            session.group(arm, Group::Position),
-            session.group(arm, Group::LinearVelocity),
-        ) else {
+        let Some(d) = derived_linear_velocity(session, arm) else {
             continue;
         };
-        if pos.channels.len() != 3 || pos.channels.iter().any(|c| c.stream != pos.channels[0].stream) {
-            continue;
-        }
-        let src = &session.streams[pos.channels[0].stream];
-        if src.len() < 2 {
-            continue;
-        }
-        let k = half_window(&src.timestamps);
+        let src = &session.streams[d.stream];
         let folder = src.topic.rsplit_once('/').map_or("", |(f, _)| f);
         let mut s = Stream::new(format!("{folder}/derived/measured_cv"), DERIVED_SCHEMA);
         s.timestamps = src.timestamps.clone();
-        for (axis, r) in ["x", "y", "z"].iter().zip(&pos.channels) {
+        for (axis, values) in ["x", "y", "z"].iter().zip(d.columns) {
             s.channels.push(super::Channel {
                 name: format!("twist.linear.{axis}"),
-                values: central_difference(&src.timestamps, &src.channels[r.channel].values, k),
+                values,
             });
         }
         warnings.push(format!(
             "{arm}: no linear velocity in the recording; it was derived from {} positions (central differences \
-             over ±{k} samples, {:.0} ms) as {}",
+             over ±{} samples, {:.0} ms) as {}",
             src.topic,
-            k as f64 * src.rate_hz().recip() * 1e3,
+            d.k,
+            d.k as f64 * src.rate_hz().recip() * 1e3,
             s.topic
         ));
         added.push(s);

@@ -7,9 +7,6 @@
 //! channels are all skipped (unsupported encodings, such as rosbag2's `wrong_rmw_test` bag) is an error naming the
 //! file and each channel's problem, not an empty session.
 //!
-//! An arm with poses but no linear velocity gets one derived from its positions ([`super::derive`]), marked
-//! derived and named in a warning.
-//!
 //! An annotated MCAP (`surgemark export mcap`) also gives its embedded annotations
 //! ([`Session::embedded_annotations`], see [`crate::annotate::embedded`]): its annotation topics are not streams,
 //! and an unreadable annotation attachment or message is a warning, not an error.
@@ -220,9 +217,6 @@ fn session_from(path: &Path, out: super::mcap::ReadOutput) -> Result<Session, Lo
         embedded_annotations: Vec::new(),
         images,
     };
-    // Poses without twists: linear velocities derived from positions (marked derived, see `session::derive`).
-    let derived = super::derive::derive_missing_velocities(&mut session);
-    session.meta.warnings.extend(derived);
     if !out.annotation_attachments.is_empty() || !out.annotation_topics.is_empty() {
         let (found, warnings) = embedded::embedded_annotations(
             path,

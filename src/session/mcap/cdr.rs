@@ -45,7 +45,7 @@ enum Op {
     /// A sequence of primitives; element `i` goes to column `{seq name}[i]`.
     SeqPrim { kind: Prim, slot: u32 },
     /// A sequence of strings, read past; with `names`, the root's `string[] name`, whose values are kept in the
-    /// [`ColMap`] (the first time they are seen, and whenever their count changes).
+    /// [`ColMap`] (the longest list seen: messages with fewer joints name a prefix).
     SeqStrings { names: bool },
     /// A sequence of messages decoded with `block`.
     SeqComplex { block: u32, slot: u32 },
@@ -208,14 +208,14 @@ pub struct ColMap {
     leaves: Vec<u32>,
     pseqs: Vec<Vec<u32>>,
     cseqs: Vec<Vec<ColMap>>,
-    /// The values of the root's `string[] name` ([`Program::has_names`]) in the first message that had them.
+    /// The values of the root's `string[] name` ([`Program::has_names`]): the longest list seen.
     names: Option<Vec<String>>,
 }
 
 impl ColMap {
     /// The element names of the root's `position`, `velocity` and `effort` sequences: the values of its
-    /// `string[] name` field in the first message decoded with this map (`None` when the schema has no such
-    /// field or no message was decoded).
+    /// `string[] name` field, the longest list among the messages decoded with this map (`None` when the schema
+    /// has no such field or no message was decoded).
     pub fn element_names(&self) -> Option<&[String]> {
         self.names.as_deref()
     }
@@ -656,7 +656,7 @@ impl Program {
                     let keep = names
                         && map
                             .as_deref()
-                            .is_some_and(|m| m.names.as_ref().is_none_or(|n| n.len() != count));
+                            .is_some_and(|m| m.names.as_ref().is_none_or(|n| n.len() < count));
                     let mut kept = Vec::new();
                     for _ in 0..count {
                         let start = *pos;

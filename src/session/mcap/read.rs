@@ -154,8 +154,8 @@ pub(crate) struct StreamAcc {
     arrays_truncated: bool,
     columns_capped: bool,
     rename: HashMap<String, String>,
-    /// Joint names of a `sensor_msgs/JointState`-like stream (its `string[] name`), from the first batch that
-    /// has them: `position[i]` becomes `position <name i>` (and so for `velocity`, `effort`).
+    /// Joint names of a `sensor_msgs/JointState`-like stream (its `string[] name`), the longest list of any
+    /// batch: `position[i]` becomes `position <name i>` (and so for `velocity`, `effort`).
     element_names: Option<Vec<String>>,
 }
 
@@ -221,9 +221,9 @@ impl StreamAcc {
     }
 
     pub(crate) fn append(&mut self, batch: ChannelBatch) {
-        if self.element_names.is_none()
-            && let BatchState::Cdr(map) = &batch.state
+        if let BatchState::Cdr(map) = &batch.state
             && let Some(names) = map.element_names()
+            && self.element_names.as_ref().is_none_or(|n| n.len() < names.len())
         {
             self.element_names = Some(names.to_vec());
         }
