@@ -5,7 +5,7 @@ use assert_cmd::Command;
 use std::path::{Path, PathBuf};
 use surgemark::annotate::store;
 use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::session::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
+use surgemark::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
 use surgemark::session::{Session, load_session};
 
 fn bin() -> Command {

@@ -134,8 +134,8 @@ fn bad_csvs_and_empty_folders_are_errors_naming_file_and_line() {
 #[test]
 fn manifests_of_simulate_and_import_jigsaws_follow_the_schema() {
     let sim = tempfile::tempdir().expect("tempdir");
-    surgemark::session::simulate::protocol::write_dataset(
-        surgemark::session::simulate::protocol::Protocol::Sample,
+    surgemark::simulate::protocol::write_dataset(
+        surgemark::simulate::protocol::Protocol::Sample,
         1,
         sim.path(),
         WriteOptions::default(),

@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 use surgemark::core::metrics::{Aggregation, AgreementConfig, agreement};
 use surgemark::pipeline::force_states::*;
 use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::simulate::{self, Task, protocol};
 
 fn force_data(seed: u64, n_train: usize) -> (Vec<ArmSeries>, Vec<ArmSeries>) {
     let plan = protocol::plan(protocol::Protocol::Paper, seed);

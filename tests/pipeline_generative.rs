@@ -6,7 +6,7 @@ use surgemark::core::linalg::Matrix;
 use surgemark::core::progress::Progress;
 use surgemark::pipeline::generative::*;
 use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::simulate::{self, Task, protocol};
 use surgemark::train::store::ModelCache;
 
 const RATE: f64 = 30.0;

@@ -4,7 +4,7 @@
 use std::ops::ControlFlow;
 use surgemark::pipeline::labels::LabelSet;
 use surgemark::pipeline::segmentation::*;
-use surgemark::session::simulate::Task;
+use surgemark::simulate::Task;
 
 mod seg_support;
 use seg_support::trials;

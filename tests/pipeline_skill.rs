@@ -11,7 +11,7 @@ use surgemark::pipeline::generative::{
 use surgemark::pipeline::skill::*;
 use surgemark::session::Skill;
 use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::simulate::{self, Task, protocol};
 
 struct Set {
     experts: Vec<GenTrial>,

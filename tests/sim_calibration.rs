@@ -10,8 +10,8 @@
 //! issue #15 and chooses nothing.
 
 use std::collections::BTreeMap;
-use surgemark::session::simulate::Task;
-use surgemark::session::simulate::calibration::{self, Quartiles, TaskStats};
+use surgemark::simulate::Task;
+use surgemark::simulate::calibration::{self, Quartiles, TaskStats};
 
 const SEEDS: [u64; 3] = [1, 2, 3];
 
@@ -122,7 +122,7 @@ fn print_comparison() {
 /// trials of one or two surgeons.
 const MIN_REAL: usize = 9;
 
-/// Knot tying only: its gesture paces are calibrated (src/session/simulate/tasks.rs). Suturing's gesture
+/// Knot tying only: its gesture paces are calibrated (src/simulate/tasks.rs). Suturing's gesture
 /// durations are a known gap (docs/simulator-calibration.md): its paces broke the seed-314 test of
 /// tests/pipeline_segmentation.rs and were left off.
 fn check_expert_gestures(name: &str, r: &TaskStats, s: &TaskStats, bad: &mut Vec<String>) {
@@ -252,7 +252,7 @@ fn simulator_reproduces_the_real_release_within_tolerances() {
 fn the_statistics_of_a_known_trial() {
     use nalgebra::Vector3;
     use surgemark::session::Skill;
-    use surgemark::session::simulate::calibration::TrialRecord;
+    use surgemark::simulate::calibration::TrialRecord;
     // 10 frames; the right tool moves 1 mm per frame (30 mm/s) on frames 3..8, the left stays still.
     let pos: Vec<Vector3<f64>> = (0..10)
         .map(|k| Vector3::new(1e-3 * (k.clamp(2, 7) as f64), 0.0, 0.0))

@@ -1,4 +1,4 @@
-//! The simulated endoscope (`session::simulate::camera`): every simulated session has a 10 Hz JPEG stream on
+//! The simulated endoscope (`simulate::camera`): every simulated session has a 10 Hz JPEG stream on
 //! `/endoscope/left/image_raw/compressed`, one frame per 100 ms of the session; written to MCAP and loaded
 //! back its frames decode through `video::decode_frame`; the tool tips are drawn where the camera model
 //! projects the recorded PSM positions, the jaws follow the recorded jaw angle, the caption says SIMULATED,
@@ -8,8 +8,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use surgemark::session::images::{FrameLoc, ImageStream};
 use surgemark::session::load_session;
 use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::session::simulate::camera::{self, Camera, ToolView};
-use surgemark::session::simulate::{self, Simulated, Task, TrialSpec, protocol};
+use surgemark::simulate::camera::{self, Camera, ToolView};
+use surgemark::simulate::{self, Simulated, Task, TrialSpec, protocol};
 use surgemark::session::{Session, Stream};
 use surgemark::video::{FrameSource, decode_frame, origin_ns};
 

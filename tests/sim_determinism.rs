@@ -2,7 +2,7 @@
 //! bytes; another seed gives other data.
 
 use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::session::simulate::{self, Task, TrialSpec, protocol};
+use surgemark::simulate::{self, Task, TrialSpec, protocol};
 
 fn spec(seed: u64, task: Task, surgeon: &str) -> TrialSpec {
     TrialSpec {

@@ -5,7 +5,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use surgemark::annotate::{SURGEME_TRACK, Segment, TrackKind};
-use surgemark::session::simulate::{self, Simulated, Task, TrialSpec, force_track, protocol};
+use surgemark::simulate::{self, Simulated, Task, TrialSpec, force_track, protocol};
 use surgemark::session::{Arm, Session, Skill, Stream};
 
 /// Kinematics and ground truth only (the endoscope frames have no physics to check; tests/sim_camera.rs

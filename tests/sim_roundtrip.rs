@@ -4,7 +4,7 @@
 use surgemark::annotate::store::{self, LoadCheck};
 use surgemark::session::load_session;
 use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::session::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
+use surgemark::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
 
 fn spec(task: Task, surgeon: &str) -> TrialSpec {
     TrialSpec {

@@ -7,7 +7,7 @@ use std::ops::ControlFlow;
 use surgemark::annotate::{SURGEME_TRACK, Track};
 use surgemark::core::progress::Progress;
 use surgemark::pipeline::protocol::Role;
-use surgemark::session::simulate::Task;
+use surgemark::simulate::Task;
 use surgemark::train::retrain::*;
 
 use sim_items::items;

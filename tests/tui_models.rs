@@ -13,7 +13,7 @@ use surgemark::annotate::vocab::Vocabularies;
 use surgemark::annotate::{SURGEME_TRACK, Track};
 use surgemark::keymap::Keymap;
 use surgemark::pipeline::protocol::{HeldOutScheme, Provenance, Role};
-use surgemark::session::simulate::Task;
+use surgemark::simulate::Task;
 use surgemark::train::job::{JobError, JobEvent, JobOptions, spawn_job};
 use surgemark::train::retrain::{AUTO_SURGEME_TRACK, RetrainReport, TrainItem};
 use surgemark::tui::app::{App, Config, Effect, Event, MessageKind, Opened};

@@ -1,7 +1,7 @@
 //! `surgemark simulate`: write a simulated dataset (MCAP + ground-truth annotations + manifest).
 
 use crate::session::mcap::write::WriteOptions;
-use crate::session::simulate::protocol::{self, write_dataset};
+use crate::simulate::protocol::{self, write_dataset};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;

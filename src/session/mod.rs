@@ -12,7 +12,6 @@ pub mod mcap;
 pub mod model;
 pub mod resample;
 pub mod rosbag;
-pub mod simulate;
 pub mod timeline;
 pub mod units;
 

@@ -4,7 +4,7 @@ use surgemark::pipeline::features::{extract, segmentation_groups};
 use surgemark::pipeline::labels::LabelSet;
 use surgemark::pipeline::segmentation::SegTrial;
 use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::simulate::{self, Task, protocol};
 
 /// The training and evaluation trials of `task` (seed `seed`) with their manual surgeme labels.
 pub fn trials(seed: u64, task: Task) -> (Vec<SegTrial>, Vec<SegTrial>, LabelSet) {

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use surgemark::pipeline::protocol::{Role, TrialInfo};
 use surgemark::session::dataset::Split;
-use surgemark::session::simulate::{self, Task, protocol};
+use surgemark::simulate::{self, Task, protocol};
 use surgemark::train::retrain::TrainItem;
 
 /// The sample protocol's trials of `tasks` for `seed`.

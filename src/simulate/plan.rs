@@ -454,7 +454,7 @@ fn crossing(a: f64, b: f64, x: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::session::Skill;
-    use crate::session::simulate::{rng_for, surgeon::Surgeon};
+    use crate::simulate::{rng_for, surgeon::Surgeon};
 
     #[test]
     fn reach_ends_within_tolerance_of_target() {
