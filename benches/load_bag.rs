@@ -127,8 +127,15 @@ fn recordings() -> Vec<PathBuf> {
                 .arg(c)
                 .status()
                 .expect("run scripts/bench/mcap_to_bag.py");
-            assert!(st.success(), "mcap_to_bag.py failed (pip install rosbags mcap)");
-            eprintln!("wrote {} in {:.1} s", bag.display(), t.elapsed().as_secs_f64());
+            assert!(
+                st.success(),
+                "mcap_to_bag.py failed (pip install rosbags mcap)"
+            );
+            eprintln!(
+                "wrote {} in {:.1} s",
+                bag.display(),
+                t.elapsed().as_secs_f64()
+            );
         }
         out.push(bag);
     }

@@ -5,8 +5,8 @@ use assert_cmd::Command;
 use std::path::{Path, PathBuf};
 use surgemark::annotate::store;
 use surgemark::session::mcap::write::{WriteOptions, write_session};
-use surgemark::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
 use surgemark::session::{Session, load_session};
+use surgemark::simulate::{self, GROUND_TRUTH_ANNOTATOR, Task, TrialSpec, protocol};
 
 fn bin() -> Command {
     Command::cargo_bin("surgemark").unwrap()

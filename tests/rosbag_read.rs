@@ -69,8 +69,14 @@ fn check_dvrk(s: &Session, whole: bool) -> usize {
         assert_eq!(values(cp, "pose.position.y")[i], -0.002 * fi);
         assert_eq!(values(cp, "pose.position.z")[i], 0.05 + 0.0005 * fi);
         assert_eq!(values(cp, "pose.orientation.x")[i], 0.0);
-        assert!(close(values(cp, "pose.orientation.z")[i], (0.005 * fi).sin()));
-        assert!(close(values(cp, "pose.orientation.w")[i], (0.005 * fi).cos()));
+        assert!(close(
+            values(cp, "pose.orientation.z")[i],
+            (0.005 * fi).sin()
+        ));
+        assert!(close(
+            values(cp, "pose.orientation.w")[i],
+            (0.005 * fi).cos()
+        ));
     }
     // Two connections (a restarted publisher) on one topic make one stream, in time order.
     let cv = s.stream("/PSM1/measured_cv").expect("measured_cv");
@@ -150,7 +156,10 @@ fn a_cut_bag_is_reindexed_with_a_warning_and_keeps_its_complete_messages() {
             w.contains("outside its data") && w.contains("reindexed in memory"),
             "{name}: {w}"
         );
-        assert!(w.contains("the bag is truncated: it ends inside the chunk at byte"), "{name}: {w}");
+        assert!(
+            w.contains("the bag is truncated: it ends inside the chunk at byte"),
+            "{name}: {w}"
+        );
     }
     // An uncompressed chunk cut off keeps its records up to the cut: more than the whole chunks alone.
     let cut = load("truncated_none.bag");
@@ -189,7 +198,10 @@ fn garbled_and_unknown_types_are_skipped_by_name_and_the_rest_is_read() {
         "{g}"
     );
     let u = find("/lab/unknown");
-    assert!(u.contains("no message definition for type `lab_msgs/Unknown`"), "{u}");
+    assert!(
+        u.contains("no message definition for type `lab_msgs/Unknown`"),
+        "{u}"
+    );
     let short = find("/lab/short");
     assert!(
         short.contains("5 of 5 messages could not be decoded") && short.contains("has 3 bytes"),
@@ -209,11 +221,17 @@ fn bad_files_are_errors_naming_the_file() {
     let old = dir.path().join("old.bag");
     std::fs::write(&old, b"#ROSBAG V1.2\nxxxx").expect("write");
     let e = load_session(&old).unwrap_err().to_string();
-    assert!(e.contains("old.bag") && e.contains("format version 1.2"), "{e}");
+    assert!(
+        e.contains("old.bag") && e.contains("format version 1.2"),
+        "{e}"
+    );
     let mcap = dir.path().join("not.bag");
     std::fs::write(&mcap, b"\x89MCAP0\r\n").expect("write");
     let e = load_session(&mcap).unwrap_err().to_string();
-    assert!(e.contains("not a ROS bag") && e.contains("89 4d 43 41"), "{e}");
+    assert!(
+        e.contains("not a ROS bag") && e.contains("89 4d 43 41"),
+        "{e}"
+    );
     // Only the magic line and the start of a header.
     let cut = dir.path().join("cut.bag");
     std::fs::write(&cut, b"#ROSBAG V2.0\n\x10\x00").expect("write");

@@ -8,9 +8,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use surgemark::session::images::{FrameLoc, ImageStream};
 use surgemark::session::load_session;
 use surgemark::session::mcap::write::{WriteOptions, write_session};
+use surgemark::session::{Session, Stream};
 use surgemark::simulate::camera::{self, Camera, ToolView};
 use surgemark::simulate::{self, Simulated, Task, TrialSpec, protocol};
-use surgemark::session::{Session, Stream};
 use surgemark::video::{FrameSource, decode_frame, origin_ns};
 
 fn spec(seed: u64, task: Task, surgeon: &str) -> TrialSpec {

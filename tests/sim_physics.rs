@@ -5,8 +5,8 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use surgemark::annotate::{SURGEME_TRACK, Segment, TrackKind};
-use surgemark::simulate::{self, Simulated, Task, TrialSpec, force_track, protocol};
 use surgemark::session::{Arm, Session, Skill, Stream};
+use surgemark::simulate::{self, Simulated, Task, TrialSpec, force_track, protocol};
 
 /// Kinematics and ground truth only (the endoscope frames have no physics to check; tests/sim_camera.rs
 /// shows they leave the streams unchanged).

@@ -6,9 +6,9 @@ use surgemark::annotate::store::{self, LoadCheck};
 use surgemark::session::dataset::{Dataset, Split};
 use surgemark::session::load_session;
 use surgemark::session::mcap::write::WriteOptions;
+use surgemark::session::{Arm, Skill};
 use surgemark::simulate::protocol::{self, Protocol, plan, write_dataset};
 use surgemark::simulate::{Task, force_track};
-use surgemark::session::{Arm, Skill};
 
 #[test]
 fn paper_protocol_counts_and_splits() {

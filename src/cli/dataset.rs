@@ -12,13 +12,15 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Subcommand)]
 pub enum DatasetCommand {
     /// Write DIR/manifest.json for the recordings (.mcap, .bag) under DIR, with their annotations.
-    #[command(after_help = "Each recording <stem>.mcap/.bag is paired with the annotation files beside it \
+    #[command(
+        after_help = "Each recording <stem>.mcap/.bag is paired with the annotation files beside it \
 (<stem>.<annotator>.annotation.json). An ELAN file beside a recording (<stem>.eaf, or <stem>.<annotator>.eaf) and \
 a Label Studio JSON export in DIR are imported first (annotator `elan`, `labelstudio` or the one in the name) \
 unless that annotation exists. --meta names a CSV with a header: the session column is `session`, `trial`, `id`, \
 `file` or `stem` (the recording's file stem); `task`, `surgeon`, `skill` (expert/intermediate/novice or E/I/N) and \
 `grs` are read by name, other columns are kept as metadata. Rows without a recording and recordings without a row \
-are listed. The manifest is written atomically; an existing one needs --force. See docs/datasets.md.")]
+are listed. The manifest is written atomically; an existing one needs --force. See docs/datasets.md."
+    )]
     Init(InitArgs),
     /// Check DIR/manifest.json: missing files, duplicate ids, unknown skill names, sessions without annotations.
     Check(CheckArgs),
@@ -48,7 +50,10 @@ pub struct CheckArgs {
 pub fn run(c: DatasetCommand) -> anyhow::Result<()> {
     match c {
         DatasetCommand::Init(a) => {
-            print!("{}", init(&a.dir, a.meta.as_deref(), a.task.as_deref(), a.force)?);
+            print!(
+                "{}",
+                init(&a.dir, a.meta.as_deref(), a.task.as_deref(), a.force)?
+            );
             Ok(())
         }
         DatasetCommand::Check(a) => {
@@ -57,7 +62,11 @@ pub fn run(c: DatasetCommand) -> anyhow::Result<()> {
                 println!("{f}");
             }
             if !findings.is_empty() {
-                bail!("{} problems in the manifest of {}", findings.len(), a.dir.display());
+                bail!(
+                    "{} problems in the manifest of {}",
+                    findings.len(),
+                    a.dir.display()
+                );
             }
             println!("{}: the manifest is fine", a.dir.display());
             Ok(())
@@ -77,7 +86,10 @@ fn eaf_beside(recording: &Path) -> Vec<(PathBuf, String)> {
                     let rest = name.strip_prefix(&stem)?.strip_suffix(".eaf")?;
                     let annotator = match rest {
                         "" => "elan".to_string(),
-                        r => r.strip_prefix('.').filter(|a| !a.contains('.'))?.to_string(),
+                        r => r
+                            .strip_prefix('.')
+                            .filter(|a| !a.contains('.'))?
+                            .to_string(),
                     };
                     Some((e.path(), annotator))
                 })
@@ -96,7 +108,10 @@ fn labelstudio_in(dir: &Path) -> Vec<PathBuf> {
             rd.flatten()
                 .map(|e| e.path())
                 .filter(|p| {
-                    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                    let name = p
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default();
                     name.ends_with(".json")
                         && !name.ends_with(store::SUFFIX)
                         && name != MANIFEST_FILE
@@ -110,7 +125,12 @@ fn labelstudio_in(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// Import what is beside the recordings, write the manifest and return the report.
-pub fn init(dir: &Path, meta: Option<&Path>, task: Option<&str>, force: bool) -> anyhow::Result<String> {
+pub fn init(
+    dir: &Path,
+    meta: Option<&Path>,
+    task: Option<&str>,
+    force: bool,
+) -> anyhow::Result<String> {
     use std::fmt::Write as _;
     let manifest_path = dir.join(MANIFEST_FILE);
     if manifest_path.exists() && !force {
@@ -136,7 +156,13 @@ pub fn init(dir: &Path, meta: Option<&Path>, task: Option<&str>, force: bool) ->
                 continue;
             }
             let o = super::import_eaf::import_eaf(&eaf, rec, &annotator, false)?;
-            writeln!(r, "imported {} → {} ({} tracks)", eaf.display(), o.path.display(), o.tracks.len())?;
+            writeln!(
+                r,
+                "imported {} → {} ({} tracks)",
+                eaf.display(),
+                o.path.display(),
+                o.tracks.len()
+            )?;
             for w in &o.warnings {
                 writeln!(r, "  warning: {w}")?;
             }
@@ -145,7 +171,12 @@ pub fn init(dir: &Path, meta: Option<&Path>, task: Option<&str>, force: bool) ->
     for ls in labelstudio_in(dir) {
         match super::labelstudio::import_labelstudio(&ls, dir, "labelstudio", false) {
             Ok((outcomes, warnings)) => {
-                writeln!(r, "imported {} → {} annotations", ls.display(), outcomes.len())?;
+                writeln!(
+                    r,
+                    "imported {} → {} annotations",
+                    ls.display(),
+                    outcomes.len()
+                )?;
                 for w in warnings {
                     writeln!(r, "  warning: {w}")?;
                 }
@@ -156,14 +187,29 @@ pub fn init(dir: &Path, meta: Option<&Path>, task: Option<&str>, force: bool) ->
     let p = plan(dir, &recordings, table.as_ref(), task)?;
     if let Some(t) = &table {
         for (line, s) in &p.rows_without_recording {
-            writeln!(r, "{}:{line}: session {s:?} has no recording under {}", t.path.display(), dir.display())?;
+            writeln!(
+                r,
+                "{}:{line}: session {s:?} has no recording under {}",
+                t.path.display(),
+                dir.display()
+            )?;
         }
         for f in &p.recordings_without_row {
-            writeln!(r, "{}: no row in {} (task, surgeon and skill unknown)", f.display(), t.path.display())?;
+            writeln!(
+                r,
+                "{}: no row in {} (task, surgeon and skill unknown)",
+                f.display(),
+                t.path.display()
+            )?;
         }
     }
     write_manifest(dir, &p.manifest)?;
-    let annotated = p.manifest.sessions.iter().filter(|e| !e.annotations.is_empty()).count();
+    let annotated = p
+        .manifest
+        .sessions
+        .iter()
+        .filter(|e| !e.annotations.is_empty())
+        .count();
     writeln!(
         r,
         "wrote {}: {} sessions, {annotated} annotated",

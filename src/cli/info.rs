@@ -111,7 +111,10 @@ pub fn session_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
             walk(p, &mut found)?;
             found.sort();
             if found.is_empty() {
-                bail!("{}: no .mcap or .bag session files in this folder", p.display());
+                bail!(
+                    "{}: no .mcap or .bag session files in this folder",
+                    p.display()
+                );
             }
             out.extend(found);
         } else if p.exists() {

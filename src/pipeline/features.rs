@@ -462,7 +462,10 @@ mod tests {
         }
         // No positions either: the missing group is still an error naming it.
         let e = super::extract(&s, &[(Arm::PSM2, Group::LinearVelocity)]).unwrap_err();
-        assert!(e.to_string().contains("no PSM2 linear velocity channels"), "{e}");
+        assert!(
+            e.to_string().contains("no PSM2 linear velocity channels"),
+            "{e}"
+        );
     }
 
     #[test]

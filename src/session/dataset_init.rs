@@ -113,7 +113,9 @@ pub fn annotations_beside(recording: &Path) -> Vec<PathBuf> {
                         let n = n.to_string_lossy();
                         n.strip_prefix(&prefix)
                             .and_then(|r| r.strip_suffix(store::SUFFIX))
-                            .is_some_and(|annotator| !annotator.is_empty() && !annotator.contains('.'))
+                            .is_some_and(|annotator| {
+                                !annotator.is_empty() && !annotator.contains('.')
+                            })
                     })
                 })
                 .collect()
@@ -212,7 +214,9 @@ pub fn read_meta(path: &Path) -> Result<MetaTable, InitError> {
         if let Some(first) = seen.insert(session.clone(), line) {
             return Err(csv_err(
                 line,
-                format!("a second row for session {session:?} (the first is line {first}); keep one row per session"),
+                format!(
+                    "a second row for session {session:?} (the first is line {first}); keep one row per session"
+                ),
             ));
         }
         let skill_value = match get(skill) {
@@ -227,7 +231,13 @@ pub fn read_meta(path: &Path) -> Result<MetaTable, InitError> {
         let mut scores = BTreeMap::new();
         if let Some(v) = get(grs) {
             let x: f64 = v.parse().map_err(|_| {
-                csv_err(line, format!("the GRS {v:?} in column `{}` is not a number", headers[grs.unwrap_or(0)]))
+                csv_err(
+                    line,
+                    format!(
+                        "the GRS {v:?} in column `{}` is not a number",
+                        headers[grs.unwrap_or(0)]
+                    ),
+                )
             })?;
             scores.insert("grs_total".to_string(), x);
         }
@@ -422,7 +432,10 @@ fn id_lines(text: &str) -> Vec<usize> {
 /// sessions without annotations. Empty when the manifest is fine.
 pub fn check(dir: &Path) -> Vec<Finding> {
     let (root, path) = if dir.is_file() {
-        (dir.parent().unwrap_or(Path::new(".")).to_path_buf(), dir.to_path_buf())
+        (
+            dir.parent().unwrap_or(Path::new(".")).to_path_buf(),
+            dir.to_path_buf(),
+        )
     } else {
         (dir.to_path_buf(), dir.join(MANIFEST_FILE))
     };
@@ -436,7 +449,10 @@ pub fn check(dir: &Path) -> Vec<Finding> {
         Err(e) => {
             return vec![finding(
                 0,
-                format!("cannot read the manifest ({e}); `surgemark dataset init {}` writes one", root.display()),
+                format!(
+                    "cannot read the manifest ({e}); `surgemark dataset init {}` writes one",
+                    root.display()
+                ),
             )];
         }
     };
@@ -481,7 +497,11 @@ pub fn check(dir: &Path) -> Vec<Finding> {
         let annotations: Vec<String> = e
             .get("annotations")
             .and_then(|v| v.as_array())
-            .map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_string)).collect())
+            .map(|a| {
+                a.iter()
+                    .filter_map(|x| x.as_str().map(str::to_string))
+                    .collect()
+            })
             .unwrap_or_default();
         if annotations.is_empty() {
             out.push(finding(
@@ -492,7 +512,10 @@ pub fn check(dir: &Path) -> Vec<Finding> {
         files.extend(annotations.into_iter().map(|a| ("annotation", a)));
         for (what, f) in files {
             let p = Path::new(&f);
-            if p.is_absolute() || p.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+            if p.is_absolute()
+                || p.components()
+                    .any(|c| matches!(c, std::path::Component::ParentDir))
+            {
                 out.push(finding(
                     line,
                     format!("{name}: {what} path {f} must be relative to the dataset folder and stay inside it"),
@@ -500,7 +523,10 @@ pub fn check(dir: &Path) -> Vec<Finding> {
             } else if !root.join(p).is_file() {
                 out.push(finding(
                     line,
-                    format!("{name}: {what} file {} does not exist", root.join(p).display()),
+                    format!(
+                        "{name}: {what} file {} does not exist",
+                        root.join(p).display()
+                    ),
                 ));
             }
         }

@@ -71,7 +71,12 @@ pub fn derived_linear_velocity(session: &Session, arm: Arm) -> Option<DerivedVel
         return None;
     }
     let pos = session.group(arm, Group::Position)?;
-    if pos.channels.len() != 3 || pos.channels.iter().any(|c| c.stream != pos.channels[0].stream) {
+    if pos.channels.len() != 3
+        || pos
+            .channels
+            .iter()
+            .any(|c| c.stream != pos.channels[0].stream)
+    {
         return None;
     }
     let si = pos.channels[0].stream;
@@ -80,7 +85,13 @@ pub fn derived_linear_velocity(session: &Session, arm: Arm) -> Option<DerivedVel
         return None;
     }
     let k = half_window(&src.timestamps);
-    let col = |i: usize| central_difference(&src.timestamps, &src.channels[pos.channels[i].channel].values, k);
+    let col = |i: usize| {
+        central_difference(
+            &src.timestamps,
+            &src.channels[pos.channels[i].channel].values,
+            k,
+        )
+    };
     Some(DerivedVelocity {
         stream: si,
         k,
@@ -146,7 +157,10 @@ mod tests {
         // Repeated times give NaN, not infinity.
         assert!(central_difference(&[5, 5], &[0.0, 1.0], 1)[0].is_nan());
         assert_eq!(half_window(&[0, 33_333_333, 66_666_667, 100_000_000]), 1);
-        assert_eq!(half_window(&(0..9).map(|i| i * 5_000_000).collect::<Vec<_>>()), 4);
+        assert_eq!(
+            half_window(&(0..9).map(|i| i * 5_000_000).collect::<Vec<_>>()),
+            4
+        );
     }
 
     #[test]
@@ -156,7 +170,11 @@ mod tests {
         for (a, slope) in [("x", 1.0), ("y", -2.0), ("z", 0.0)] {
             cp.channels.push(super::super::Channel {
                 name: format!("pose.position.{a}"),
-                values: cp.timestamps.iter().map(|&t| slope * t as f64 * 1e-9).collect(),
+                values: cp
+                    .timestamps
+                    .iter()
+                    .map(|&t| slope * t as f64 * 1e-9)
+                    .collect(),
             });
         }
         let mut s = Session {
@@ -167,7 +185,9 @@ mod tests {
         let w = derive_missing_velocities(&mut s);
         assert_eq!(w.len(), 1);
         assert!(w[0].starts_with("PSM1: no linear velocity"), "{}", w[0]);
-        let g = s.group(Arm::PSM1, Group::LinearVelocity).expect("derived group");
+        let g = s
+            .group(Arm::PSM1, Group::LinearVelocity)
+            .expect("derived group");
         let (stream, ch) = s.channel(g.channels[1]);
         assert_eq!(stream.topic, "/PSM1/derived/measured_cv");
         assert_eq!(stream.schema, DERIVED_SCHEMA);

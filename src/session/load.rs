@@ -82,12 +82,12 @@ pub fn load_session_with_progress(
             path: path.to_path_buf(),
             source,
         })?,
-        Format::Bag => crate::session::rosbag::read_bag(src, progress).map_err(|source| {
-            LoadError::Bag {
+        Format::Bag => {
+            crate::session::rosbag::read_bag(src, progress).map_err(|source| LoadError::Bag {
                 path: path.to_path_buf(),
                 source,
-            }
-        })?,
+            })?
+        }
     };
     session_from(path, out)
 }

@@ -97,7 +97,10 @@ mod tests {
             Some("rad/s")
         );
         assert_eq!(unit("/PSM1/jaw/measured_js", js, "effort[0]"), Some("N*m"));
-        assert_eq!(unit("/PSM1/jaw/measured_js", js, "position jaw"), Some("rad"));
+        assert_eq!(
+            unit("/PSM1/jaw/measured_js", js, "position jaw"),
+            Some("rad")
+        );
         // A PSM's joints mix revolute and prismatic: unknown.
         assert_eq!(unit("/PSM1/measured_js", js, "position[2]"), None);
         // A bare `position` (a scalar message) says nothing about its quantity.

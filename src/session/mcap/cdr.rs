@@ -548,8 +548,14 @@ impl Program {
         if self.wire == Wire::Ros1 {
             let mut pos = 0usize;
             let mut stamp = None;
-            return match self.run::<LittleEndian, false>(0, Some(map), data, &mut pos, out, &mut stamp)
-            {
+            return match self.run::<LittleEndian, false>(
+                0,
+                Some(map),
+                data,
+                &mut pos,
+                out,
+                &mut stamp,
+            ) {
                 Ok(()) => {
                     out.end_row();
                     Ok(Decoded { stamp })
@@ -676,7 +682,11 @@ impl Program {
                 Op::SeqPrim { kind, slot } => {
                     let count = read_count::<E, ALIGN>(buf, pos)?;
                     let size = kind.size();
-                    let start = if count > 0 { align_if::<ALIGN>(*pos, size) } else { *pos };
+                    let start = if count > 0 {
+                        align_if::<ALIGN>(*pos, size)
+                    } else {
+                        *pos
+                    };
                     let total = size * count;
                     let bytes = buf
                         .get(start..start + total)

@@ -161,7 +161,12 @@ pub(crate) struct StreamAcc {
 
 impl StreamAcc {
     /// An empty stream of `topic` whose messages have the schema `schema` (its fixed channels come first).
-    pub(crate) fn new(topic: &str, schema: &str, program: Option<&Program>, with_stamp: bool) -> Self {
+    pub(crate) fn new(
+        topic: &str,
+        schema: &str,
+        program: Option<&Program>,
+        with_stamp: bool,
+    ) -> Self {
         let mut acc = StreamAcc {
             topic: topic.to_string(),
             schema: schema.to_string(),
@@ -223,7 +228,10 @@ impl StreamAcc {
     pub(crate) fn append(&mut self, batch: ChannelBatch) {
         if let BatchState::Cdr(map) = &batch.state
             && let Some(names) = map.element_names()
-            && self.element_names.as_ref().is_none_or(|n| n.len() < names.len())
+            && self
+                .element_names
+                .as_ref()
+                .is_none_or(|n| n.len() < names.len())
         {
             self.element_names = Some(names.to_vec());
         }

@@ -969,7 +969,12 @@ pub fn write_session(session: &Session, path: &Path, opts: WriteOptions) -> anyh
                     let keep: BTreeMap<String, String> = [position, velocity, effort]
                         .iter()
                         .flat_map(|a| a.iter())
-                        .map(|&ci| (stream.channels[ci].name.clone(), stream.channels[ci].name.clone()))
+                        .map(|&ci| {
+                            (
+                                stream.channels[ci].name.clone(),
+                                stream.channels[ci].name.clone(),
+                            )
+                        })
                         .collect();
                     meta.insert(
                         CHANNEL_NAMES_KEY.to_string(),

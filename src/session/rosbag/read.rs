@@ -593,7 +593,9 @@ fn read_index(
     for p in chunk_pos {
         let at = usize::try_from(p).unwrap_or(usize::MAX);
         match record::next_record(bytes, at) {
-            Ok(Some(r)) if record::op(r.header) == Some(OP_CHUNK) && r.end <= index_pos as usize => {
+            Ok(Some(r))
+                if record::op(r.header) == Some(OP_CHUNK) && r.end <= index_pos as usize =>
+            {
                 index.chunks.push(Job::Chunk {
                     offset: at,
                     header: r.header,
@@ -601,7 +603,11 @@ fn read_index(
                     truncated: false,
                 })
             }
-            _ => return Err(format!("the chunk info for byte {p} does not point at a whole chunk")),
+            _ => {
+                return Err(format!(
+                    "the chunk info for byte {p} does not point at a whole chunk"
+                ));
+            }
         }
     }
     Ok(index)
@@ -743,7 +749,9 @@ pub fn read_bag(src: Source<'_>, progress: &mut dyn FnMut(f64)) -> Result<ReadOu
                         *skipped.entry(c).or_insert(0) += n;
                     }
                     for b in r.batches {
-                        if let Some(dec) = reg.decoders.get(b.channel as usize).and_then(|d| d.clone()) {
+                        if let Some(dec) =
+                            reg.decoders.get(b.channel as usize).and_then(|d| d.clone())
+                        {
                             reg.streams[dec.stream].append(b);
                         }
                     }

@@ -139,9 +139,9 @@ pub fn u64_field(header: &[u8], name: &[u8]) -> Option<u64> {
 
 /// A `time` field (`uint32` seconds, `uint32` nanoseconds) in ns.
 pub fn time_field(header: &[u8], name: &[u8]) -> Option<i64> {
-    field(header, name).filter(|v| v.len() == 8).map(|v| {
-        LE::read_u32(&v[0..4]) as i64 * 1_000_000_000 + LE::read_u32(&v[4..8]) as i64
-    })
+    field(header, name)
+        .filter(|v| v.len() == 8)
+        .map(|v| LE::read_u32(&v[0..4]) as i64 * 1_000_000_000 + LE::read_u32(&v[4..8]) as i64)
 }
 
 /// `op`, `conn` and `time` of a message data record, read in one pass over its header (the hot path).
@@ -187,7 +187,11 @@ pub(crate) mod tests {
         let mut time = 7u32.to_le_bytes().to_vec();
         time.extend_from_slice(&250u32.to_le_bytes());
         let a = record(
-            &[("op", &[OP_MESSAGE]), ("conn", &3u32.to_le_bytes()), ("time", &time)],
+            &[
+                ("op", &[OP_MESSAGE]),
+                ("conn", &3u32.to_le_bytes()),
+                ("time", &time),
+            ],
             b"abc",
         );
         let mut buf = a.clone();
