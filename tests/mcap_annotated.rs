@@ -446,6 +446,7 @@ fn every_fixture_and_rosbag2_bag_is_copied_record_for_record() {
                 annotation: &a,
                 file_bytes: &bytes,
                 file: Path::new("s.jdoe.annotation.json"),
+                converted_from: None,
             },
             false,
         )
@@ -797,6 +798,7 @@ fn exporting_an_annotated_file_again_replaces_the_same_annotator_and_keeps_other
             annotation: &a,
             file_bytes: store::to_json(&a, 1, 0).as_bytes(),
             file: Path::new("a"),
+            converted_from: None,
         },
         false,
     )
@@ -815,6 +817,7 @@ fn exporting_an_annotated_file_again_replaces_the_same_annotator_and_keeps_other
             annotation: &b,
             file_bytes: store::to_json(&b, 1, 0).as_bytes(),
             file: Path::new("b"),
+            converted_from: None,
         },
         false,
     )
@@ -839,6 +842,7 @@ fn exporting_an_annotated_file_again_replaces_the_same_annotator_and_keeps_other
             annotation: &a2,
             file_bytes: store::to_json(&a2, 2, 0).as_bytes(),
             file: Path::new("a2"),
+            converted_from: None,
         },
         false,
     )

@@ -127,6 +127,15 @@ pub fn export_mcap(
             annotation: a,
             file_bytes: &bytes,
             file: &ann_path,
+            converted_from: converted.as_ref().map(|_| {
+                (
+                    session_path
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .unwrap_or_default(),
+                    session.meta.content_hash.as_str(),
+                )
+            }),
         },
         force,
     )?;
@@ -144,9 +153,17 @@ pub fn export_mcap(
 pub fn export_report(session_path: &Path, e: &Exported) -> String {
     let mut r = String::new();
     let c = &e.copy;
+    let how = if session_path
+        .extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("bag"))
+    {
+        "written as MCAP (its streams as loaded)"
+    } else {
+        "copied unchanged"
+    };
     let _ = writeln!(
         r,
-        "wrote {}: {} copied unchanged ({} messages on {} channels, {} schemas, {} attachments, {} metadata \
+        "wrote {}: {} {how} ({} messages on {} channels, {} schemas, {} attachments, {} metadata \
          records{}; {}) plus {} as an attachment and {} annotation topic(s) with {} segment message(s)",
         e.out.display(),
         session_path.display(),

@@ -84,6 +84,9 @@ pub struct Embed<'a> {
     pub file_bytes: &'a [u8],
     /// The annotation file, for messages.
     pub file: &'a Path,
+    /// When the input is a conversion of another recording (a ROS 1 bag written as MCAP): that recording's
+    /// file name and content hash, which the metadata record names instead of the input's.
+    pub converted_from: Option<(&'a str, &'a str)>,
 }
 
 /// What a copy did.
@@ -466,10 +469,16 @@ pub fn export_annotated(
             rec => c.copy(rec, index)?,
         }
     }
-    let recording = input
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let recording = match embed.converted_from {
+        Some((name, hash)) => {
+            c.report.recording_hash = hash.to_string();
+            name.to_string()
+        }
+        None => input
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+    };
     c.add(embed, &recording)?;
     c.w.finish().map_err(|source| AnnotatedError::Write {
         path: out.to_path_buf(),
