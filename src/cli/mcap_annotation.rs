@@ -101,13 +101,41 @@ pub fn export_mcap(
             }
         }
     }
+    // A ROS 1 bag is written as MCAP first (its streams, as loaded), then copied with the annotation added.
+    let converted = if session_path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("bag"))
+    {
+        let dir = match out.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let tmp = tempfile::Builder::new()
+            .suffix(".mcap")
+            .tempfile_in(dir)
+            .with_context(|| format!("cannot create a temporary file in {}", dir.display()))?;
+        crate::session::mcap::write_session(&session, tmp.path(), Default::default())
+            .with_context(|| format!("{}: writing it as MCAP", session_path.display()))?;
+        Some(tmp)
+    } else {
+        None
+    };
     let copy = export_annotated(
-        session_path,
+        converted.as_ref().map_or(session_path, |t| t.path()),
         out,
         &Embed {
             annotation: a,
             file_bytes: &bytes,
             file: &ann_path,
+            converted_from: converted.as_ref().map(|_| {
+                (
+                    session_path
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .unwrap_or_default(),
+                    session.meta.content_hash.as_str(),
+                )
+            }),
         },
         force,
     )?;
@@ -125,9 +153,17 @@ pub fn export_mcap(
 pub fn export_report(session_path: &Path, e: &Exported) -> String {
     let mut r = String::new();
     let c = &e.copy;
+    let how = if session_path
+        .extension()
+        .is_some_and(|x| x.eq_ignore_ascii_case("bag"))
+    {
+        "written as MCAP (its streams as loaded)"
+    } else {
+        "copied unchanged"
+    };
     let _ = writeln!(
         r,
-        "wrote {}: {} copied unchanged ({} messages on {} channels, {} schemas, {} attachments, {} metadata \
+        "wrote {}: {} {how} ({} messages on {} channels, {} schemas, {} attachments, {} metadata \
          records{}; {}) plus {} as an attachment and {} annotation topic(s) with {} segment message(s)",
         e.out.display(),
         session_path.display(),

@@ -1,7 +1,9 @@
 //! Recorded sessions: the column-store model, loaders (MCAP, JIGSAWS), the simulator.
 
 pub mod dataset;
+pub mod dataset_init;
 pub mod decimate;
+pub mod derive;
 pub mod groups;
 pub mod images;
 pub mod jigsaws;
@@ -9,7 +11,7 @@ pub mod load;
 pub mod mcap;
 pub mod model;
 pub mod resample;
-pub mod simulate;
+pub mod rosbag;
 pub mod timeline;
 pub mod units;
 
