@@ -680,6 +680,19 @@ fn lock_path(annotation_path: &Path) -> PathBuf {
 }
 
 /// The tracks a new annotation starts with: the manual surgeme and force-state tracks.
+/// The tracks a new annotation of a recording starts with: the manual surgeme track, the force-state
+/// track when the recording has force channels (`Session::has_force`), and the free tiers.
+pub fn new_annotation_tracks(has_force: bool) -> Vec<Track> {
+    default_tracks()
+        .into_iter()
+        .filter(|t| {
+            t.name == crate::annotate::SURGEME_TRACK
+                || (t.name == crate::annotate::FORCE_TRACK && has_force)
+                || t.kind == crate::annotate::TrackKind::Free
+        })
+        .collect()
+}
+
 pub fn default_tracks() -> Vec<Track> {
     vec![
         Track::new(SURGEME_TRACK, TrackKind::Surgeme, vocab::JIGSAWS),

@@ -94,7 +94,7 @@ pub fn replace_tracks(
             vocabularies: Some(vocabularies),
             // As the TUI starts a new annotation, so that edits an editor journalled before its first save
             // replay onto the tracks they were made on.
-            new_tracks: crate::tui::app::default_tracks(session),
+            new_tracks: crate::annotate::store::new_annotation_tracks(session.has_force()),
             ..OpenOptions::default()
         },
     )?;

@@ -321,6 +321,11 @@ impl Session {
         Some((start, end))
     }
 
+    /// Whether the recording has tool-tip force channels (its annotations get a force-state track).
+    pub fn has_force(&self) -> bool {
+        self.groups.iter().any(|g| g.group == Group::Force)
+    }
+
     pub fn duration_s(&self) -> f64 {
         self.time_range()
             .map(|(a, b)| (b - a) as f64 * 1e-9)

@@ -6,12 +6,10 @@
 
 use crate::annotate::journal::JournalOp;
 use crate::annotate::vocab::Vocabularies;
-use crate::annotate::{
-    Annotation, FORCE_TRACK, History, SURGEME_TRACK, Track, TrackKind, Workspace,
-};
+use crate::annotate::{Annotation, History, Track, Workspace};
 use crate::keymap::{Action, Key, Keymap, Lookup, Mode};
 use crate::session::decimate::MinMaxIndex;
-use crate::session::{ChannelRef, Group, Session};
+use crate::session::{ChannelRef, Session};
 use crate::train::job::JobEvent;
 use crate::tui::mark::{Marker, Playback};
 use crate::tui::ml::{MlState, RetrainDone, RetrainRequest};
@@ -161,15 +159,7 @@ pub fn index_session(session: &Session) -> Vec<Vec<MinMaxIndex>> {
 /// The tracks a new annotation of `session` starts with: the manual surgeme track, and the force-state track
 /// when the session has force channels.
 pub fn default_tracks(session: &Session) -> Vec<Track> {
-    let has_force = session.groups.iter().any(|g| g.group == Group::Force);
-    crate::annotate::store::default_tracks()
-        .into_iter()
-        .filter(|t| {
-            t.name == SURGEME_TRACK
-                || (t.name == FORCE_TRACK && has_force)
-                || t.kind == TrackKind::Free
-        })
-        .collect()
+    crate::annotate::store::new_annotation_tracks(session.has_force())
 }
 
 /// A new annotation with [`default_tracks`].
