@@ -739,7 +739,7 @@ fn cli_export_eaf_needs_a_session() {
     );
     assert!(
         err.contains(&format!(
-            "{}: no session trial.mcap next to it",
+            "{}: no session trial.mcap or .bag next to it",
             p.display()
         )) && err.contains("--session"),
         "{err}"
