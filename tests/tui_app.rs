@@ -336,6 +336,19 @@ fn every_change_is_journalled_and_saved() {
         no_work(press(&mut app, "<C-s>")).as_slice(),
         [Effect::Save { .. }]
     ));
+    // An annotated session's work log goes with a last save when the TUI quits.
+    match press(&mut app, "q").as_slice() {
+        [
+            Effect::RecordWork { session: 0, work },
+            Effect::Save {
+                session: 0,
+                now: true,
+                ..
+            },
+            Effect::Quit,
+        ] => assert_eq!(work.edits, 3, "{work:?}"),
+        other => panic!("{other:?}"),
+    }
 }
 
 /// The effects without the work-log records that accompany saves.
@@ -693,23 +706,8 @@ fn help_quit_sessions_and_unbound_keys() {
     assert_eq!(app.mode(), Mode::Sessions);
     press(&mut app, "<Esc>");
     assert_eq!(app.mode(), Mode::Normal);
-    // q quits after a last save that carries the session's work log (5 keys so far, no edit).
-    let fx = press(&mut app, "q");
-    match fx.as_slice() {
-        [
-            Effect::RecordWork { session: 0, work },
-            Effect::Save {
-                session: 0,
-                now: true,
-                ..
-            },
-            Effect::Quit,
-        ] => {
-            assert_eq!(work.edits, 0);
-            assert!(work.keystrokes >= 5, "{work:?}");
-        }
-        other => panic!("{other:?}"),
-    }
+    // Keys but no edit: q quits without writing an annotation file.
+    assert_eq!(press(&mut app, "q"), vec![Effect::Quit]);
 }
 
 #[test]

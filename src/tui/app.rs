@@ -851,11 +851,12 @@ impl App {
         match action {
             Action::Quit => {
                 self.stop_playback(fx);
-                // The work log since the last save goes with a last save of each session.
+                // The work log since the last save goes with a last save of each session that has
+                // been annotated (looking at a session and quitting writes no file).
                 for (i, e) in self.sessions.iter_mut().enumerate() {
                     if let LoadState::Ready(d) = &mut e.state
                         && d.loading.is_none()
-                        && !d.annotation.work.is_empty()
+                        && d.annotation.work.edits > 0
                     {
                         d.push_save(i, true, fx);
                     }
