@@ -583,3 +583,33 @@ fn insertion_penalty_is_a_choice_of_the_inner_cv_and_trades_segments() {
     // A bonus of 40 per segment fragments the simulated trials: the inner CV does not take it.
     assert_ne!(chosen.insertion_penalty, 40.0);
 }
+
+/// The desk's held-out fold models refit a task model's choices without the inner CV: the chosen
+/// parameters have one candidate per grid, and refitting them on the model's own training trials
+/// gives the same model (same choices, same segmentation) with no inner-CV scores.
+#[test]
+fn chosen_params_refit_the_models_choices_without_the_inner_cv() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let quiet = &mut |_| ControlFlow::Continue(());
+    let model = SegmentationParams::quick()
+        .fit(&train, &labels, quiet)
+        .expect("fit");
+    assert!(!model.weight_scores.is_empty(), "the inner CV chose");
+    let p = model.chosen_params();
+    assert_eq!(p.emission_weights, vec![model.emission_weight]);
+    assert_eq!(p.insertion_penalties, vec![model.insertion_penalty]);
+    assert!(p.adapt_frames.is_empty() && p.trial_normalisations.is_empty());
+    let again = p.fit(&train, &labels, quiet).expect("refit");
+    assert!(again.weight_scores.is_empty(), "no inner CV");
+    assert_eq!(again.emission_weight, model.emission_weight);
+    assert_eq!(again.insertion_penalty, model.insertion_penalty);
+    assert_eq!(again.min_segment_frames, model.min_segment_frames);
+    for t in &test {
+        assert_eq!(
+            again.segment(&t.features).expect("segment"),
+            model.segment(&t.features).expect("segment"),
+            "{}",
+            t.id
+        );
+    }
+}

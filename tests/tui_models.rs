@@ -38,12 +38,20 @@ struct Fixture {
 /// An App showing the first training trial (its ground truth as the read-only `simulator:surgemes` track,
 /// the manual track empty) and a trainer holding all trials, saving models to a temporary dataset folder.
 fn fixture(w: u16, h: u16) -> Fixture {
+    fixture_with(w, h, 1)
+}
+
+/// As [`fixture`], with `extra` more training trials in the session list (not loaded).
+fn fixture_with(w: u16, h: u16, sessions: usize) -> Fixture {
     let dir = tempfile::tempdir().expect("tempdir");
     let its = items();
-    let train = its
+    let trains: Vec<&TrainItem> = its
         .iter()
-        .find(|i| i.info.role == Some(Role::Train))
-        .expect("a training trial");
+        .filter(|i| i.info.role == Some(Role::Train))
+        .take(sessions)
+        .collect();
+    assert_eq!(trains.len(), sessions, "enough training trials");
+    let train = trains[0];
     let config = Config {
         annotator: "tester".into(),
         dataset: Some(dir.path().to_path_buf()),
@@ -54,10 +62,17 @@ fn fixture(w: u16, h: u16) -> Fixture {
         Theme::colored(),
         Vocabularies::builtin(),
         config,
-        vec![format!("{}.mcap", train.info.id).into()],
+        trains
+            .iter()
+            .map(|t| format!("{}.mcap", t.info.id).into())
+            .collect(),
     );
     app.update(Event::Resize(w, h));
     let fx = app.start();
+    if sessions > 1 {
+        // A list of sessions opens none by itself; show the first (its loading is fed below).
+        app.open_session(0);
+    }
     // With a dataset, the saved models are reloaded first.
     assert!(
         matches!(
@@ -209,6 +224,66 @@ fn doc_track<'a>(app: &'a App, name: &str) -> &'a Track {
         .chain(&d.read_only_tracks)
         .find(|t| t.name == name)
         .unwrap_or_else(|| panic!("no track {name}"))
+}
+
+/// A session opened after the retrain that made its automatic track has no lattice yet: loading it
+/// starts a scoring job (no fit) for that session alone, and taps and propagation work there too.
+#[test]
+fn a_session_opened_after_the_retrain_is_scored_for_taps_without_a_refit() {
+    let mut f = fixture_with(120, 40, 2);
+    let req = start_request(press(&mut f.app, "r"));
+    assert_eq!(req.kind, RetrainKind::Quick);
+    assert_eq!(
+        req.manual.len(),
+        1,
+        "only the loaded session goes with the job"
+    );
+    let (report, _) = run_job(&mut f, req);
+    assert!(report.is_some());
+    let items = items();
+    let second = items
+        .iter()
+        .filter(|i| i.info.role == Some(Role::Train))
+        .nth(1)
+        .expect("a second training trial");
+    let id = second.info.id.clone();
+    assert!(
+        f.app.ml.auto_tracks.contains_key(&id),
+        "the job made its track"
+    );
+    assert!(!f.app.ml.assist.contains_key(&id), "but could not score it");
+
+    let fx = f.app.update(Event::Loaded {
+        session: 1,
+        result: Ok(Box::new(Opened::new((*second.session).clone(), "tester"))),
+    });
+    let req = start_request(fx);
+    assert_eq!(req.kind, RetrainKind::Assist);
+    let ids: Vec<&str> = req.manual.iter().map(|(i, _)| i.as_str()).collect();
+    assert_eq!(ids, vec![id.as_str()], "only the session without a lattice");
+    let (report, _, fx) = run_one_job(&mut f, req);
+    assert!(report.is_none(), "nothing was fitted");
+    assert!(
+        !fx.iter().any(|e| matches!(e, Effect::StartRetrain(_))),
+        "no job follows: {fx:?}"
+    );
+    let assist = f.app.ml.assist.get(&id).expect("the session's lattice");
+    assert!(assist.assist.lattice.rows() > 100);
+    assert_eq!(assist.assist.lattice.rows(), assist.assist.times_ns.len());
+    assert!(
+        message(&f.app).contains("scored 1 session for taps"),
+        "{}",
+        message(&f.app)
+    );
+    // Loading it again asks for nothing more.
+    let fx = f.app.update(Event::Loaded {
+        session: 1,
+        result: Ok(Box::new(Opened::new((*second.session).clone(), "tester"))),
+    });
+    assert!(
+        !fx.iter().any(|e| matches!(e, Effect::StartRetrain(_))),
+        "{fx:?}"
+    );
 }
 
 #[test]

@@ -555,6 +555,26 @@ fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
     std::thread::sleep(Duration::from_millis(300));
     let s = t.capture("main");
     assert_eq!(row_labels(&auto_row(&s)), free, "{s}");
+    let job_row = auto_row(&s);
+    // Fix a boundary: out of tap mode, accept the automatic segment under the cursor and move its
+    // edge by a coarse step; the automatic track re-decodes around the corrected segment (its
+    // neighbour moves with it), and two undos bring the job's own track back, cell for cell.
+    t.keys("main", &["g", "t"]);
+    t.wait_for("main", "tap mode off", TIMEOUT);
+    t.keys("main", &["a"]);
+    t.wait_for("main", "into surgemes (u undoes)", TIMEOUT);
+    t.keys("main", &["n", ">", ">"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let s = t.capture("main");
+    let fixed = auto_row(&s);
+    assert_ne!(
+        fixed, job_row,
+        "the neighbours follow the corrected edge:\n{s}"
+    );
+    t.keys("main", &["u", "u", "u"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let s = t.capture("main");
+    assert_eq!(auto_row(&s), job_row, "undo restores the job's track:\n{s}");
     // The session list: state, labelled share, confidence; s sorts by most useful next.
     t.keys("main", &["S"]);
     let s = t.wait_for("main", "· next: suturing_", TIMEOUT);

@@ -1440,6 +1440,32 @@ impl Segmenter {
         ))
     }
 
+    /// Parameters that fit this model's own choices again without the inner cross-validation:
+    /// every grid is the single value this model chose (emission weight, Gaussian ratio,
+    /// insertion penalty, shortest segment, trial normalisation). The desk's held-out fold models
+    /// use them (`train::desk`): each fold is then one fit instead of one per inner fold plus the
+    /// decodes of every candidate. A chosen mean adaptation cannot be fixed this way (the inner CV
+    /// compares it with none), so its τ grid stays and is chosen again.
+    pub fn chosen_params(&self) -> SegmentationParams {
+        let mut p = self.params.clone();
+        p.emission_weights = vec![self.emission_weight];
+        if p.frame_classifier.is_some() {
+            p.gaussian_ratios = vec![self.gaussian_ratio];
+        }
+        p.insertion_penalties = vec![self.insertion_penalty];
+        // `params.per_trial` is already the chosen normalisation.
+        p.trial_normalisations = Vec::new();
+        p.min_segment_s = if self.min_segment_frames == 0 {
+            Vec::new()
+        } else {
+            vec![self.min_segment_frames as f64 / p.target_rate_hz]
+        };
+        if self.adapt_frames.is_none() {
+            p.adapt_frames = Vec::new();
+        }
+        p
+    }
+
     /// One label per frame of `features` (at the trial's own rate).
     pub fn segment(&self, features: &Matrix) -> Result<Vec<usize>, SegmentationError> {
         if features.rows() == 0 {

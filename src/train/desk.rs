@@ -32,6 +32,9 @@ pub enum RetrainKind {
     /// (`train::evaluate::held_out_tracks`, leave-one-user-out), for the tasks whose saved ones
     /// are stale or missing.
     HeldOut,
+    /// Score the open sessions that have an automatic track but no lattice yet (opened after the
+    /// job that made their track) with the models there are, for taps and propagation; fits nothing.
+    Assist,
 }
 
 /// Everything a retrain job needs from the App (a snapshot: the job never touches the App).
@@ -660,8 +663,13 @@ pub fn run_retrain(
         session_assists(state, &items, req, &mut done);
         return Ok(Box::new(done));
     }
+    if req.kind == RetrainKind::Assist {
+        let _ = Report::stage(ctx, "scoring sessions for taps");
+        session_assists(state, &items, req, &mut done);
+        return Ok(Box::new(done));
+    }
     let mode = match req.kind {
-        RetrainKind::HeldOut => None,
+        RetrainKind::HeldOut | RetrainKind::Assist => None,
         RetrainKind::Full => Some(RetrainMode::Full),
         RetrainKind::Quick => Some(RetrainMode::Quick),
         RetrainKind::LoadSaved => {
@@ -786,6 +794,21 @@ fn session_assists(
     }
 }
 
+/// The parameters of the desk's held-out fold models: the retrainer's, with the segmenter's grids
+/// fixed to what the task's model chose ([`Segmenter::chosen_params`](crate::pipeline::segmentation::Segmenter::chosen_params)).
+pub fn desk_held_out_params(
+    params: &retrain::RetrainParams,
+    model: Option<&retrain::TrainedTask>,
+) -> retrain::RetrainParams {
+    let mut p = params.clone();
+    if let Some(m) = model
+        && let retrain::TaskModel::Segmenter(seg) = &m.model
+    {
+        p.segmentation = seg.chosen_params();
+    }
+    p
+}
+
 /// Put the held-out automatic tracks of every task with a model over `done.auto` (sessions the
 /// task model trained on get the tracks of the fold's model that left their surgeon out). Tracks
 /// of an unchanged task come from memory or from `<task>-tui_held_out.json`; with `compute`, the
@@ -804,7 +827,13 @@ fn overlay_held_out(
             continue;
         }
         let its = retrain::train_items(items, &task);
-        let fp = held_out_fingerprint(&its, &state.retrainer.params);
+        // The fold models refit the task model's own choices (weight, penalty, ratio) instead of
+        // choosing them again by inner cross-validation in every fold: one fit per fold, which is
+        // what makes held-out pre-labels cheap enough to follow every finished trial. The fold's
+        // sub-states, transitions and classifier never see its held-out surgeon; the few scalars
+        // were chosen over all of them (`evaluate` keeps everything nested).
+        let params = desk_held_out_params(&state.retrainer.params, state.retrainer.model(&task));
+        let fp = held_out_fingerprint(&its, &params);
         let name = format!("{task}-tui_held_out");
         let mut found = state
             .held_out
@@ -820,7 +849,6 @@ fn overlay_held_out(
         let h = match found {
             Some(h) => h,
             None if compute => {
-                let params = state.retrainer.params.clone();
                 let h = held_out_tracks(&task, &its, &params, ctx).map_err(|e| match e {
                     retrain::RetrainError::Cancelled => JobError::Cancelled,
                     e => JobError::Failed(format!("held-out predictions of {task}: {e}")),

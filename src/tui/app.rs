@@ -682,7 +682,10 @@ impl App {
                 }
                 self.dirty = true;
             }
-            Event::Loaded { session, result } => self.on_loaded(session, result),
+            Event::Loaded { session, result } => {
+                self.on_loaded(session, result);
+                self.request_assist(&mut fx);
+            }
             Event::FirstLook { session, opened } => self.on_first_look(session, opened),
             Event::Saved {
                 session,

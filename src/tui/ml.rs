@@ -76,6 +76,9 @@ pub struct MlState {
     pub unsure: Option<(i64, usize)>,
     /// Per open session id: its lattice for taps and propagation (`tui::assist`).
     pub assist: HashMap<String, crate::tui::assist::AssistSession>,
+    /// Sessions an `Assist` job was started for since the last retrain (never asked twice: a
+    /// session the models cannot score keeps its note).
+    pub assist_asked: std::collections::HashSet<String>,
     /// Per session id of the dataset: surgeon and labelled fraction (the last job's).
     pub facts: HashMap<String, crate::tui::assist::SessionFacts>,
 }
@@ -665,7 +668,15 @@ impl App {
                 }
                 _ => None,
             })
+            .filter(|(id, _)| kind != RetrainKind::Assist || self.wants_assist(id))
             .collect();
+        if kind == RetrainKind::Assist {
+            self.ml
+                .assist_asked
+                .extend(manual.iter().map(|(id, _)| id.clone()));
+        } else {
+            self.ml.assist_asked.clear();
+        }
         self.ml.running = Some(RunningJob {
             kind,
             progress: None,
@@ -677,6 +688,29 @@ impl App {
             manual,
             retrain_stale,
         }));
+    }
+
+    /// Whether session `id` has an automatic track but no lattice, and no `Assist` job was started
+    /// for it since the last retrain.
+    fn wants_assist(&self, id: &str) -> bool {
+        self.ml.auto_tracks.contains_key(id)
+            && !self.ml.assist.contains_key(id)
+            && !self.ml.assist_asked.contains(id)
+    }
+
+    /// Score the loaded sessions that have an automatic track but no lattice (opened after the job
+    /// that made the track), when no job runs: taps and propagation then work there too.
+    pub(crate) fn request_assist(&mut self, fx: &mut Vec<Effect>) {
+        if self.ml.running.is_some() || self.ml.queued.is_some() {
+            return;
+        }
+        let wanted = self.sessions.iter().any(|e| match &e.state {
+            LoadState::Ready(d) if d.loading.is_none() => self.wants_assist(&d.session.meta.id),
+            _ => false,
+        });
+        if wanted {
+            self.start_job(RetrainKind::Assist, false, fx);
+        }
     }
 
     /// After an annotation change: count it and, with auto retrain on, schedule the debounced retrain.
@@ -751,6 +785,8 @@ impl App {
                     self.start_job(k, false, fx);
                 } else if held_out_next {
                     self.start_job(RetrainKind::HeldOut, false, fx);
+                } else {
+                    self.request_assist(fx);
                 }
             }
         }
@@ -777,6 +813,7 @@ impl App {
             self.attach_auto(i);
         }
         self.ml.facts.extend(done.facts);
+        let n_assist = done.assist.len();
         for (id, (assist, base)) in done.assist {
             self.ml
                 .assist
@@ -806,6 +843,12 @@ impl App {
             (Some(r), _) => format!(
                 "{}; whole job {:.2} s (with GMR, skill HMMs, automatic tracks)",
                 r.summary(),
+                elapsed.as_secs_f64()
+            ),
+            (None, Some(RetrainKind::Assist)) => format!(
+                "scored {} session{} for taps and propagation in {:.2} s",
+                n_assist,
+                if n_assist == 1 { "" } else { "s" },
                 elapsed.as_secs_f64()
             ),
             (None, Some(RetrainKind::LoadSaved)) => format!(
@@ -866,6 +909,7 @@ impl App {
                     RetrainKind::Quick => "quick retrain".to_string(),
                     RetrainKind::Full => "retrain".to_string(),
                     RetrainKind::HeldOut => "held-out predictions".to_string(),
+                    RetrainKind::Assist => "scoring for taps".to_string(),
                 },
                 fraction,
                 detail,

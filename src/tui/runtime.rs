@@ -351,6 +351,7 @@ impl Runtime {
             RetrainKind::Quick => "quick-retrain",
             RetrainKind::Full => "retrain",
             RetrainKind::HeldOut => "held-out",
+            RetrainKind::Assist => "scoring",
         };
         let handle = spawn_job(
             name,
