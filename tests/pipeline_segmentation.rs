@@ -464,8 +464,10 @@ fn derived_features_need_the_columns_they_read() {
 #[test]
 fn mean_adaptation_is_a_choice_of_the_inner_cv_and_infinite_tau_changes_nothing() {
     let (train, test, labels) = trials(1, Task::Suturing);
+    // The label-bigram decoding adapts (exemplar decoding, for a few trials, does not).
     let base = SegmentationParams {
         emission_weights: vec![0.05],
+        exemplar_trials: 0,
         ..SegmentationParams::quick()
     };
     let plain = base
@@ -611,5 +613,36 @@ fn chosen_params_refit_the_models_choices_without_the_inner_cv() {
             "{}",
             t.id
         );
+    }
+}
+
+/// A model fitted on a few trials decodes with the grammar "one of their own label sequences"
+/// (every decoded trial's sequence is one of them); with more than `EXEMPLAR_TRIALS` it keeps the
+/// label bigrams.
+#[test]
+fn few_trials_decode_with_their_own_sequences_many_with_bigrams() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    assert!(train.len() > 2, "{} trials", train.len());
+    let quiet = &mut |_| ControlFlow::Continue(());
+    // The simulated set is small: a threshold of 2 trials stands for EXEMPLAR_TRIALS.
+    assert_eq!(SegmentationParams::quick().exemplar_trials, EXEMPLAR_TRIALS);
+    let params = SegmentationParams {
+        exemplar_trials: 2,
+        ..SegmentationParams::quick()
+    };
+    let many = params.fit(&train, &labels, quiet).expect("fit");
+    assert!(many.exemplars.is_empty());
+    let few = params.fit(&train[..2], &labels, quiet).expect("fit");
+    let seqs: Vec<Vec<usize>> = train[..2]
+        .iter()
+        .map(|t| label_sequence(t.truth.as_deref().expect("annotated")))
+        .collect();
+    assert!(seqs.iter().all(|s| few.exemplars.contains(s)));
+    for t in &test {
+        let l = few.segment(&t.features).expect("segment");
+        assert_eq!(l.len(), t.features.rows());
+        let decoded: Vec<Option<usize>> = l.iter().map(|&x| Some(x)).collect();
+        let seq = label_sequence(&decoded);
+        assert!(seqs.contains(&seq), "{}: decoded {seq:?}", t.id);
     }
 }

@@ -273,6 +273,20 @@ fn print_assist(r: &AssistReport) {
                     String::new()
                 }
             );
+            if let Some(x) = &p.other {
+                println!(
+                    "    (decoded with the {} grammar; with the {}: accuracy {:.1} %, edit {:.1}, effort {:.3}{})",
+                    p.grammar,
+                    x.grammar,
+                    100.0 * x.accuracy,
+                    100.0 * x.edit,
+                    x.effort,
+                    x.worst_fold
+                        .as_ref()
+                        .map(|(f, v)| format!("; worst {f}: {v:.3}"))
+                        .unwrap_or_default()
+                );
+            }
         }
     }
     for (task, method, bins) in &r.calibration {

@@ -533,6 +533,115 @@ impl Lattice {
             .collect())
     }
 
+    /// Forced alignment of the recording to a whole label sequence, with no tap to say where: the
+    /// labels in `seq` in order, one segment each (at least one model frame each), over the whole
+    /// recording — Viterbi over the left-to-right chain of the sequence's sub-state chains, as
+    /// [`align_taps`](Self::align_taps) without the windows. Returns the segments `(start, end,
+    /// label)` in recording frames and the path's log score (comparable between sequences: the
+    /// same frames, each sequence's own moves).
+    pub fn align_sequence(
+        &self,
+        seq: &[usize],
+    ) -> Result<(Vec<(usize, usize, usize)>, f64), AssistError> {
+        if self.rows == 0 || self.frames == 0 {
+            return Err(AssistError::Empty);
+        }
+        if seq.is_empty() {
+            return Err(AssistError::NoTaps);
+        }
+        if let Some(&l) = seq.iter().find(|&&l| l >= self.n_labels) {
+            return Err(AssistError::UnknownLabel {
+                label: l,
+                labels: self.n_labels,
+            });
+        }
+        let t_len = self.frames;
+        let n = seq.len();
+        if n > t_len {
+            return Err(AssistError::TooManyTaps {
+                taps: n,
+                frames: t_len,
+            });
+        }
+        let k = self.substates;
+        let chains: Vec<LabelChain> = seq.iter().map(|&l| self.chain_of(l)).collect();
+        let width = n * k;
+        let mut delta = vec![f64::NEG_INFINITY; width];
+        let mut next = vec![f64::NEG_INFINITY; width];
+        let mut back = vec![u32::MAX; t_len * width];
+        for (a, d) in delta.iter_mut().take(k).enumerate() {
+            *d = chains[0].entry[a] + self.score(0, seq[0], a);
+        }
+        for t in 1..t_len {
+            next.fill(f64::NEG_INFINITY);
+            let bp = &mut back[t * width..(t + 1) * width];
+            // Segment i needs i frames before it and n − 1 − i after it.
+            let first = (n + t).saturating_sub(t_len);
+            let last = t.min(n - 1);
+            for i in first..=last {
+                let c = &chains[i];
+                for b in 0..k {
+                    let mut best = f64::NEG_INFINITY;
+                    let mut arg = u32::MAX;
+                    for a in 0..k {
+                        let v = delta[i * k + a] + c.within[a * k + b];
+                        if v > best {
+                            best = v;
+                            arg = (i * k + a) as u32;
+                        }
+                    }
+                    if i > 0 {
+                        let p = &chains[i - 1];
+                        for a in 0..k {
+                            let v = delta[(i - 1) * k + a] + p.exit[a] + c.entry[b];
+                            if v > best {
+                                best = v;
+                                arg = ((i - 1) * k + a) as u32;
+                            }
+                        }
+                    }
+                    if best > f64::NEG_INFINITY {
+                        next[i * k + b] = best + self.score(t, seq[i], b);
+                        bp[i * k + b] = arg;
+                    }
+                }
+            }
+            std::mem::swap(&mut delta, &mut next);
+        }
+        let (mut state, score) = (0..k)
+            .map(|a| ((n - 1) * k + a, delta[(n - 1) * k + a]))
+            .fold((usize::MAX, f64::NEG_INFINITY), |m, (s, v)| {
+                if v > m.1 { (s, v) } else { m }
+            });
+        if state == usize::MAX {
+            return Err(AssistError::Empty);
+        }
+        let mut seg_of = vec![0usize; t_len];
+        for t in (0..t_len).rev() {
+            seg_of[t] = state / k;
+            if t > 0 {
+                state = back[t * width + state] as usize;
+            }
+        }
+        let mut starts = vec![0usize; n];
+        for t in 1..t_len {
+            if seg_of[t] != seg_of[t - 1] {
+                starts[seg_of[t]] = t * self.factor;
+            }
+        }
+        let segs = (0..n)
+            .map(|i| {
+                let end = if i + 1 < n {
+                    starts[i + 1].min(self.rows)
+                } else {
+                    self.rows
+                };
+                (starts[i].min(self.rows), end, seq[i])
+            })
+            .collect();
+        Ok((segs, score))
+    }
+
     /// Allowed labels per model frame from the clamps and taps (`None`: any).
     fn masks(&self, clamps: &[Clamp], taps: &[Tap]) -> Vec<Option<Mask>> {
         let mut masks: Vec<Option<Mask>> = vec![None; self.frames];
@@ -775,7 +884,10 @@ pub fn segment_scored(
         });
     }
     let lattice = model.lattice(features)?;
-    let labels = if model.adapt_frames.is_none() && model.min_segment_frames <= 1 {
+    let labels = if model.adapt_frames.is_none()
+        && model.min_segment_frames <= 1
+        && model.exemplars.is_empty()
+    {
         lattice.decode_constrained(&[], &[])
     } else {
         model.segment(features)?
@@ -783,6 +895,36 @@ pub fn segment_scored(
     let post = lattice.upsample_rows(&lattice.label_posteriors(&[], &[]));
     let segments = segment_confidence(&labels, &post, lattice.n_labels());
     Ok(Scored { labels, segments })
+}
+
+/// Decoding with a grammar of exemplars: the recording aligned to each label sequence in
+/// `exemplars` ([`Lattice::align_sequence`]; the annotated trials' own sequences, say) and the
+/// best-scoring alignment kept — Viterbi over the finite grammar "one of these sequences" instead of
+/// the learned label bigrams, for models trained on a few trials, whose bigrams let a decoding loop
+/// or skip throws that no trial shows. Sequences with a label the model never saw are skipped.
+/// Returns one label per recording frame and the index of the exemplar used (`None` when none
+/// applies).
+pub fn decode_by_exemplars(
+    lattice: &Lattice,
+    exemplars: &[Vec<usize>],
+) -> Option<(Vec<usize>, usize)> {
+    let mut best: Option<(f64, usize, Vec<(usize, usize, usize)>)> = None;
+    for (e, seq) in exemplars.iter().enumerate() {
+        if seq.is_empty() || !seq.iter().all(|&l| lattice.label_seen(l)) {
+            continue;
+        }
+        if let Ok((segs, score)) = lattice.align_sequence(seq)
+            && best.as_ref().is_none_or(|b| score > b.0)
+        {
+            best = Some((score, e, segs));
+        }
+    }
+    let (_, e, segs) = best?;
+    let mut out = vec![0usize; lattice.rows()];
+    for (a, b, l) in segs {
+        out[a..b].fill(l);
+    }
+    Some((out, e))
 }
 
 /// One decoded segment with its confidence.
@@ -954,6 +1096,45 @@ mod tests {
         assert_eq!(out[8], 0);
         let segs = runs(&out);
         assert_eq!(segs.len(), 3, "{out:?}");
+    }
+
+    #[test]
+    fn a_sequence_aligns_in_order_and_the_best_exemplar_wins() {
+        // Evidence: label 0 on 0..3, 1 on 3..7, 0 on 7..10.
+        let sc: Vec<[f64; 2]> = (0..10)
+            .map(|t| {
+                if (3..7).contains(&t) {
+                    [-3.0, 0.0]
+                } else {
+                    [0.0, -3.0]
+                }
+            })
+            .collect();
+        let l = lattice(&sc, 1);
+        let (segs, score) = l.align_sequence(&[0, 1, 0]).unwrap();
+        assert_eq!(segs, [(0, 3, 0), (3, 7, 1), (7, 10, 0)]);
+        // One segment per label even against the evidence, each at least one frame.
+        let (segs1, score1) = l.align_sequence(&[1]).unwrap();
+        assert_eq!(segs1, [(0, 10, 1)]);
+        assert!(score1 < score);
+        let (segs5, _) = l.align_sequence(&[0, 1, 0, 1, 0]).unwrap();
+        assert_eq!(segs5.len(), 5);
+        assert!(segs5.iter().all(|&(a, b, _)| b > a), "{segs5:?}");
+        assert_eq!((segs5[0].0, segs5[4].1), (0, 10));
+        // Of the exemplars, the one the evidence supports; a sequence with an unseen label or
+        // more segments than frames is skipped.
+        let ex = vec![vec![1], vec![0, 1, 0], vec![0, 1]];
+        let (labels, which) = decode_by_exemplars(&l, &ex).unwrap();
+        assert_eq!(which, 1);
+        assert_eq!(labels, [0, 0, 0, 1, 1, 1, 1, 0, 0, 0]);
+        assert!(decode_by_exemplars(&l, &[vec![5]]).is_none());
+        assert!(decode_by_exemplars(&l, &[vec![0; 11]]).is_none());
+        assert!(l.align_sequence(&[]).is_err());
+        // At a block factor of 3 the edges are on block boundaries and the segments cover every
+        // recording frame.
+        let l3 = lattice(&sc, 3);
+        let (segs, _) = l3.align_sequence(&[0, 1, 0]).unwrap();
+        assert_eq!(segs, [(0, 9, 0), (9, 21, 1), (21, 30, 0)]);
     }
 
     #[test]

@@ -131,6 +131,12 @@ pub struct SegmentationParams {
     /// existed) or a GMM (`covariance_prior_frames` must then be 0; `reg_covar` regularises it).
     #[serde(default = "gaussian_emission")]
     pub emission: Emission,
+    /// Fitted on at most this many annotated trials, the model decodes with their own label
+    /// sequences as the grammar ([`Segmenter::exemplars`]); 0: always the label bigrams (models
+    /// saved before it existed). [`quick`](Self::quick) and [`hybrid`](Self::hybrid) use
+    /// [`EXEMPLAR_TRIALS`].
+    #[serde(default)]
+    pub exemplar_trials: usize,
 }
 
 fn gaussian_emission() -> Emission {
@@ -249,6 +255,7 @@ impl SegmentationParams {
             norms: TIP_SPEEDS.to_vec(),
             emission_weights: vec![0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0],
             insertion_penalties: QUICK_INSERTION_PENALTIES.to_vec(),
+            exemplar_trials: EXEMPLAR_TRIALS,
             ..SegmentationParams::default()
         }
     }
@@ -278,6 +285,7 @@ impl SegmentationParams {
             trial_normalisations: Vec::new(),
             distances: vec![TIP_DISTANCE],
             norms: TIP_SPEEDS.to_vec(),
+            exemplar_trials: EXEMPLAR_TRIALS,
             ..SegmentationParams::default()
         }
     }
@@ -526,6 +534,7 @@ impl Default for SegmentationParams {
             adapt_frames: Vec::new(),
             insertion_penalties: Vec::new(),
             emission: Emission::Gaussian,
+            exemplar_trials: 0,
         }
     }
 }
@@ -589,6 +598,31 @@ pub struct Segmenter {
     /// The segment insertion penalty q in use (0: none; models saved before it existed).
     #[serde(default)]
     pub insertion_penalty: f64,
+    /// With few annotated trials (≤ [`EXEMPLAR_TRIALS`]): their label sequences, and
+    /// [`segment`](Self::segment) decodes with the grammar "one of these sequences"
+    /// (`pipeline::assist::decode_by_exemplars`) instead of the label bigrams. Empty: bigrams
+    /// (more trials, and models saved before it existed).
+    #[serde(default)]
+    pub exemplars: Vec<Vec<usize>>,
+}
+
+/// Models fitted on at most this many annotated trials decode with their trials' own label
+/// sequences as the grammar ([`Segmenter::exemplars`]). Chosen on the real development tasks
+/// (JIGSAWS Suturing and Knot_Tying, leave-one-user-out learning curves, docs/assist.md): with 1, 3
+/// and 8 trials the exemplar grammar lowered the correction effort on both tasks (suturing 0.619 →
+/// 0.439, 0.360 → 0.302, 0.270 → 0.267; knot tying 0.539 → 0.369, 0.445 → 0.314, 0.291 → 0.253),
+/// with all other surgeons' trials (31–33) it raised it on both (0.216 → 0.237, 0.193 → 0.209).
+pub const EXEMPLAR_TRIALS: usize = 8;
+
+/// The label sequence of a trial's labels: its labelled runs in order, a label repeated across an
+/// unlabelled gap kept once (a decoding cannot tell the two apart).
+pub fn label_sequence(truth: &[Option<usize>]) -> Vec<usize> {
+    let mut seq: Vec<usize> = crate::pipeline::labels::runs(truth)
+        .into_iter()
+        .filter_map(|r| r.2)
+        .collect();
+    seq.dedup();
+    seq
 }
 
 fn block_factor(rate_hz: f64, target: f64) -> usize {
@@ -1072,6 +1106,16 @@ impl SegmentationParams {
         model.min_segment_frames = min_frames;
         model.adapt_frames = adapt;
         model.insertion_penalty = insertion;
+        if annotated.len() <= self.exemplar_trials {
+            let mut ex: Vec<Vec<usize>> = annotated
+                .iter()
+                .filter_map(|t| t.truth.as_deref().map(label_sequence))
+                .filter(|s| !s.is_empty())
+                .collect();
+            ex.sort();
+            ex.dedup();
+            model.exemplars = ex;
+        }
         if model.frame_model.is_some() {
             model.gaussian_ratio = gaussian_ratio;
         }
@@ -1142,6 +1186,7 @@ impl SegmentationParams {
             min_segment_frames: 0,
             adapt_frames: None,
             insertion_penalty: 0.0,
+            exemplars: Vec::new(),
         })
     }
 }
@@ -1466,8 +1511,24 @@ impl Segmenter {
         p
     }
 
-    /// One label per frame of `features` (at the trial's own rate).
+    /// One label per frame of `features` (at the trial's own rate): with [`exemplars`](Self::exemplars)
+    /// the best alignment to one of them, else the label-bigram decoding
+    /// ([`segment_bigrams`](Self::segment_bigrams)).
     pub fn segment(&self, features: &Matrix) -> Result<Vec<usize>, SegmentationError> {
+        if features.rows() > 0 && !self.exemplars.is_empty() {
+            let lattice = self.lattice(features)?;
+            if let Some((labels, _)) =
+                crate::pipeline::assist::decode_by_exemplars(&lattice, &self.exemplars)
+            {
+                return Ok(labels);
+            }
+        }
+        self.segment_bigrams(features)
+    }
+
+    /// One label per frame of `features` by the grammar HMM's label bigrams, whatever the
+    /// exemplars.
+    pub fn segment_bigrams(&self, features: &Matrix) -> Result<Vec<usize>, SegmentationError> {
         if features.rows() == 0 {
             return Ok(Vec::new());
         }

@@ -5,11 +5,11 @@
 //! on its fold's training sessions only.
 
 use crate::core::metrics::{Effort, correction_effort};
-use crate::pipeline::assist::{Tap, segment_confidence, segment_scored};
+use crate::pipeline::assist::{Tap, decode_by_exemplars, segment_confidence, segment_scored};
 use crate::pipeline::labels::{LabelSet, runs};
 use crate::pipeline::protocol::{Fold, Protocol, cross_val_predict};
 use crate::pipeline::review::{ReviewConfig, ReviewTrial, Scores, review};
-use crate::pipeline::segmentation::{SegTrial, SegmentationParams};
+use crate::pipeline::segmentation::{SegTrial, SegmentationParams, label_sequence};
 use crate::train::evaluate::{MethodResult, fit_err, go, start_s};
 use crate::train::retrain::{Report, RetrainError, TrainItem, seg_trial, surgeme_labels};
 use rand::seq::SliceRandom;
@@ -427,6 +427,47 @@ pub struct CurvePoint {
     pub worst_fold: Option<(String, f64)>,
     /// Folds whose training set had fewer than k annotated trials (all of them were used).
     pub short_folds: usize,
+    /// The grammar the models decoded with (`exemplars` with at most
+    /// `pipeline::segmentation::EXEMPLAR_TRIALS` training trials, else `bigrams`).
+    pub grammar: &'static str,
+    /// The same models decoding with the other grammar, for comparison.
+    pub other: Option<GrammarPoint>,
+}
+
+/// Scores of one grammar's decoding at one point of the learning curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct GrammarPoint {
+    pub grammar: &'static str,
+    pub accuracy: f64,
+    pub edit: f64,
+    pub effort: f64,
+    pub worst_fold: Option<(String, f64)>,
+}
+
+/// Per-fold effort, the pooled fraction and the worst fold.
+#[derive(Default)]
+struct FoldEfforts(Vec<(String, Effort)>);
+
+impl FoldEfforts {
+    fn add(&mut self, fold: &str, e: &Effort) {
+        match self.0.iter_mut().find(|(f, _)| f == fold) {
+            Some((_, fe)) => fe.add(e),
+            None => self.0.push((fold.to_string(), *e)),
+        }
+    }
+    fn pooled(&self) -> f64 {
+        let mut total = Effort::default();
+        for (_, e) in &self.0 {
+            total.add(e);
+        }
+        total.fraction().unwrap_or(0.0)
+    }
+    fn worst(&self) -> Option<(String, f64)> {
+        self.0
+            .iter()
+            .filter_map(|(f, e)| e.fraction().map(|x| (f.clone(), x)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+    }
 }
 
 /// `evaluate --learning-curve`: for each k, per fold and repeat, k annotated training trials drawn
@@ -451,8 +492,11 @@ pub fn learning_curve(
     for &k in ks {
         go(report.stage(&format!("learning curve: {k} trials")))?;
         let mut all: Vec<ReviewTrial> = Vec::new();
-        let mut per_fold: Vec<(String, Effort)> = Vec::new();
+        let mut all_ex: Vec<ReviewTrial> = Vec::new();
+        let mut per_fold = FoldEfforts::default();
+        let mut per_fold_ex = FoldEfforts::default();
         let mut short = 0;
+        let mut grammar = "bigrams";
         let n = fs.len() * repeats.max(1);
         let mut step = 0;
         for rep in 0..repeats.max(1) {
@@ -480,28 +524,52 @@ pub fn learning_curve(
                 let m = params
                     .fit(&tr, &labels, &mut |_| ControlFlow::Continue(()))
                     .map_err(|e| fit_err(task, format!("{k} trials, fold {}: {e}", fold.name)))?;
+                let mut exemplars: Vec<Vec<usize>> = tr
+                    .iter()
+                    .filter_map(|t| t.truth.as_deref().map(label_sequence))
+                    .collect();
+                exemplars.sort();
+                exemplars.dedup();
+                grammar = if m.exemplars.is_empty() {
+                    "bigrams"
+                } else {
+                    "exemplars"
+                };
                 for &i in &fold.test {
                     let t = &trials[i];
                     let Some(truth) = &t.truth else { continue };
                     let pred = m.segment(&t.features).map_err(|e| fit_err(task, e))?;
-                    let trial = ReviewTrial {
+                    let row = |pred: Vec<usize>| ReviewTrial {
                         session: t.id.clone(),
                         reference: truth.clone(),
                         other: pred.into_iter().map(Some).collect(),
                         rate_hz: t.rate_hz,
                         start_s: start_s(items[i], &t.times_ns),
                     };
-                    let e = correction_effort(
-                        &trial.reference,
-                        &trial.other,
-                        trial.rate_hz,
-                        effort_tolerance_s,
-                    );
-                    match per_fold.iter_mut().find(|(f, _)| *f == fold.name) {
-                        Some((_, fe)) => fe.add(&e),
-                        None => per_fold.push((fold.name.clone(), e)),
-                    }
+                    let effort = |trial: &ReviewTrial| {
+                        correction_effort(
+                            &trial.reference,
+                            &trial.other,
+                            trial.rate_hz,
+                            effort_tolerance_s,
+                        )
+                    };
+                    // The other grammar: bigrams where the model uses exemplars, else these.
+                    let ex = if m.exemplars.is_empty() {
+                        let lattice = m.lattice(&t.features).map_err(|e| fit_err(task, e))?;
+                        decode_by_exemplars(&lattice, &exemplars)
+                            .map(|(l, _)| l)
+                            .unwrap_or_else(|| pred.clone())
+                    } else {
+                        m.segment_bigrams(&t.features)
+                            .map_err(|e| fit_err(task, e))?
+                    };
+                    let trial = row(pred);
+                    per_fold.add(&fold.name, &effort(&trial));
                     all.push(trial);
+                    let trial = row(ex);
+                    per_fold_ex.add(&fold.name, &effort(&trial));
+                    all_ex.push(trial);
                 }
             }
         }
@@ -509,22 +577,27 @@ pub fn learning_curve(
             continue;
         }
         let r = review(&all, &labels, config).map_err(|e| fit_err(task, e))?;
-        let mut total = Effort::default();
-        for (_, e) in &per_fold {
-            total.add(e);
-        }
-        let worst_fold = per_fold
-            .iter()
-            .filter_map(|(f, e)| e.fraction().map(|x| (f.clone(), x)))
-            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let rx = review(&all_ex, &labels, config).map_err(|e| fit_err(task, e))?;
         out.push(CurvePoint {
             k,
             repeats: repeats.max(1),
             accuracy: r.pooled.accuracy,
             edit: r.pooled.edit,
-            effort: total.fraction().unwrap_or(0.0),
-            worst_fold,
+            effort: per_fold.pooled(),
+            worst_fold: per_fold.worst(),
             short_folds: short / repeats.max(1),
+            grammar,
+            other: Some(GrammarPoint {
+                grammar: if grammar == "exemplars" {
+                    "bigrams"
+                } else {
+                    "exemplars"
+                },
+                accuracy: rx.pooled.accuracy,
+                edit: rx.pooled.edit,
+                effort: per_fold_ex.pooled(),
+                worst_fold: per_fold_ex.worst(),
+            }),
         });
     }
     Ok(out)
