@@ -14,7 +14,7 @@ use crate::pipeline::review::{ReviewConfig, format_review_marked, review, trial_
 use crate::pipeline::segmentation::SegmentationParams;
 use crate::train::evaluate::{
     HeldOutTracks, MethodResult, evaluate_force, evaluate_segmentation, evaluate_transfer,
-    held_out_tracks_with_taps,
+    held_out_tracks_of_folds,
 };
 use crate::train::retrain::{
     self, RetrainMode, RetrainParams, Retrainer, TaskModel, TrainItem, gen_trials, gmr_experts,
@@ -97,6 +97,8 @@ pub struct SegmentArgs {
     /// alignment), held out as the other tracks.
     #[arg(long, value_name = "FILE")]
     pub taps: Option<PathBuf>,
+    #[command(flatten)]
+    pub sharding: super::shard::ShardArgs,
 }
 
 /// The taps file of `segment --taps`.
@@ -176,6 +178,8 @@ pub struct EvaluateArgs {
     /// automatic segments per confidence bin.
     #[arg(long)]
     pub calibration: bool,
+    #[command(flatten)]
+    pub sharding: super::shard::ShardArgs,
 }
 
 fn parse_list<T: std::str::FromStr>(what: &str, list: &str) -> anyhow::Result<Vec<T>> {
@@ -345,16 +349,27 @@ fn parse_segmenters(list: &str) -> anyhow::Result<Vec<(String, SegmentationParam
 }
 
 pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
+    if a.sharding.merge {
+        let m = super::shard::merge_evaluation(&a)?;
+        return report_evaluation(
+            &a,
+            &m.dataset,
+            m.tolerance_s,
+            m.results,
+            AssistReport::default(),
+        );
+    }
     let groups = gmr_features(&a.gmr_features)?;
     let segmenters = parse_segmenters(&a.segmenters)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
+    let mut sharded = super::shard::EvaluateShard::start(&a, &items, &segmenters)?;
     let config = ReviewConfig {
         tolerance_s: a.tolerance,
     };
-    let effort_tols: Vec<f64> = match &a.effort {
-        Some(l) => parse_list("--effort", l)?,
-        None => Vec::new(),
-    };
+    if let Some(l) = &a.effort {
+        // Checked before any work; used by `report_evaluation`.
+        parse_list::<f64>("--effort", l)?;
+    }
     let curve_ks: Vec<usize> = match &a.learning_curve {
         Some(l) => parse_list("--learning-curve", l)?,
         None => Vec::new(),
@@ -372,6 +387,22 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                 Protocol::LeaveOneUserOut
             });
         let fs = folds(&infos, protocol).with_context(|| format!("task {task}"))?;
+        let fs = match &mut sharded {
+            Some(sh) => {
+                let methods: Vec<String> = if is_force_task(&its) {
+                    crate::train::evaluate::force_methods()
+                        .iter()
+                        .map(|(m, _)| m.to_string())
+                        .collect()
+                } else {
+                    let mut m: Vec<String> = segmenters.iter().map(|(m, _)| m.clone()).collect();
+                    m.push("dtw-gmr-transfer".into());
+                    m
+                };
+                sh.take_folds(&task, &fs, methods)
+            }
+            None => fs,
+        };
         let bar = progress_bar(fs.len() as u64, "evaluating");
         let mut report = BarReport(&bar);
         if is_force_task(&its) {
@@ -444,6 +475,31 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
         }
         bar.finish_and_clear();
     }
+    if let Some(sh) = sharded {
+        return sh.write(&results);
+    }
+    report_evaluation(
+        &a,
+        &a.dataset.display().to_string(),
+        a.tolerance,
+        results,
+        assist,
+    )
+}
+
+/// The figures (`--plot`), the effort (`--effort`) and the printed report of `evaluate`, of one
+/// run or of merged shards.
+fn report_evaluation(
+    a: &EvaluateArgs,
+    dataset: &str,
+    tolerance_s: f64,
+    results: Vec<MethodResult>,
+    mut assist: AssistReport,
+) -> anyhow::Result<()> {
+    let effort_tols: Vec<f64> = match &a.effort {
+        Some(l) => parse_list("--effort", l)?,
+        None => Vec::new(),
+    };
     if let Some(dir) = &a.plot {
         write_evaluation_figures(dir, &results, a.plot_format)?;
     }
@@ -466,8 +522,8 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
             assist: &'a AssistReport,
         }
         let out = Out {
-            dataset: a.dataset.display().to_string(),
-            tolerance_s: a.tolerance,
+            dataset: dataset.to_string(),
+            tolerance_s,
             results: &results,
             assist: &assist,
         };
@@ -676,8 +732,8 @@ fn fit_transfer_model(
 
 /// One automatic track `segment` wrote: where it comes from and, when the session has a manual
 /// track of the same kind, its frame accuracy against it.
-#[derive(Debug, Serialize)]
-struct SegmentedTrack {
+#[derive(Debug, Serialize, serde::Deserialize)]
+pub(super) struct SegmentedTrack {
     track: String,
     segments: usize,
     held_out: bool,
@@ -689,9 +745,9 @@ struct SegmentedTrack {
     accuracy: Option<f64>,
 }
 
-#[derive(Debug, Serialize)]
-struct SegmentedSession {
-    session: String,
+#[derive(Debug, Serialize, serde::Deserialize)]
+pub(super) struct SegmentedSession {
+    pub(super) session: String,
     task: String,
     path: String,
     tracks: Vec<SegmentedTrack>,
@@ -737,6 +793,13 @@ fn accuracy_against(id: &str, reference: &Track, auto: &Track) -> anyhow::Result
 /// held_out_tracks`: its surgeon's fold), unless `--in-sample`; every line says which, with the
 /// accuracy against the session's manual track where it has one.
 pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
+    if a.sharding.merge {
+        let (dataset, rows) = super::shard::merge_segment(&a)?;
+        if !a.json {
+            rows.iter().for_each(print_segmented);
+        }
+        return print_segment_json(&a, &dataset, &rows);
+    }
     let groups = gmr_features(&a.gmr_features)?;
     let items = load_items(&a.dataset, a.task.as_deref())?;
     let root = model_root(&a.dataset);
@@ -763,21 +826,33 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
                 .join(", ")
         );
     }
+    let sharded = super::shard::SegmentShard::start(&a, &items, &|t| r.model(t).is_some(), &taps)?;
     for task in tasks_of(&items) {
+        if sharded
+            .as_ref()
+            .is_some_and(|sh| !sh.owns_task(&items, &task))
+        {
+            continue;
+        }
         if let Some(TaskModel::Segmenter(_)) = r.model(&task).map(|m| &m.model) {
             transfer.insert(task.clone(), fit_transfer_model(&items, &task, &groups)?);
         }
         if !a.in_sample && r.model(&task).is_some() {
             let its = retrain::train_items(&items, &task);
             let bar = progress_bar(1, "held out");
-            let h = held_out_tracks_with_taps(&task, &its, &params, &taps, &mut BarReport(&bar))
-                .with_context(|| format!("held-out predictions of {task}"))?;
+            let keep = |fold: &str| sharded.as_ref().is_none_or(|sh| sh.owns_fold(&task, fold));
+            let h =
+                held_out_tracks_of_folds(&task, &its, &params, &taps, &keep, &mut BarReport(&bar))
+                    .with_context(|| format!("held-out predictions of {task}"))?;
             bar.finish_and_clear();
             held_out.insert(task, h);
         }
     }
     let mut rows = Vec::new();
-    for i in &items {
+    for (k, i) in items.iter().enumerate() {
+        if sharded.as_ref().is_some_and(|sh| !sh.owns_item(k)) {
+            continue;
+        }
         let Some(m) = r.model(&i.task) else { continue };
         let mut ann = Annotation::new(
             i.session.meta.id.clone(),
@@ -847,23 +922,41 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             path: path.display().to_string(),
             tracks,
         };
-        if !a.json {
-            let n: usize = row.tracks.iter().map(|t| t.segments).sum();
-            println!("{}: {n} automatic segments → {}", row.session, row.path);
-            for t in &row.tracks {
-                println!(
-                    "  {}: {} segments, {}{}",
-                    t.track,
-                    t.segments,
-                    t.provenance,
-                    t.accuracy
-                        .map(|x| format!(", accuracy {x:.3} against the manual track"))
-                        .unwrap_or_default()
-                );
-            }
+        if !a.json && sharded.is_none() {
+            print_segmented(&row);
         }
-        rows.push(row);
+        rows.push((k, row));
     }
+    if let Some(sh) = sharded {
+        return sh.write(rows);
+    }
+    let rows: Vec<SegmentedSession> = rows.into_iter().map(|(_, r)| r).collect();
+    print_segment_json(&a, &a.dataset.display().to_string(), &rows)
+}
+
+/// `segment`'s lines of one session.
+fn print_segmented(row: &SegmentedSession) {
+    let n: usize = row.tracks.iter().map(|t| t.segments).sum();
+    println!("{}: {n} automatic segments → {}", row.session, row.path);
+    for t in &row.tracks {
+        println!(
+            "  {}: {} segments, {}{}",
+            t.track,
+            t.segments,
+            t.provenance,
+            t.accuracy
+                .map(|x| format!(", accuracy {x:.3} against the manual track"))
+                .unwrap_or_default()
+        );
+    }
+}
+
+/// `segment --json`'s object (nothing without `--json`).
+fn print_segment_json(
+    a: &SegmentArgs,
+    dataset: &str,
+    rows: &[SegmentedSession],
+) -> anyhow::Result<()> {
     if a.json {
         #[derive(Serialize)]
         struct Out<'a> {
@@ -871,8 +964,8 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             sessions: &'a [SegmentedSession],
         }
         let out = Out {
-            dataset: a.dataset.display().to_string(),
-            sessions: &rows,
+            dataset: dataset.to_string(),
+            sessions: rows,
         };
         println!("{}", serde_json::to_string_pretty(&out)?);
     }

@@ -25,6 +25,7 @@ pub mod learn;
 pub mod mcap_annotation;
 pub mod open;
 pub mod plot;
+pub mod shard;
 pub mod simulate;
 pub mod table1;
 mod table1_gesture;

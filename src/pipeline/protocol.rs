@@ -318,6 +318,71 @@ impl Provenance {
     }
 }
 
+/// One shard of a run split over `count` processes (`--shard K/N`, K from 1): the units of work
+/// (folds of `evaluate`, groups of sessions of `segment`) are numbered in a stable order and unit
+/// `u` belongs to shard `u mod N + 1`, so the shards partition the units whatever machine runs
+/// them, and a merge of all N gives back the unsharded run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Shard {
+    /// 1-based.
+    pub index: usize,
+    pub count: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ShardError {
+    #[error("shard {0:?} is not K/N (e.g. 2/8: the second of eight shards)")]
+    Syntax(String),
+    #[error("shard {0:?}: K and N must be whole numbers, as in 2/8")]
+    NotANumber(String),
+    #[error("shard {index}/{count}: N must be at least 1")]
+    NoShards { index: usize, count: usize },
+    #[error("shard {index}/{count}: K counts from 1 to N ({count})")]
+    OutOfRange { index: usize, count: usize },
+}
+
+impl Shard {
+    /// The whole run as one shard.
+    pub const ALL: Shard = Shard { index: 1, count: 1 };
+
+    pub fn new(index: usize, count: usize) -> Result<Shard, ShardError> {
+        if count == 0 {
+            return Err(ShardError::NoShards { index, count });
+        }
+        if index == 0 || index > count {
+            return Err(ShardError::OutOfRange { index, count });
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Does unit `u` (0-based, in the run's stable order) belong to this shard?
+    pub fn owns(&self, unit: usize) -> bool {
+        unit % self.count == self.index - 1
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = ShardError;
+    fn from_str(s: &str) -> Result<Shard, ShardError> {
+        let (k, n) = s
+            .trim()
+            .split_once('/')
+            .ok_or_else(|| ShardError::Syntax(s.to_string()))?;
+        let num = |x: &str| {
+            x.trim()
+                .parse::<usize>()
+                .map_err(|_| ShardError::NotANumber(s.to_string()))
+        };
+        Shard::new(num(k)?, num(n)?)
+    }
+}
+
+impl fmt::Display for Shard {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
 /// The predictions of one fold's model: the model and, per test trial it predicted, its index
 /// and the prediction.
 #[derive(Debug, Clone)]
@@ -368,6 +433,39 @@ mod tests {
             surgeon: Some(s.to_string()),
             role,
         }
+    }
+
+    #[test]
+    fn shards_parse_and_partition_the_units() {
+        let s: Shard = "2/3".parse().expect("2/3");
+        assert_eq!(s, Shard { index: 2, count: 3 });
+        assert_eq!(s.to_string(), "2/3");
+        let owned: Vec<usize> = (0..8).filter(|&u| s.owns(u)).collect();
+        assert_eq!(owned, vec![1, 4, 7]);
+        for u in 0..20 {
+            let owners = (1..=3)
+                .filter(|&k| Shard::new(k, 3).expect("k").owns(u))
+                .count();
+            assert_eq!(owners, 1, "unit {u}");
+        }
+        assert!(Shard::ALL.owns(5));
+        assert_eq!(
+            "0/3".parse::<Shard>(),
+            Err(ShardError::OutOfRange { index: 0, count: 3 })
+        );
+        assert_eq!(
+            "4/3".parse::<Shard>(),
+            Err(ShardError::OutOfRange { index: 4, count: 3 })
+        );
+        assert_eq!(
+            "1/0".parse::<Shard>(),
+            Err(ShardError::NoShards { index: 1, count: 0 })
+        );
+        assert_eq!("x".parse::<Shard>(), Err(ShardError::Syntax("x".into())));
+        assert_eq!(
+            "a/3".parse::<Shard>(),
+            Err(ShardError::NotANumber("a/3".into()))
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 pub const NONE_LABEL: &str = "(none)";
 
 /// One session's two labellings on the same frames.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReviewTrial {
     pub session: String,
     /// Reference (manual) label per frame.

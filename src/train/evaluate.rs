@@ -144,15 +144,33 @@ impl Serialize for AdaptChoice {
     }
 }
 
+impl<'de> Deserialize<'de> for AdaptChoice {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Tau(f64),
+            Name(String),
+        }
+        match Repr::deserialize(d)? {
+            Repr::Tau(t) => Ok(AdaptChoice::Tau(t)),
+            Repr::Name(n) if n == "none" => Ok(AdaptChoice::None),
+            Repr::Name(n) => Err(serde::de::Error::custom(format!(
+                "adapt_frames: {n:?} is neither \"none\" nor a number"
+            ))),
+        }
+    }
+}
+
 /// What a fold's inner cross-validation chose (`None`: the method has no such choice).
-#[derive(Debug, Clone, Copy, Default)]
-struct FoldChoices {
-    emission_weight: Option<f64>,
-    gaussian_ratio: Option<f64>,
-    trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
-    min_segment_frames: Option<usize>,
-    adapt_frames: Option<AdaptChoice>,
-    insertion_penalty: Option<f64>,
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub(crate) struct FoldChoices {
+    pub(crate) emission_weight: Option<f64>,
+    pub(crate) gaussian_ratio: Option<f64>,
+    pub(crate) trial_normalisation: Option<crate::pipeline::segmentation::TrialNormalisation>,
+    pub(crate) min_segment_frames: Option<usize>,
+    pub(crate) adapt_frames: Option<AdaptChoice>,
+    pub(crate) insertion_penalty: Option<f64>,
 }
 
 /// One test session's scores.
@@ -185,6 +203,12 @@ pub struct MethodResult {
     /// The scored trials, in the order of `review.per_session` (`evaluate --plot` draws them).
     #[serde(skip)]
     pub trials: Vec<ReviewTrial>,
+    /// Per trial of `trials`, the index of its fold in `folds`.
+    #[serde(skip)]
+    pub trial_folds: Vec<usize>,
+    /// The classes the trials' labels index.
+    #[serde(skip)]
+    pub labels: LabelSet,
 }
 
 /// One label's frame scores.
@@ -230,23 +254,25 @@ impl MethodResult {
 }
 
 /// One method's cross-validation: the scores of each fold and every test trial, pooled at the end.
-struct FoldScores<'a> {
+pub(crate) struct FoldScores<'a> {
     labels: &'a LabelSet,
     config: &'a ReviewConfig,
     folds: Vec<FoldResult>,
     trials: Vec<ReviewTrial>,
     /// Per trial: its fold and whether the fold holds it out.
     rows: Vec<(String, bool)>,
+    trial_folds: Vec<usize>,
 }
 
 impl<'a> FoldScores<'a> {
-    fn new(labels: &'a LabelSet, config: &'a ReviewConfig) -> Self {
+    pub(crate) fn new(labels: &'a LabelSet, config: &'a ReviewConfig) -> Self {
         FoldScores {
             labels,
             config,
             folds: Vec::new(),
             trials: Vec::new(),
             rows: Vec::new(),
+            trial_folds: Vec::new(),
         }
     }
 
@@ -258,13 +284,25 @@ impl<'a> FoldScores<'a> {
         trials: Vec<ReviewTrial>,
         choices: FoldChoices,
     ) -> Result<(), RetrainError> {
+        self.add_named(&fold.name, fold.is_held_out(), n_train, trials, choices)
+    }
+
+    /// [`FoldScores::add`] of a fold known by its name and whether it holds its tests out (a
+    /// fold of another shard, `train::shard`).
+    pub(crate) fn add_named(
+        &mut self,
+        name: &str,
+        held_out: bool,
+        n_train: usize,
+        trials: Vec<ReviewTrial>,
+        choices: FoldChoices,
+    ) -> Result<(), RetrainError> {
         if trials.is_empty() {
             return Ok(());
         }
-        let r = review(&trials, self.labels, self.config).map_err(|e| fit_err(&fold.name, e))?;
-        let held_out = fold.is_held_out();
+        let r = review(&trials, self.labels, self.config).map_err(|e| fit_err(name, e))?;
         self.folds.push(FoldResult {
-            fold: fold.name.clone(),
+            fold: name.to_string(),
             n_train,
             n_test: trials.len(),
             held_out,
@@ -277,13 +315,15 @@ impl<'a> FoldScores<'a> {
             insertion_penalty: choices.insertion_penalty,
         });
         self.rows
-            .extend(trials.iter().map(|_| (fold.name.clone(), held_out)));
+            .extend(trials.iter().map(|_| (name.to_string(), held_out)));
+        let k = self.folds.len() - 1;
+        self.trial_folds.extend(trials.iter().map(|_| k));
         self.trials.extend(trials);
         Ok(())
     }
 
     /// The method's result over all folds' test trials (none if no fold had any).
-    fn finish(
+    pub(crate) fn finish(
         self,
         task: &str,
         method: &str,
@@ -316,6 +356,8 @@ impl<'a> FoldScores<'a> {
             per_label: per_label(&r),
             review: Some(r),
             trials: self.trials,
+            trial_folds: self.trial_folds,
+            labels: self.labels.clone(),
         }))
     }
 }
@@ -721,10 +763,44 @@ pub fn held_out_tracks_with_taps(
     taps: &BTreeMap<String, Vec<crate::train::retrain::TimedTap>>,
     report: &mut dyn Report,
 ) -> Result<HeldOutTracks, RetrainError> {
+    held_out_tracks_of_folds(task, its, params, taps, &|_| true, report)
+}
+
+/// The folds [`held_out_tracks`] fits for a task's training sessions, in its order: per fold its
+/// name and the ids of the sessions it predicts (`segment --shard` gives each fold to one shard).
+pub fn held_out_groups(its: &[&TrainItem]) -> Vec<(String, Vec<String>)> {
+    let learned = learned_from(its, is_force_task(its));
+    let infos: Vec<TrialInfo> = learned.iter().map(|&i| its[i].info.clone()).collect();
+    let (_, folds) = held_out_folds(&infos);
+    folds
+        .into_iter()
+        .map(|f| {
+            let ids = f
+                .test
+                .iter()
+                .filter(|i| !f.train.contains(i))
+                .map(|&i| infos[i].id.clone())
+                .collect();
+            (f.name, ids)
+        })
+        .collect()
+}
+
+/// As [`held_out_tracks_with_taps`], fitting only the folds whose name `keep` accepts: the
+/// sessions of the other folds are left out of the result.
+pub fn held_out_tracks_of_folds(
+    task: &str,
+    its: &[&TrainItem],
+    params: &RetrainParams,
+    taps: &BTreeMap<String, Vec<crate::train::retrain::TimedTap>>,
+    keep: &dyn Fn(&str) -> bool,
+    report: &mut dyn Report,
+) -> Result<HeldOutTracks, RetrainError> {
     let force = is_force_task(its);
     let learned = learned_from(its, force);
     let infos: Vec<TrialInfo> = learned.iter().map(|&i| its[i].info.clone()).collect();
     let (scheme, folds) = held_out_folds(&infos);
+    let folds: Vec<Fold> = folds.into_iter().filter(|f| keep(&f.name)).collect();
     let mut out = HeldOutTracks {
         task: task.to_string(),
         scheme,

@@ -6,6 +6,7 @@ pub mod desk;
 pub mod evaluate;
 pub mod job;
 pub mod retrain;
+pub mod shard;
 pub mod store;
 pub mod table1;
 
