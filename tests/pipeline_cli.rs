@@ -253,3 +253,151 @@ fn evaluate_reports_the_adaptation_and_insertion_penalty_chosen_per_fold() {
         assert!(q == Some(0.0) || q == Some(1.5), "{fold}");
     }
 }
+
+/// Run the binary with `args`, returning (success, stdout, stderr).
+fn surgemark(args: &[String]) -> (bool, Vec<u8>, String) {
+    let o = Command::cargo_bin("surgemark")
+        .expect("binary")
+        .args(args)
+        .output()
+        .expect("run");
+    (
+        o.status.success(),
+        o.stdout,
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// The automatic annotation files and saved models under `dir`, by relative path.
+fn written_files(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read_dir").flatten() {
+            let p = e.path();
+            let rel = p
+                .strip_prefix(dir)
+                .expect("under dir")
+                .display()
+                .to_string();
+            if p.is_dir() {
+                if !rel.ends_with("shards") {
+                    stack.push(p);
+                }
+            } else if rel.ends_with(".auto.annotation.json") || rel.contains("models") {
+                out.insert(rel, std::fs::read(&p).expect("read"));
+            }
+        }
+    }
+    out
+}
+
+/// `base` then `extra` then the dataset, as owned arguments.
+fn argv(base: &[&str], extra: &[&str], last: &str) -> Vec<String> {
+    base.iter()
+        .chain(extra)
+        .chain(std::iter::once(&last))
+        .map(|s| s.to_string())
+        .collect()
+}
+
+/// `evaluate --shard K/N` on every K and `evaluate --merge` print byte for byte what one unsharded
+/// run prints (tables and `--json`); `segment --shard` writes the same annotation and model files
+/// and its merge prints the same JSON. A missing shard, shards of different runs and bad shard
+/// specs are errors that say what is wrong.
+#[test]
+fn sharded_runs_merge_into_exactly_the_unsharded_run() {
+    let (dir, ds) = sample_set();
+    let ds_s = ds.to_str().expect("utf-8 path").to_string();
+    let shards = dir.path().join("shards");
+    let shard_dir = shards.to_str().expect("utf-8 path").to_string();
+    let base = [
+        "evaluate",
+        "--protocol",
+        "louo",
+        "--task",
+        "suturing",
+        "--segmenters",
+        "quick",
+    ];
+    let ev = |extra: &[&str]| argv(&base, extra, &ds_s);
+    let (ok, text, err) = surgemark(&ev(&[]));
+    assert!(ok, "{err}");
+    let (ok, json, err) = surgemark(&ev(&["--json"]));
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&json).expect("json");
+    let folds = v["results"][0]["folds"].as_array().expect("folds").len();
+    assert_eq!(folds, 4, "suturing has 4 surgeons: 4 louo folds");
+
+    for k in [1, 3] {
+        let spec = format!("{k}/3");
+        let (ok, _, err) = surgemark(&ev(&["--shard", &spec, "--shard-dir", &shard_dir]));
+        assert!(ok, "{err}");
+        assert!(err.contains(&format!("shard {k}/3:")), "{err}");
+    }
+    let merge = |extra: &[&str]| surgemark(&argv(&["evaluate", "--merge"], extra, &shard_dir));
+    let (ok, _, err) = merge(&[]);
+    assert!(!ok && err.contains("shard 2/3 missing"), "{err}");
+    let (ok, _, err) = surgemark(&ev(&["--shard", "2/3", "--shard-dir", &shard_dir]));
+    assert!(ok, "{err}");
+    let (ok, merged_text, err) = merge(&[]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        String::from_utf8_lossy(&merged_text),
+        String::from_utf8_lossy(&text)
+    );
+    let (ok, merged_json, err) = merge(&["--json"]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        merged_json, json,
+        "--json of the merge is the unsharded one"
+    );
+
+    // A shard of another run (N = 2) in the same folder.
+    let (ok, _, err) = surgemark(&ev(&["--shard", "1/2", "--shard-dir", &shard_dir]));
+    assert!(ok, "{err}");
+    let (ok, _, err) = merge(&[]);
+    assert!(
+        !ok && err.contains("shard 1/2") && err.contains("one run"),
+        "{err}"
+    );
+
+    for (spec, says) in [
+        ("0/3", "K counts from 1 to N (3)"),
+        ("4/3", "K counts from 1 to N (3)"),
+        ("x", "is not K/N"),
+        ("1/x", "whole numbers"),
+    ] {
+        let (ok, _, err) = surgemark(&ev(&["--shard", spec]));
+        assert!(!ok && err.contains(says), "--shard {spec}: {err}");
+    }
+    let (ok, _, err) = surgemark(&ev(&["--shard", "1/3", "--json"]));
+    assert!(!ok && err.contains("--merge"), "{err}");
+
+    // segment: the same files and the same report.
+    let seg = |extra: &[&str]| argv(&["segment", "--task", "suturing"], extra, &ds_s);
+    let (ok, json, err) = surgemark(&seg(&["--json"]));
+    assert!(ok, "{err}");
+    let files = written_files(&ds);
+    assert_eq!(
+        files
+            .keys()
+            .filter(|k| k.ends_with(".auto.annotation.json"))
+            .count(),
+        7,
+        "{:?}",
+        files.keys()
+    );
+    for f in files.keys() {
+        std::fs::remove_file(ds.join(f)).expect("remove");
+    }
+    for k in [1, 2] {
+        let spec = format!("{k}/2");
+        let (ok, _, err) = surgemark(&seg(&["--shard", &spec]));
+        assert!(ok, "{err}");
+    }
+    let (ok, merged, err) = surgemark(&argv(&["segment", "--merge", "--json"], &[], &ds_s));
+    assert!(ok, "{err}");
+    assert_eq!(merged, json, "segment --merge --json is the unsharded one");
+    assert_eq!(written_files(&ds), files, "the same files, byte for byte");
+}
