@@ -51,6 +51,9 @@ struct VideoRun {
 pub struct FrameSource {
     path: PathBuf,
     map: Option<memmap2::Mmap>,
+    /// The file's length and modification time when it was mapped: a file replaced or rewritten since
+    /// is not read through the old map (a truncated mapped file would fault) nor with the old frame index.
+    mapped_stamp: Option<(u64, Option<std::time::SystemTime>)>,
     /// The last decompressed chunk: its file offset and records.
     chunk: Option<(u64, Arc<Vec<u8>>)>,
     /// The last video frame served: file and frame.
@@ -77,6 +80,7 @@ impl FrameSource {
         FrameSource {
             path: path.to_path_buf(),
             map: None,
+            mapped_stamp: None,
             chunk: None,
             last_video: None,
             sequential: None,
@@ -231,6 +235,12 @@ impl FrameSource {
                         self.last_video = Some((path.to_path_buf(), k));
                         return Ok(img);
                     }
+                    // A hung decoder was stopped: say so now rather than wait for a seek that may hang too.
+                    Err(e) if e.contains("stopped it") => {
+                        self.sequential = None;
+                        self.last_video = None;
+                        return Err(e);
+                    }
                     Err(_) => self.sequential = None,
                 }
             }
@@ -242,6 +252,12 @@ impl FrameSource {
         got
     }
 
+    /// Stop the running playback reader (its `ffmpeg` is killed): playback paused. The next frame is sought, or
+    /// starts a new reader.
+    pub fn release(&mut self) {
+        self.sequential = None;
+    }
+
     /// The frame the running playback reader gives next, `None` when none runs (the last video frame was
     /// sought, or there was none).
     pub fn reader_position(&self) -> Option<u64> {
@@ -249,6 +265,24 @@ impl FrameSource {
     }
 
     fn bytes(&mut self) -> Result<&[u8], String> {
+        let now = std::fs::metadata(&self.path)
+            .map(|m| (m.len(), m.modified().ok()))
+            .map_err(|e| {
+                format!(
+                    "cannot read {} (deleted or moved since it was opened?): {e}",
+                    self.path.display()
+                )
+            })?;
+        if let Some(was) = self.mapped_stamp
+            && was != now
+        {
+            self.map = None;
+            self.chunk = None;
+            return Err(format!(
+                "{} changed on disk since it was opened (replaced or rewritten): reopen the session to show its frames",
+                self.path.display()
+            ));
+        }
         if self.map.is_none() {
             let f = std::fs::File::open(&self.path)
                 .map_err(|e| format!("cannot open {}: {e}", self.path.display()))?;
@@ -257,6 +291,7 @@ impl FrameSource {
             let m = unsafe { memmap2::Mmap::map(&f) }
                 .map_err(|e| format!("cannot map {}: {e}", self.path.display()))?;
             self.map = Some(m);
+            self.mapped_stamp = Some(now);
         }
         Ok(self.map.as_deref().unwrap_or(&[]))
     }

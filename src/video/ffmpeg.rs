@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::sync::{Arc, Mutex};
 
 /// What the pane and `export frame` say when `ffmpeg` cannot be run.
@@ -19,6 +20,104 @@ fn program(name: &str) -> PathBuf {
         Some(p) => PathBuf::from(p).with_file_name(name),
         None => PathBuf::from(name),
     }
+}
+
+/// How long an `ffmpeg` / `ffprobe` may go without giving what was asked (a frame, the probe) before it is
+/// killed: `SURGEMARK_FFMPEG_TIMEOUT_S` seconds, default 8 (a seek on a 640×480 JIGSAWS video takes 0.31 s).
+/// A hung decoder then costs the pane one message, not the player.
+pub fn timeout() -> std::time::Duration {
+    let s = std::env::var("SURGEMARK_FFMPEG_TIMEOUT_S")
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .unwrap_or(8.0);
+    std::time::Duration::from_secs_f64(s)
+}
+
+/// Put the child in its own process group, so that killing it also kills what it started (a wrapper script's
+/// decoder), and nothing keeps its pipes open after a kill.
+fn own_group(cmd: &mut Command) -> &mut Command {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt as _;
+        cmd.process_group(0);
+    }
+    cmd
+}
+
+/// Kill a child started with [`own_group`] and everything in its group, and reap it.
+fn kill_group(child: &mut Child) {
+    #[cfg(unix)]
+    if let Ok(pid) = i32::try_from(child.id()) {
+        // SAFETY: kill(2) on the child's own process group (its pid, see `own_group`); no memory involved.
+        unsafe {
+            libc::kill(-pid, libc::SIGKILL);
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Run `cmd` to its end with its output collected, killing it (and its group) when it takes longer than
+/// [`timeout`]: `what` names it in the message ("ffmpeg, for frame 3 of a.avi").
+fn output_within(cmd: &mut Command, what: &str) -> Result<std::process::Output, std::io::Error> {
+    let mut child = own_group(cmd)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let collect = |pipe: Option<Box<dyn Read + Send>>| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        if let Some(mut p) = pipe {
+            let _ = std::thread::Builder::new()
+                .name("ffmpeg-output".into())
+                .spawn(move || {
+                    let mut all = Vec::new();
+                    let _ = p.read_to_end(&mut all);
+                    let _ = tx.send(all);
+                });
+        }
+        rx
+    };
+    let out = collect(
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let err = collect(
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let limit = timeout();
+    let deadline = std::time::Instant::now() + limit;
+    let status = loop {
+        match child.try_wait()? {
+            Some(st) => break st,
+            None if std::time::Instant::now() < deadline => {
+                std::thread::sleep(std::time::Duration::from_millis(5))
+            }
+            None => {
+                kill_group(&mut child);
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::TimedOut,
+                    format!(
+                        "{what} gave nothing in {:.1} s: stopped it (the next frame starts a new one)",
+                        limit.as_secs_f64()
+                    ),
+                ));
+            }
+        }
+    };
+    // The child has exited; its pipes close unless something it started holds them: wait a little only.
+    let rest = std::time::Duration::from_millis(500);
+    Ok(std::process::Output {
+        status,
+        stdout: out.recv_timeout(rest).unwrap_or_default(),
+        stderr: err.recv_timeout(rest).unwrap_or_default(),
+    })
 }
 
 /// Whether `ffmpeg` runs.
@@ -43,36 +142,49 @@ pub struct VideoInfo {
     pub first_s: f64,
 }
 
-static INFO: Mutex<Option<HashMap<PathBuf, VideoInfo>>> = Mutex::new(None);
+/// What tells a file replaced or rewritten since it was probed: its length and modification time.
+type Stamp = (u64, Option<std::time::SystemTime>);
+
+fn stamp(path: &Path) -> Option<Stamp> {
+    let m = std::fs::metadata(path).ok()?;
+    Some((m.len(), m.modified().ok()))
+}
+
+static INFO: Mutex<Option<HashMap<PathBuf, (VideoInfo, Stamp)>>> = Mutex::new(None);
 
 /// Packets ffprobe reads to find the first decoded frame's time (more than any B-frame delay).
 const PROBE_PACKETS: u32 = 16;
 
 /// `ffprobe` of the file (cached per path).
 pub fn info(path: &Path) -> Result<VideoInfo, String> {
-    if let Some(i) = INFO
+    let Some(now) = stamp(path).filter(|_| path.is_file()) else {
+        return Err(format!(
+            "the video file {} is missing (deleted or moved?)",
+            path.display()
+        ));
+    };
+    if let Some((i, was)) = INFO
         .lock()
         .ok()
         .and_then(|m| m.as_ref()?.get(path).copied())
+        && was == now
     {
         return Ok(i);
     }
-    if !path.is_file() {
-        return Err(format!("the video file {} is missing", path.display()));
-    }
-    let out = Command::new(program("ffprobe"))
-        .args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
+    let mut cmd = Command::new(program("ffprobe"));
+    cmd.args(["-v", "error", "-select_streams", "v:0", "-show_entries"])
         .arg("stream=r_frame_rate,width,height:format=start_time:frame=best_effort_timestamp_time")
         .arg("-read_intervals")
         .arg(format!("%+#{PROBE_PACKETS}"))
         .args(["-of", "json"])
-        .arg(path)
-        .stdin(Stdio::null())
-        .output()
-        .map_err(|e| match e.kind() {
+        .arg(path);
+    let out = output_within(&mut cmd, &format!("ffprobe, for {}", path.display())).map_err(
+        |e| match e.kind() {
             std::io::ErrorKind::NotFound => INSTALL_HINT.to_string(),
+            std::io::ErrorKind::TimedOut => e.to_string(),
             _ => format!("ffprobe cannot run: {e}"),
-        })?;
+        },
+    )?;
     if !out.status.success() {
         return Err(format!(
             "ffprobe cannot read {}: {}",
@@ -90,7 +202,7 @@ pub fn info(path: &Path) -> Result<VideoInfo, String> {
     })?;
     if let Ok(mut m) = INFO.lock() {
         m.get_or_insert_with(HashMap::new)
-            .insert(path.to_path_buf(), i);
+            .insert(path.to_path_buf(), (i, now));
     }
     Ok(i)
 }
@@ -147,6 +259,7 @@ fn seek_time(i: &VideoInfo, k: u64) -> Option<f64> {
 fn cannot_run(e: std::io::Error) -> String {
     match e.kind() {
         std::io::ErrorKind::NotFound => INSTALL_HINT.to_string(),
+        std::io::ErrorKind::TimedOut => e.to_string(),
         _ => format!("ffmpeg cannot run: {e}"),
     }
 }
@@ -167,11 +280,12 @@ pub fn frame(path: &Path, k: u64) -> Result<RgbImage, String> {
                 .args(["-vf", &format!("select=eq(n\\,{k})")]);
         }
     }
-    let out = cmd
-        .args(["-frames:v", "1", "-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
-        .stdin(Stdio::null())
-        .output()
-        .map_err(cannot_run)?;
+    cmd.args(["-frames:v", "1", "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]);
+    let out = output_within(
+        &mut cmd,
+        &format!("ffmpeg, asked for frame {k} of {},", path.display()),
+    )
+    .map_err(cannot_run)?;
     let need = i.width as usize * i.height as usize * 3;
     if !out.status.success() || out.stdout.len() < need {
         let why = String::from_utf8_lossy(&out.stderr);
@@ -202,7 +316,9 @@ pub struct Sequential {
     path: PathBuf,
     info: VideoInfo,
     child: Child,
-    stdout: ChildStdout,
+    /// Frames read from the child's stdout by a thread (so that a hung child costs a [`timeout`], not the
+    /// caller): each a frame's bytes, or the read error that ended the stream.
+    frames: Receiver<std::io::Result<Vec<u8>>>,
     /// The last bytes of the child's stderr (collected by a thread so the child never blocks on a full pipe).
     stderr: Arc<Mutex<Vec<u8>>>,
     /// The thread copying stderr; it ends when the child's stderr closes (the child exits).
@@ -237,7 +353,7 @@ impl Sequential {
         if let Some(t) = seek {
             cmd.args(["-ss", &format!("{t:.6}")]);
         }
-        let mut child = cmd
+        let mut child = own_group(&mut cmd)
             .arg("-i")
             .arg(path)
             .args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
@@ -247,9 +363,15 @@ impl Sequential {
             .spawn()
             .map_err(cannot_run)?;
         let (Some(stdout), Some(mut err)) = (child.stdout.take(), child.stderr.take()) else {
-            let _ = child.kill();
-            let _ = child.wait();
+            kill_group(&mut child);
             return Err("ffmpeg was started without its output pipes".into());
+        };
+        let frames = match read_frames(stdout, frame_bytes) {
+            Ok(rx) => rx,
+            Err(e) => {
+                kill_group(&mut child);
+                return Err(format!("cannot start a thread for ffmpeg's frames: {e}"));
+            }
         };
         let stderr = Arc::new(Mutex::new(Vec::new()));
         let keep = stderr.clone();
@@ -271,8 +393,7 @@ impl Sequential {
         let drain = match drained {
             Ok(h) => Some(h),
             Err(e) => {
-                let _ = child.kill();
-                let _ = child.wait();
+                kill_group(&mut child);
                 return Err(format!("cannot start a thread for ffmpeg's messages: {e}"));
             }
         };
@@ -280,7 +401,7 @@ impl Sequential {
             path: path.to_path_buf(),
             info,
             child,
-            stdout,
+            frames,
             stderr,
             drain,
             next: if seek.is_some() { start } else { 0 },
@@ -307,8 +428,25 @@ impl Sequential {
         if let Some(e) = &self.failed {
             return Err(e.clone());
         }
-        match self.stdout.read_exact(&mut self.buf) {
-            Ok(()) => {
+        let limit = timeout();
+        let got = match self.frames.recv_timeout(limit) {
+            Ok(r) => r,
+            Err(RecvTimeoutError::Disconnected) => Err(std::io::ErrorKind::UnexpectedEof.into()),
+            Err(RecvTimeoutError::Timeout) => {
+                kill_group(&mut self.child);
+                let msg = format!(
+                    "ffmpeg gave no frame {} of {} in {:.1} s: stopped it (the next frame starts a new one)",
+                    self.next,
+                    self.path.display(),
+                    limit.as_secs_f64()
+                );
+                self.failed = Some(msg.clone());
+                return Err(msg);
+            }
+        };
+        match got {
+            Ok(b) => {
+                self.buf = b;
                 self.next += 1;
                 Ok(())
             }
@@ -347,15 +485,21 @@ impl Sequential {
                     std::thread::sleep(std::time::Duration::from_millis(10))
                 }
                 _ => {
-                    let _ = self.child.kill();
-                    let _ = self.child.wait();
+                    kill_group(&mut self.child);
                     break;
                 }
             }
         }
-        // The child is gone, so its stderr is closed and the thread ends after copying the last message.
+        // The child is gone, so its stderr closes and the thread ends after copying the last message (unless
+        // something the child started holds it: then it is not waited for).
         if let Some(h) = self.drain.take() {
-            let _ = h.join();
+            let deadline = std::time::Instant::now() + std::time::Duration::from_millis(500);
+            while !h.is_finished() && std::time::Instant::now() < deadline {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            if h.is_finished() {
+                let _ = h.join();
+            }
         }
         self.stderr
             .lock()
@@ -516,9 +660,30 @@ fn read_ppm(r: &mut impl std::io::BufRead) -> Result<Option<RgbImage>, String> {
 impl Drop for Sequential {
     fn drop(&mut self) {
         // Killing a child that has already exited fails harmlessly; `wait` reaps it either way.
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        kill_group(&mut self.child);
     }
+}
+
+/// A thread reading `frame_bytes`-byte frames from `stdout` into a channel of two (the decoder runs at most
+/// two frames ahead of playback); it ends at the first read error or when the receiver is dropped.
+fn read_frames(
+    mut stdout: ChildStdout,
+    frame_bytes: usize,
+) -> std::io::Result<Receiver<std::io::Result<Vec<u8>>>> {
+    let (tx, rx) = sync_channel(2);
+    std::thread::Builder::new()
+        .name("ffmpeg-frames".into())
+        .spawn(move || {
+            loop {
+                let mut buf = vec![0u8; frame_bytes];
+                let r = stdout.read_exact(&mut buf).map(|()| buf);
+                let end = r.is_err();
+                if tx.send(r).is_err() || end {
+                    break;
+                }
+            }
+        })?;
+    Ok(rx)
 }
 
 #[cfg(test)]

@@ -10,10 +10,14 @@ use image::RgbImage;
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 
 /// Decoded frames kept (a few seconds of stepping back and forth).
 pub const CACHE_FRAMES: usize = 12;
+
+/// Without a request for this long (playback paused, the cursor still), the player stops its running video
+/// readers: a paused pane keeps no `ffmpeg` process alive.
+pub const IDLE_RELEASE: std::time::Duration = std::time::Duration::from_millis(1500);
 
 /// "Show frame `index` of `stream` in an area of `size` (columns, rows)".
 #[derive(Debug, Clone, PartialEq)]
@@ -78,7 +82,16 @@ fn serve<T>(
 ) {
     let mut sources: HashMap<PathBuf, FrameSource> = HashMap::new();
     let mut cache: VecDeque<(Key, Arc<RgbImage>)> = VecDeque::new();
-    while let Ok(mut r) = rx.recv() {
+    loop {
+        let mut r = match rx.recv_timeout(IDLE_RELEASE) {
+            Ok(r) => r,
+            // Paused (no request for a while): no decoder process stays alive for it.
+            Err(RecvTimeoutError::Timeout) => {
+                sources.values_mut().for_each(FrameSource::release);
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         let mut dropped = 0;
         while let Ok(newer) = rx.try_recv() {
             r = newer;
