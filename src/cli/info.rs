@@ -38,7 +38,8 @@ pub struct StreamInfo {
     pub channels: Vec<String>,
 }
 
-/// An image stream: frames, rate and the size of its first frame (decoded to find it out).
+/// An image stream: frames, rate and its frame size (from the container or the first frame's header:
+/// `video::frame_size`; only compressed video decodes a frame).
 #[derive(Debug, Serialize)]
 pub struct ImageInfo {
     pub topic: String,
@@ -47,7 +48,7 @@ pub struct ImageInfo {
     pub rate_hz: f64,
     pub width: Option<u32>,
     pub height: Option<u32>,
-    /// Why the first frame could not be decoded.
+    /// Why the frame size could not be read.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
 }
@@ -272,15 +273,15 @@ fn image_infos(s: &Session) -> Vec<ImageInfo> {
             let first = if im.frames.is_empty() {
                 Err("no frames".to_string())
             } else {
-                crate::video::decode_frame(im, 0, &mut src, origin).map_err(|e| e.to_string())
+                crate::video::frame_size(im, &mut src, origin).map_err(|e| e.to_string())
             };
             ImageInfo {
                 topic: im.name.clone(),
                 schema: im.schema.clone(),
                 frames: im.frames.len(),
                 rate_hz: im.rate_hz(),
-                width: first.as_ref().ok().map(|f| f.width()),
-                height: first.as_ref().ok().map(|f| f.height()),
+                width: first.as_ref().ok().map(|f| f.0),
+                height: first.as_ref().ok().map(|f| f.1),
                 error: first.err(),
             }
         })
@@ -357,7 +358,7 @@ fn print_text(i: &SessionInfo) {
         for im in &i.images {
             let size = match (im.width, im.height, &im.error) {
                 (Some(w), Some(h), _) => format!("{w}×{h}"),
-                (_, _, Some(e)) => format!("first frame not decoded: {e}"),
+                (_, _, Some(e)) => format!("no frame size: {e}"),
                 _ => "?".to_string(),
             };
             println!(

@@ -506,6 +506,19 @@ pub fn avi_frame_count(path: &Path) -> Option<u64> {
     Some(u32::from_le_bytes(head[48..52].try_into().ok()?) as u64)
 }
 
+/// The frame size an AVI file's main header declares (`avih.dwWidth`, `avih.dwHeight`: the ninth and tenth
+/// 32-bit words of the header, as for [`avi_frame_count`]). `None` when the file is not a RIFF AVI with that
+/// header first or declares a zero size. Reads 72 bytes; no decoder needed.
+pub fn avi_frame_size(path: &Path) -> Option<(u32, u32)> {
+    use std::io::Read;
+    avi_frame_count(path)?;
+    let mut head = [0u8; 72];
+    std::fs::File::open(path).ok()?.read_exact(&mut head).ok()?;
+    let word = |at: usize| u32::from_le_bytes([head[at], head[at + 1], head[at + 2], head[at + 3]]);
+    let (w, h) = (word(64), word(68));
+    (w > 0 && h > 0).then_some((w, h))
+}
+
 /// When a trial's video and kinematics cannot be the same recording: the video's declared frame
 /// count differs from the kinematics rows by more than 2 s at 30 Hz or 5 % of the rows, whichever
 /// is more. (In the 102 trials of the real JIGSAWS release with both, the two counts differ by

@@ -268,6 +268,41 @@ fn bytes_per_pixel(encoding: &str) -> Option<usize> {
 
 /// The picture as 8-bit RGB: compressed data decoded, BGR swapped, alpha dropped, grey replicated,
 /// 16-bit grey scaled by its high byte.
+/// The size of a picture from its header only (a JPEG's frame header, a PNG's IHDR, a raw image's fields):
+/// what `info` reports without decoding. Compressed video has no size here (its first frame is decoded).
+pub fn dimensions(p: &Picture<'_>) -> Result<(u32, u32), ImageError> {
+    let (w, h) = match p {
+        Picture::Compressed { format, data } => {
+            let f = format.to_ascii_lowercase();
+            let fmt = if f.contains("jpeg") || f.contains("jpg") {
+                image::ImageFormat::Jpeg
+            } else if f.contains("png") {
+                image::ImageFormat::Png
+            } else {
+                return Err(ImageError::UnknownFormat(format.clone()));
+            };
+            image::ImageReader::with_format(std::io::Cursor::new(&data[..]), fmt)
+                .into_dimensions()
+                .map_err(|e| ImageError::Codec {
+                    format: format.clone(),
+                    message: e.to_string(),
+                })?
+        }
+        Picture::Raw { .. } => {
+            let img = to_rgb(p)?;
+            (img.width(), img.height())
+        }
+        Picture::Video { format, .. } => return Err(ImageError::UnknownFormat(format.clone())),
+    };
+    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
+        return Err(ImageError::BadSize {
+            width: w,
+            height: h,
+        });
+    }
+    Ok((w, h))
+}
+
 pub fn to_rgb(p: &Picture<'_>) -> Result<RgbImage, ImageError> {
     match p {
         Picture::Compressed { format, data } => {

@@ -370,3 +370,41 @@ pub fn decode_frame(
         }
     }
 }
+
+/// The frame size of `stream` without decoding a frame where the container says it: a video file's AVI header
+/// (other containers: `ffprobe`), the header of the first JPEG / PNG message, a raw image's fields. Compressed
+/// video (H.264 / H.265 messages) decodes its first frame. `surgemark info` reports this.
+pub fn frame_size(
+    stream: &ImageStream,
+    src: &mut FrameSource,
+    origin_ns: i64,
+) -> Result<(u32, u32), FrameError> {
+    let Some(first) = stream.frames.first() else {
+        return Err(FrameError {
+            stream: stream.name.clone(),
+            index: 0,
+            time_s: 0.0,
+            message: "no frames".into(),
+        });
+    };
+    let err = |message: String| FrameError {
+        stream: stream.name.clone(),
+        index: 0,
+        time_s: (first.time_ns - origin_ns) as f64 * 1e-9,
+        message,
+    };
+    match &stream.source {
+        ImageSource::Video { path } => match crate::session::jigsaws::avi_frame_size(path) {
+            Some(size) => Ok(size),
+            None => ffmpeg::info(path).map(|i| (i.width, i.height)).map_err(err),
+        },
+        ImageSource::Mcap { kind, .. } if kind.is_video() => {
+            decode_frame(stream, 0, src, origin_ns).map(|img| (img.width(), img.height()))
+        }
+        ImageSource::Mcap { kind, encoding, .. } => {
+            let data = src.message(&first.loc).map_err(err)?;
+            let p = decode::parse(&data, *kind, *encoding).map_err(|e| err(e.to_string()))?;
+            decode::dimensions(&p).map_err(|e| err(e.to_string()))
+        }
+    }
+}

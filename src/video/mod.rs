@@ -10,7 +10,7 @@ pub mod ffmpeg;
 pub mod player;
 
 pub use decode::{ImageError, Picture};
-pub use fetch::{FrameError, FrameSource, decode_frame};
+pub use fetch::{FrameError, FrameSource, decode_frame, frame_size};
 
 /// The time the session's times count from: its first sample, or without data streams its first frame.
 pub fn origin_ns(s: &crate::session::Session) -> i64 {
