@@ -798,6 +798,32 @@ mod tests {
     use super::*;
 
     #[test]
+    fn avi_header_gives_frame_count_and_size() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("a.avi");
+        let mut h = vec![0u8; 72];
+        h[0..4].copy_from_slice(b"RIFF");
+        h[8..12].copy_from_slice(b"AVI ");
+        h[12..16].copy_from_slice(b"LIST");
+        h[20..24].copy_from_slice(b"hdrl");
+        h[24..28].copy_from_slice(b"avih");
+        h[48..52].copy_from_slice(&1379u32.to_le_bytes());
+        h[64..68].copy_from_slice(&640u32.to_le_bytes());
+        h[68..72].copy_from_slice(&480u32.to_le_bytes());
+        std::fs::write(&path, &h).expect("write");
+        assert_eq!(avi_frame_count(&path), Some(1379));
+        assert_eq!(avi_frame_size(&path), Some((640, 480)));
+        // A zero size, a short file and a file that is not an AVI have none.
+        h[64..68].copy_from_slice(&0u32.to_le_bytes());
+        std::fs::write(&path, &h).expect("write");
+        assert_eq!(avi_frame_size(&path), None);
+        std::fs::write(&path, &h[..60]).expect("write");
+        assert_eq!(avi_frame_size(&path), None);
+        std::fs::write(&path, vec![7u8; 200]).expect("write");
+        assert_eq!(avi_frame_size(&path), None);
+    }
+
+    #[test]
     fn trial_names() {
         let t = TrialName::parse("Knot_Tying_C003").unwrap();
         assert_eq!(
