@@ -51,6 +51,9 @@ struct VideoRun {
 pub struct FrameSource {
     path: PathBuf,
     map: Option<memmap2::Mmap>,
+    /// The file's length and modification time when it was mapped: a file replaced or rewritten since
+    /// is not read through the old map (a truncated mapped file would fault) nor with the old frame index.
+    mapped_stamp: Option<(u64, Option<std::time::SystemTime>)>,
     /// The last decompressed chunk: its file offset and records.
     chunk: Option<(u64, Arc<Vec<u8>>)>,
     /// The last video frame served: file and frame.
@@ -77,6 +80,7 @@ impl FrameSource {
         FrameSource {
             path: path.to_path_buf(),
             map: None,
+            mapped_stamp: None,
             chunk: None,
             last_video: None,
             sequential: None,
@@ -231,6 +235,12 @@ impl FrameSource {
                         self.last_video = Some((path.to_path_buf(), k));
                         return Ok(img);
                     }
+                    // A hung decoder was stopped: say so now rather than wait for a seek that may hang too.
+                    Err(e) if e.contains("stopped it") => {
+                        self.sequential = None;
+                        self.last_video = None;
+                        return Err(e);
+                    }
                     Err(_) => self.sequential = None,
                 }
             }
@@ -242,6 +252,12 @@ impl FrameSource {
         got
     }
 
+    /// Stop the running playback reader (its `ffmpeg` is killed): playback paused. The next frame is sought, or
+    /// starts a new reader.
+    pub fn release(&mut self) {
+        self.sequential = None;
+    }
+
     /// The frame the running playback reader gives next, `None` when none runs (the last video frame was
     /// sought, or there was none).
     pub fn reader_position(&self) -> Option<u64> {
@@ -249,6 +265,24 @@ impl FrameSource {
     }
 
     fn bytes(&mut self) -> Result<&[u8], String> {
+        let now = std::fs::metadata(&self.path)
+            .map(|m| (m.len(), m.modified().ok()))
+            .map_err(|e| {
+                format!(
+                    "cannot read {} (deleted or moved since it was opened?): {e}",
+                    self.path.display()
+                )
+            })?;
+        if let Some(was) = self.mapped_stamp
+            && was != now
+        {
+            self.map = None;
+            self.chunk = None;
+            return Err(format!(
+                "{} changed on disk since it was opened (replaced or rewritten): reopen the session to show its frames",
+                self.path.display()
+            ));
+        }
         if self.map.is_none() {
             let f = std::fs::File::open(&self.path)
                 .map_err(|e| format!("cannot open {}: {e}", self.path.display()))?;
@@ -257,6 +291,7 @@ impl FrameSource {
             let m = unsafe { memmap2::Mmap::map(&f) }
                 .map_err(|e| format!("cannot map {}: {e}", self.path.display()))?;
             self.map = Some(m);
+            self.mapped_stamp = Some(now);
         }
         Ok(self.map.as_deref().unwrap_or(&[]))
     }
@@ -332,6 +367,44 @@ pub fn decode_frame(
                 return Err(err("a video stream's frame is not a video frame".into()));
             };
             src.video_frame(path, k).map_err(err)
+        }
+    }
+}
+
+/// The frame size of `stream` without decoding a frame where the container says it: a video file's AVI header
+/// (other containers: `ffprobe`), the header of the first JPEG / PNG message, a raw image's fields. Compressed
+/// video (H.264 / H.265 messages) decodes its first frame. `surgemark info` reports this.
+pub fn frame_size(
+    stream: &ImageStream,
+    src: &mut FrameSource,
+    origin_ns: i64,
+) -> Result<(u32, u32), FrameError> {
+    let Some(first) = stream.frames.first() else {
+        return Err(FrameError {
+            stream: stream.name.clone(),
+            index: 0,
+            time_s: 0.0,
+            message: "no frames".into(),
+        });
+    };
+    let err = |message: String| FrameError {
+        stream: stream.name.clone(),
+        index: 0,
+        time_s: (first.time_ns - origin_ns) as f64 * 1e-9,
+        message,
+    };
+    match &stream.source {
+        ImageSource::Video { path } => match crate::session::jigsaws::avi_frame_size(path) {
+            Some(size) => Ok(size),
+            None => ffmpeg::info(path).map(|i| (i.width, i.height)).map_err(err),
+        },
+        ImageSource::Mcap { kind, .. } if kind.is_video() => {
+            decode_frame(stream, 0, src, origin_ns).map(|img| (img.width(), img.height()))
+        }
+        ImageSource::Mcap { kind, encoding, .. } => {
+            let data = src.message(&first.loc).map_err(err)?;
+            let p = decode::parse(&data, *kind, *encoding).map_err(|e| err(e.to_string()))?;
+            decode::dimensions(&p).map_err(|e| err(e.to_string()))
         }
     }
 }
