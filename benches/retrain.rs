@@ -20,8 +20,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::keymap::Keymap;
+use surgemark::session::dataset::load_dataset;
 use surgemark::train::job::{JobOptions, spawn_job};
-use surgemark::train::retrain::{Quiet, TrainItem, load_dataset};
+use surgemark::train::retrain::{LoadedItems, Quiet, TrainItem};
 use surgemark::tui::app::{App, Config, Event, Opened};
 use surgemark::tui::ml::{RetrainDone, RetrainKind, RetrainRequest, TrainerState, run_retrain};
 use surgemark::tui::theme::Theme;
@@ -42,7 +43,7 @@ fn load_items() -> Vec<TrainItem> {
         loaded.items.len(),
         t.elapsed().as_secs_f64()
     );
-    loaded.items
+    LoadedItems::from(loaded).items
 }
 
 /// One full retrain as the TUI runs it, on a job thread; returns the automatic tracks.

@@ -18,8 +18,9 @@ use std::time::Duration;
 use surgemark::pipeline::protocol::{Protocol, TrialInfo, folds};
 use surgemark::pipeline::review::ReviewConfig;
 use surgemark::pipeline::segmentation::SegmentationParams;
+use surgemark::session::dataset::load_dataset;
 use surgemark::train::evaluate::evaluate_segmentation;
-use surgemark::train::retrain::{Quiet, TrainItem, load_dataset};
+use surgemark::train::retrain::{LoadedItems, Quiet, TrainItem};
 
 fn task_dir() -> PathBuf {
     std::env::var_os("SURGEMARK_BENCH_TASK")
@@ -33,7 +34,7 @@ fn bench(c: &mut Criterion) {
     let dir = task_dir();
     let loaded = load_dataset(&dir, None, &mut |_, _| ControlFlow::Continue(()))
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    let items: Vec<TrainItem> = loaded.items;
+    let items: Vec<TrainItem> = LoadedItems::from(loaded).items;
     let its: Vec<&TrainItem> = items.iter().collect();
     let task = its.first().map(|i| i.task.clone()).expect("a trial");
     let infos: Vec<TrialInfo> = its.iter().map(|i| i.info.clone()).collect();

@@ -61,6 +61,7 @@ fn init_pairs_recordings_reads_the_csv_and_writes_a_valid_manifest() {
         dir.path(),
         Some(&dir.path().join("meta.csv")),
         Some("suturing"),
+        None,
         false,
     )
     .expect("init");
@@ -93,7 +94,9 @@ fn init_pairs_recordings_reads_the_csv_and_writes_a_valid_manifest() {
     let c = ds.entry("Suturing_C001").expect("C001");
     assert_eq!((c.skill, c.metadata.len()), (Some(Skill::Intermediate), 0));
     // A second init needs --force; check lists C001's missing annotations by line.
-    let e = init(dir.path(), None, None, false).unwrap_err().to_string();
+    let e = init(dir.path(), None, None, None, false)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("manifest.json exists: pass --force"), "{e}");
     let findings = dataset_init::check(dir.path());
     assert_eq!(findings.len(), 1, "{findings:?}");
@@ -202,7 +205,7 @@ fn bad_csvs_and_empty_folders_are_errors_naming_file_and_line() {
         dir.path().join("a.bag"),
     )
     .expect("copy");
-    assert!(init(dir.path(), Some(&csv), None, false).is_err());
+    assert!(init(dir.path(), Some(&csv), None, None, false).is_err());
     assert!(!dir.path().join(MANIFEST_FILE).exists());
 }
 

@@ -3,6 +3,7 @@
 //! ELAN and Label Studio files found on the way and prints.
 
 use crate::annotate::store;
+use crate::session::channel_map::ChannelMap;
 use crate::session::dataset::{MANIFEST_FILE, write_manifest};
 use crate::session::dataset_init::{self, find_recordings, plan, read_meta, summary_table};
 use anyhow::bail;
@@ -36,6 +37,10 @@ pub struct InitArgs {
     /// Task of the sessions whose CSV row names none (default: the recording's folder name).
     #[arg(long)]
     pub task: Option<String>,
+    /// Channel map (TOML) naming the lab's own topics for the feature groups; checked against the recordings
+    /// and recorded in the manifest (copied into DIR when it is outside). See docs/datasets.md.
+    #[arg(long)]
+    pub channel_map: Option<PathBuf>,
     /// Replace an existing manifest.json.
     #[arg(long)]
     pub force: bool,
@@ -52,7 +57,13 @@ pub fn run(c: DatasetCommand) -> anyhow::Result<()> {
         DatasetCommand::Init(a) => {
             print!(
                 "{}",
-                init(&a.dir, a.meta.as_deref(), a.task.as_deref(), a.force)?
+                init(
+                    &a.dir,
+                    a.meta.as_deref(),
+                    a.task.as_deref(),
+                    a.channel_map.as_deref(),
+                    a.force
+                )?
             );
             Ok(())
         }
@@ -124,11 +135,52 @@ fn labelstudio_in(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+/// The channel map's path relative to `dir`: as it is when inside `dir`, else copied (atomically) to
+/// `dir/<its file name>`, refusing to replace a different file of that name.
+fn place_channel_map(dir: &Path, file: &Path) -> anyhow::Result<PathBuf> {
+    use anyhow::Context as _;
+    use std::io::Write as _;
+    let abs_dir = dir
+        .canonicalize()
+        .with_context(|| format!("cannot resolve {}", dir.display()))?;
+    let abs = file
+        .canonicalize()
+        .with_context(|| format!("cannot resolve {}", file.display()))?;
+    if let Ok(rel) = abs.strip_prefix(&abs_dir) {
+        return Ok(crate::session::dataset::relative(Path::new(""), rel));
+    }
+    let name = abs
+        .file_name()
+        .with_context(|| format!("{} has no file name", file.display()))?;
+    let dest = dir.join(name);
+    let bytes = std::fs::read(&abs).with_context(|| format!("cannot read {}", abs.display()))?;
+    if dest.exists() {
+        if std::fs::read(&dest).ok().as_deref() == Some(bytes.as_slice()) {
+            return Ok(PathBuf::from(name));
+        }
+        bail!(
+            "{} exists and differs from {}: move the channel map into {} or remove the old one",
+            dest.display(),
+            file.display(),
+            dir.display()
+        );
+    }
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("cannot write in {}", dir.display()))?;
+    tmp.write_all(&bytes)
+        .and_then(|_| tmp.as_file().sync_all())
+        .with_context(|| format!("cannot write {}", dest.display()))?;
+    tmp.persist(&dest)
+        .with_context(|| format!("cannot write {}", dest.display()))?;
+    Ok(PathBuf::from(name))
+}
+
 /// Import what is beside the recordings, write the manifest and return the report.
 pub fn init(
     dir: &Path,
     meta: Option<&Path>,
     task: Option<&str>,
+    channel_map: Option<&Path>,
     force: bool,
 ) -> anyhow::Result<String> {
     use std::fmt::Write as _;
@@ -143,6 +195,15 @@ pub fn init(
     let recordings = find_recordings(dir)?;
     // The CSV is read before anything is imported: a bad CSV leaves every file as it was.
     let table = meta.map(read_meta).transpose()?;
+    // So is the channel map, against every recording.
+    let map = match channel_map {
+        Some(f) => {
+            let m = ChannelMap::load(f).map_err(dataset_init::InitError::from)?;
+            dataset_init::check_channel_map(&m, &recordings)?;
+            Some(m)
+        }
+        None => None,
+    };
     let mut r = String::new();
     for rec in &recordings {
         for (eaf, annotator) in eaf_beside(rec) {
@@ -184,7 +245,22 @@ pub fn init(
             Err(e) => writeln!(r, "{}: not imported: {e:#}", ls.display())?,
         }
     }
-    let p = plan(dir, &recordings, table.as_ref(), task)?;
+    let mut p = plan(dir, &recordings, table.as_ref(), task)?;
+    if let (Some(f), Some(m)) = (channel_map, &map) {
+        let rel = place_channel_map(dir, f)?;
+        writeln!(
+            r,
+            "channel map {}: {} entries{}",
+            rel.display(),
+            m.entries.len(),
+            if m.builtin {
+                ", then the built-in dVRK / CRTK names"
+            } else {
+                ""
+            }
+        )?;
+        p.manifest.channel_map = Some(rel);
+    }
     if let Some(t) = &table {
         for (line, s) in &p.rows_without_recording {
             writeln!(

@@ -99,11 +99,12 @@ fn gmr_features(s: &str) -> anyhow::Result<GroupList> {
 /// Load a dataset folder or a JIGSAWS task folder, with a progress bar; skipped trials go to stderr.
 fn load_items(path: &Path, task: Option<&str>) -> anyhow::Result<Vec<TrainItem>> {
     let bar = progress_bar(0, "loading");
-    let loaded = retrain::load_dataset(path, task, &mut |i, n| {
+    let loaded = crate::session::dataset::load_dataset(path, task, &mut |i, n| {
         bar.set_length(n as u64);
         bar.set_position(i as u64);
         ControlFlow::Continue(())
     })
+    .map(retrain::LoadedItems::from)
     .with_context(|| {
         format!(
             "no sessions loaded from {}{}",

@@ -234,7 +234,7 @@ pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, Fea
         // A documented fallback for real recordings (a dropped message, a field a message lacked,
         // a glitch written as NaN or ±∞): non-finite samples are filled linearly between the
         // column's nearest finite samples and held at the ends, as the segmenters do
-        // (`segmentation::finite_features`); `retrain::load_dataset` counts them in a note. A
+        // (`segmentation::finite_features`); `session::dataset::load_dataset` counts them in a note. A
         // column with no finite sample at all is an error naming the session and channel.
         let column = fill_non_finite(&column).ok_or_else(|| FeatureError::NoFiniteSample {
             session: sid(),

@@ -23,11 +23,16 @@
 //! `evaluation`; it is absent for imports such as JIGSAWS, which are evaluated by cross-validation
 //! (leave-one-supertrial-out, leave-one-user-out) rather than a fixed split.
 
-use crate::session::Skill;
+use crate::annotate::Annotation;
+use crate::session::channel_map::{ChannelMap, MapErrors};
+use crate::session::groups::find_groups_with;
+use crate::session::{Session, Skill};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
 
 /// File name of the manifest inside a dataset folder.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -107,6 +112,10 @@ pub struct Manifest {
     pub simulated: bool,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub generator: Option<Generator>,
+    /// The channel map of the recordings (a TOML file relative to the folder, [`crate::session::channel_map`]);
+    /// absent: the built-in dVRK / CRTK names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel_map: Option<PathBuf>,
     pub sessions: Vec<Entry>,
 }
 
@@ -117,6 +126,7 @@ impl Manifest {
             version: MANIFEST_VERSION,
             simulated,
             generator,
+            channel_map: None,
             sessions: Vec::new(),
         }
     }
@@ -152,6 +162,10 @@ pub enum DatasetError {
         "{path}: manifest version {found} is newer than this surgemark reads ({MANIFEST_VERSION}); update surgemark"
     )]
     Version { path: PathBuf, found: u32 },
+    #[error("{path}: {message}")]
+    ChannelMap { path: PathBuf, message: String },
+    #[error("{0}")]
+    ChannelMapFile(#[from] MapErrors),
     #[error("{path}: session {index} ({id:?}): {problem}")]
     Entry {
         path: PathBuf,
@@ -210,6 +224,23 @@ impl Dataset {
     }
 
     fn check(&self, path: &Path) -> Result<(), DatasetError> {
+        if let Some(m) = &self.manifest.channel_map {
+            if !is_inside(m) {
+                return Err(DatasetError::ChannelMap {
+                    path: path.to_path_buf(),
+                    message: format!(
+                        "channel_map {} must be relative to the dataset folder and stay inside it",
+                        m.display()
+                    ),
+                });
+            }
+            if !self.root.join(m).is_file() {
+                return Err(DatasetError::ChannelMap {
+                    path: path.to_path_buf(),
+                    message: format!("channel_map {} does not exist", self.root.join(m).display()),
+                });
+            }
+        }
         let mut ids = HashSet::new();
         for (index, e) in self.manifest.sessions.iter().enumerate() {
             let bad = |problem: String| DatasetError::Entry {
@@ -282,6 +313,14 @@ impl Dataset {
         t
     }
 
+    /// The dataset's channel map: the manifest's `channel_map` file read and checked, else the built-in map.
+    pub fn channel_map(&self) -> Result<ChannelMap, DatasetError> {
+        match &self.manifest.channel_map {
+            Some(m) => Ok(ChannelMap::load(&self.root.join(m))?),
+            None => Ok(ChannelMap::builtin()),
+        }
+    }
+
     /// Write the manifest to `root/manifest.json` (through a temporary file renamed into place).
     pub fn save(&self) -> Result<(), DatasetError> {
         write_manifest(&self.root, &self.manifest)
@@ -351,6 +390,191 @@ pub fn find_dataset(paths: &[PathBuf]) -> Option<PathBuf> {
         }
     }
     None
+}
+
+/// One session of a loaded dataset: its manifest entry's facts, the recording (its groups resolved by the
+/// dataset's channel map) and its ground-truth annotation.
+#[derive(Debug, Clone)]
+pub struct DatasetItem {
+    pub id: String,
+    pub surgeon: Option<String>,
+    pub split: Option<Split>,
+    pub task: String,
+    pub session: Arc<Session>,
+    pub truth: Option<Annotation>,
+    /// The recording's path (empty for JIGSAWS text trials).
+    pub path: PathBuf,
+}
+
+/// The sessions of a dataset and what could not be read without stopping.
+#[derive(Debug, Default)]
+pub struct LoadedDataset {
+    pub items: Vec<DatasetItem>,
+    /// Skipped trials and other findings, one line each.
+    pub notes: Vec<String>,
+}
+
+/// Errors of [`load_dataset`]; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadDatasetError {
+    #[error("{path}: {message}")]
+    Load { path: PathBuf, message: String },
+    #[error("no sessions found in {0}")]
+    NoSessions(PathBuf),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// Load a dataset folder (with `manifest.json`) or a JIGSAWS task folder (with `kinematics/`), optionally one
+/// task only. Each recording's groups come from the dataset's channel map (the built-in names without one).
+/// `on_item(i, n)` after each session; `Break` cancels.
+pub fn load_dataset(
+    path: &Path,
+    task: Option<&str>,
+    on_item: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
+) -> Result<LoadedDataset, LoadDatasetError> {
+    let mut out = LoadedDataset::default();
+    if path.join("kinematics").is_dir() {
+        let load =
+            crate::session::jigsaws::load_task(path, None).map_err(|e| LoadDatasetError::Load {
+                path: path.to_path_buf(),
+                message: format!("loading the JIGSAWS task folder: {e}"),
+            })?;
+        for s in &load.skipped {
+            out.notes.push(format!("skipped {}: {}", s.trial, s.reason));
+        }
+        let n = load.trials.len();
+        for (k, t) in load.trials.into_iter().enumerate() {
+            let task_id = t.parsed.task_id();
+            if task.is_some_and(|x| x != task_id) {
+                continue;
+            }
+            let mut session = t.session;
+            if session.groups.is_empty() {
+                session.groups = crate::session::groups::find_groups(&session.streams);
+            }
+            if !non_finite_check(&session, &t.name, &mut out.notes) {
+                continue;
+            }
+            out.items.push(DatasetItem {
+                id: t.name.clone(),
+                surgeon: Some(t.parsed.user.clone()),
+                split: None,
+                task: task_id,
+                path: session.meta.source.clone(),
+                session: Arc::new(session),
+                truth: t.annotation,
+            });
+            if on_item(k + 1, n).is_break() {
+                return Err(LoadDatasetError::Cancelled);
+            }
+        }
+    } else {
+        let ds = Dataset::load(path).map_err(|e| LoadDatasetError::Load {
+            path: path.to_path_buf(),
+            message: format!("loading the dataset: {e}"),
+        })?;
+        let map = ds.channel_map().map_err(|e| LoadDatasetError::Load {
+            path: path.to_path_buf(),
+            message: format!("loading the dataset's channel map: {e}"),
+        })?;
+        let entries: Vec<_> = ds.select(task, None).collect();
+        let n = entries.len();
+        for (k, e) in entries.into_iter().enumerate() {
+            let sp = ds.session_path(e);
+            let mut session =
+                crate::session::load_session(&sp).map_err(|err| LoadDatasetError::Load {
+                    path: sp.clone(),
+                    message: err.to_string(),
+                })?;
+            if ds.manifest.channel_map.is_some() || session.groups.is_empty() {
+                session.groups = find_groups_with(&session.streams, &map);
+            }
+            // The manifest's skill level and simulated flag where the recording has none.
+            if session.meta.skill.is_none() {
+                session.meta.skill = e.skill;
+            }
+            session.meta.simulated |= e.simulated || ds.manifest.simulated;
+            if !non_finite_check(&session, &e.id, &mut out.notes) {
+                continue;
+            }
+            let truth = match ds.ground_truth_path(e) {
+                Some(p) => Some(
+                    crate::annotate::store::load(&p, &Default::default())
+                        .map_err(|err| LoadDatasetError::Load {
+                            path: p.clone(),
+                            message: err.to_string(),
+                        })?
+                        .annotation,
+                ),
+                None => None,
+            };
+            out.items.push(DatasetItem {
+                id: e.id.clone(),
+                surgeon: e.surgeon.clone(),
+                split: e.split,
+                task: e.task.clone(),
+                session: Arc::new(session),
+                truth,
+                path: sp,
+            });
+            if on_item(k + 1, n).is_break() {
+                return Err(LoadDatasetError::Cancelled);
+            }
+        }
+    }
+    if out.items.is_empty() {
+        return Err(LoadDatasetError::NoSessions(path.to_path_buf()));
+    }
+    Ok(out)
+}
+
+/// Non-finite samples (NaN, ±∞) in the channels of the session's recognised groups (the arms' poses,
+/// velocities, jaws, forces: what the models read). A documented fallback, not an error: the models
+/// interpolate such samples between their neighbours (`pipeline::features::extract`), and one note per
+/// session says how many there were and where the first was. A channel without any finite sample
+/// cannot be filled: the trial is skipped with a note naming the channel, and the others train.
+/// Returns whether the trial is kept.
+pub fn non_finite_check(session: &Session, id: &str, notes: &mut Vec<String>) -> bool {
+    let mut count = 0usize;
+    let mut channels = 0usize;
+    let mut first: Option<(String, usize)> = None;
+    let mut seen = std::collections::HashSet::new();
+    for g in &session.groups {
+        for &r in &g.channels {
+            if !seen.insert((r.stream, r.channel)) {
+                continue;
+            }
+            let (stream, ch) = session.channel(r);
+            let bad: Vec<usize> = (0..ch.values.len())
+                .filter(|&i| !ch.values[i].is_finite())
+                .collect();
+            if bad.is_empty() {
+                continue;
+            }
+            if bad.len() == ch.values.len() {
+                notes.push(format!(
+                    "skipped {id}: {} has no finite sample (every one of its {} values is NaN or infinite)",
+                    stream.full_name(ch),
+                    ch.values.len()
+                ));
+                return false;
+            }
+            count += bad.len();
+            channels += 1;
+            if first.is_none() {
+                first = Some((stream.full_name(ch), bad[0]));
+            }
+        }
+    }
+    if let Some((name, at)) = first {
+        notes.push(format!(
+            "{id}: {count} non-finite sample{} (NaN or infinite) in {channels} channel{}, the first in {name} at sample {at}; the models interpolate them between the neighbouring samples",
+            if count == 1 { "" } else { "s" },
+            if channels == 1 { "" } else { "s" },
+        ));
+    }
+    true
 }
 
 #[cfg(test)]

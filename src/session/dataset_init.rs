@@ -12,6 +12,7 @@
 //!   row. The id is the file stem; two recordings with one stem are an error naming both.
 //! - [`check`]: every problem of an existing manifest, each naming the manifest and the line of the session.
 
+use super::channel_map::{ChannelMap, MapError, MapErrors};
 use super::dataset::{Entry, MANIFEST_FILE, Manifest, relative};
 use super::load::is_recording;
 use crate::annotate::store;
@@ -40,6 +41,10 @@ pub enum InitError {
     },
     #[error("two recordings have the id {id:?}: {a} and {b}; rename one (the id is the file stem)")]
     DuplicateId { id: String, a: PathBuf, b: PathBuf },
+    #[error("{0}")]
+    ChannelMap(#[from] MapErrors),
+    #[error("{path}: {message}")]
+    Recording { path: PathBuf, message: String },
 }
 
 /// The columns that name the session, in order of preference.
@@ -354,6 +359,29 @@ pub fn plan(
     })
 }
 
+/// Check a channel map against the recordings of a folder (each loaded): every topic it names is in some
+/// recording, with its fields. The error lists every problem with its line in the map file.
+pub fn check_channel_map(map: &ChannelMap, recordings: &[PathBuf]) -> Result<(), InitError> {
+    let mut loaded = Vec::with_capacity(recordings.len());
+    for r in recordings {
+        let s = super::load_session(r).map_err(|e| InitError::Recording {
+            path: r.clone(),
+            message: e.to_string(),
+        })?;
+        loaded.push((r.display().to_string(), s.streams));
+    }
+    let views: Vec<(String, &[super::Stream])> = loaded
+        .iter()
+        .map(|(n, s)| (n.clone(), s.as_slice()))
+        .collect();
+    let problems = map.check_topics(&views);
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        Err(InitError::ChannelMap(MapErrors(problems)))
+    }
+}
+
 /// The summary table `dataset init` prints: one line per session.
 pub fn summary_table(m: &Manifest) -> String {
     let head = ["id", "task", "surgeon", "skill", "annotations", "file"];
@@ -472,6 +500,7 @@ pub fn check(dir: &Path) -> Vec<Finding> {
         return out;
     };
     let lines = id_lines(&text);
+    out.extend(check_manifest_channel_map(&root, &value, sessions));
     let mut ids: HashMap<String, usize> = HashMap::new();
     for (i, e) in sessions.iter().enumerate() {
         let line = lines.get(i).copied().unwrap_or(0);
@@ -550,6 +579,43 @@ pub fn check(dir: &Path) -> Vec<Finding> {
         out.push(finding(0, e.to_string()));
     }
     out
+}
+
+/// The findings of a manifest's `channel_map`: the map file's own problems (bad TOML, unknown arm or group, bad
+/// field syntax) and topics no recording of the manifest has, each naming the map file and its line.
+fn check_manifest_channel_map(
+    root: &Path,
+    manifest: &serde_json::Value,
+    sessions: &[serde_json::Value],
+) -> Vec<Finding> {
+    let Some(rel) = manifest.get("channel_map").and_then(|v| v.as_str()) else {
+        return Vec::new();
+    };
+    let path = root.join(rel);
+    let to_finding = |e: MapError| Finding {
+        file: e.file,
+        line: e.line.unwrap_or(0),
+        message: e.message,
+    };
+    let map = match ChannelMap::load(&path) {
+        Ok(m) => m,
+        Err(MapErrors(es)) => return es.into_iter().map(to_finding).collect(),
+    };
+    let recordings: Vec<PathBuf> = sessions
+        .iter()
+        .filter_map(|e| e.get("file").and_then(|v| v.as_str()))
+        .map(|f| root.join(f))
+        .filter(|p| p.is_file())
+        .collect();
+    match check_channel_map(&map, &recordings) {
+        Ok(()) => Vec::new(),
+        Err(InitError::ChannelMap(MapErrors(es))) => es.into_iter().map(to_finding).collect(),
+        Err(e) => vec![Finding {
+            file: path,
+            line: 0,
+            message: format!("cannot check the channel map against the recordings: {e}"),
+        }],
+    }
 }
 
 #[cfg(test)]

@@ -1,7 +1,8 @@
 //! dVRK / da Vinci conventions → semantic channel groups ("PSM1 position"), whatever the source format.
 //!
-//! Works purely from a stream's topic and channel names, so every loader (MCAP, JIGSAWS import, the simulator)
-//! gets the same groups:
+//! Works purely from a stream's topic and channel names, so every loader (MCAP, ROS 1 bags, JIGSAWS import, the
+//! simulator) gets the same groups. A lab's channel map ([`super::channel_map`], [`find_groups_with`]) names its
+//! own topics first; the built-in map ([`super::channel_map::BUILTIN_TOPICS`]) is the dVRK's:
 //!
 //! - The arm is the first topic component naming one (`PSM1`…`PSM3`, `MTML`, `MTMR`, `ECM`, any case):
 //!   `/PSM1/measured_cp`, `/dvrk/MTML/gripper/measured_js`, `/jigsaws/PSM1`.
@@ -21,6 +22,7 @@
 //!   named `jaw`, `jaw_angle`, `gripper` or `gripper_angle`; joint positions `position[i]` of `measured_js`, or
 //!   its `position <joint>` channels in message order.
 
+use super::channel_map::{self, ChannelMap, FieldSpec, MapEntry, Source};
 use super::{Arm, ChannelRef, Group, GroupChannels, Session, Stream};
 
 const POSITION: &[&str] = &["pose.position", "transform.translation", "position"];
@@ -32,40 +34,19 @@ const TORQUE: &[&str] = &["wrench.torque", "torque"];
 const MATRIX: &[&str] = &["rotation", "rotation_matrix"];
 const JAW_NAMES: &[&str] = &["jaw", "jaw_angle", "gripper", "gripper_angle"];
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Source {
-    Pose,
-    Twist,
-    Wrench,
-    Joints,
-    Jaw,
-    Other,
-}
-
-/// Rank (lower is better) and kind of a topic suffix after the arm; `None` for command topics.
+/// Rank (lower is better) and kind of a topic suffix after the arm under the built-in map
+/// ([`channel_map::BUILTIN_TOPICS`]); `None` for command topics.
 fn classify(suffix: &str) -> Option<(u8, Source)> {
-    Some(match suffix {
-        "measured_cp" => (0, Source::Pose),
-        "measured_cv" => (0, Source::Twist),
-        "body/measured_cf" => (0, Source::Wrench),
-        "measured_js" => (0, Source::Joints),
-        "jaw/measured_js" | "gripper/measured_js" => (0, Source::Jaw),
-        "position_cartesian_current" => (1, Source::Pose),
-        "twist_body_current" => (1, Source::Twist),
-        "wrench_body_current" => (1, Source::Wrench),
-        "state_joint_current" => (1, Source::Joints),
-        "state_jaw_current" | "state_gripper_current" => (1, Source::Jaw),
-        s if s.split('/').any(|p| {
-            p.starts_with("setpoint")
-                || p.starts_with("servo")
-                || p.starts_with("move")
-                || p == "goal"
-        }) =>
-        {
-            return None;
-        }
-        _ => (2, Source::Other),
-    })
+    if let Some(r) = channel_map::BUILTIN_TOPICS
+        .iter()
+        .find(|r| r.suffix == suffix)
+    {
+        return Some((r.rank, r.source));
+    }
+    if channel_map::is_command_topic(suffix) {
+        return None;
+    }
+    Some((channel_map::OTHER_RANK, Source::Other))
 }
 
 /// Split a topic into its arm and the suffix after the arm's component.
@@ -76,8 +57,9 @@ pub fn arm_and_suffix(topic: &str) -> Option<(Arm, String)> {
     Some((arm, parts[i + 1..].join("/")))
 }
 
-fn find_axes(names: &[&str], prefixes: &[&str], axes: &[&str]) -> Option<Vec<usize>> {
+fn find_axes<P: AsRef<str>>(names: &[&str], prefixes: &[P], axes: &[&str]) -> Option<Vec<usize>> {
     prefixes.iter().find_map(|p| {
+        let p = p.as_ref();
         axes.iter()
             .map(|a| {
                 let want = format!("{p}.{a}");
@@ -85,6 +67,20 @@ fn find_axes(names: &[&str], prefixes: &[&str], axes: &[&str]) -> Option<Vec<usi
             })
             .collect::<Option<Vec<usize>>>()
     })
+}
+
+/// Joint-state channels named by joint (`position outer_yaw`), in message order.
+fn named(names: &[&str], field: &str) -> Vec<usize> {
+    names
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| {
+            n.strip_prefix(field)
+                .and_then(|r| r.strip_prefix(' '))
+                .is_some_and(|j| !j.is_empty())
+        })
+        .map(|(i, _)| i)
+        .collect()
 }
 
 fn find_indexed(names: &[&str], field: &str) -> Vec<usize> {
@@ -120,19 +116,7 @@ pub fn stream_groups(topic: &str, names: &[&str]) -> Vec<(Arm, Group, u8, Vec<us
             out.push((arm, g, rank, c));
         }
     };
-    // Joint-state channels named by joint (`position outer_yaw`), in message order.
-    let named = |field: &str| -> Vec<usize> {
-        names
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| {
-                n.strip_prefix(field)
-                    .and_then(|r| r.strip_prefix(' '))
-                    .is_some_and(|j| !j.is_empty())
-            })
-            .map(|(i, _)| i)
-            .collect()
-    };
+    let named = |field: &str| named(names, field);
     match source {
         Source::Joints => {
             let indexed = find_indexed(names, "position");
@@ -184,16 +168,75 @@ pub fn stream_groups(topic: &str, names: &[&str]) -> Vec<(Arm, Group, u8, Vec<us
     out
 }
 
-/// The semantic groups of a session's streams, sorted by arm then group.
+/// The semantic groups of a session's streams under the built-in map, sorted by arm then group.
 pub fn find_groups(streams: &[Stream]) -> Vec<GroupChannels> {
+    find_groups_with(streams, &ChannelMap::builtin())
+}
+
+/// The channels of a channel-map entry among a stream's channel names, in axis order (see
+/// [`channel_map`] for how a field is read per group); `None` when they are not all there.
+pub fn entry_channels(e: &MapEntry, names: &[&str]) -> Option<Vec<usize>> {
+    let exact = |n: &str| names.iter().position(|x| *x == n);
+    let xyz = ["x", "y", "z"];
+    let found = match &e.fields {
+        FieldSpec::Channels(c) => c.iter().map(|n| exact(n)).collect::<Option<Vec<usize>>>(),
+        FieldSpec::Field(f) => match e.group {
+            Group::Position
+            | Group::LinearVelocity
+            | Group::AngularVelocity
+            | Group::Force
+            | Group::Torque => find_axes(names, &[f], &xyz),
+            Group::Orientation => find_axes(names, &[f], &["x", "y", "z", "w"]).or_else(|| {
+                let m = find_indexed(names, f);
+                (m.len() == 9).then_some(m)
+            }),
+            Group::Jaw => exact(f)
+                .or_else(|| exact(&format!("{f}[0]")))
+                .or_else(|| named(names, f).first().copied())
+                .map(|i| vec![i]),
+            Group::JointPosition => {
+                let indexed = find_indexed(names, f);
+                Some(if indexed.is_empty() {
+                    named(names, f)
+                } else {
+                    indexed
+                })
+            }
+        },
+    };
+    found.filter(|c| !c.is_empty())
+}
+
+/// The semantic groups of a session's streams under a channel map, sorted by arm then group: the map's
+/// entries first, then (unless the map turns them off) the built-in names for the groups it leaves out.
+pub fn find_groups_with(streams: &[Stream], map: &ChannelMap) -> Vec<GroupChannels> {
     let mut best: Vec<(Arm, Group, u8, usize, Vec<usize>)> = Vec::new();
-    for (si, s) in streams.iter().enumerate() {
-        let names: Vec<&str> = s.channels.iter().map(|c| c.name.as_str()).collect();
-        for (arm, group, rank, chans) in stream_groups(&s.topic, &names) {
-            match best.iter_mut().find(|b| b.0 == arm && b.1 == group) {
-                Some(b) if rank < b.2 => *b = (arm, group, rank, si, chans),
-                Some(_) => {}
-                None => best.push((arm, group, rank, si, chans)),
+    for e in &map.entries {
+        for (si, s) in streams.iter().enumerate() {
+            if s.topic != e.topic {
+                continue;
+            }
+            let names: Vec<&str> = s.channels.iter().map(|c| c.name.as_str()).collect();
+            if let Some(chans) = entry_channels(e, &names) {
+                best.push((e.arm, e.group, 0, si, chans));
+                break;
+            }
+        }
+    }
+    if map.builtin {
+        for (si, s) in streams.iter().enumerate() {
+            let names: Vec<&str> = s.channels.iter().map(|c| c.name.as_str()).collect();
+            for (arm, group, rank, chans) in stream_groups(&s.topic, &names) {
+                // Built-in ranks come after every entry of the map.
+                let rank = rank + 1;
+                // An entry the recording resolved keeps its group; one whose topic or fields this
+                // recording lacks leaves the group to the built-in names.
+                match best.iter_mut().find(|b| b.0 == arm && b.1 == group) {
+                    Some(b) if b.2 == 0 => {}
+                    Some(b) if rank < b.2 => *b = (arm, group, rank, si, chans),
+                    Some(_) => {}
+                    None => best.push((arm, group, rank, si, chans)),
+                }
             }
         }
     }

@@ -629,12 +629,13 @@ pub fn run_retrain(
     };
     if state.items.is_none() {
         let _ = Report::stage(ctx, "loading sessions");
-        let loaded = retrain::load_dataset(&root, None, &mut |i, n| Report::part(ctx, i, n))
-            .map_err(|e| match e {
-                retrain::RetrainError::Cancelled => JobError::Cancelled,
-                e => JobError::Failed(e.to_string()),
-            })?;
-        state.items = Some(loaded.items);
+        let loaded =
+            crate::session::dataset::load_dataset(&root, None, &mut |i, n| Report::part(ctx, i, n))
+                .map_err(|e| match e {
+                    crate::session::dataset::LoadDatasetError::Cancelled => JobError::Cancelled,
+                    e => JobError::Failed(e.to_string()),
+                })?;
+        state.items = Some(retrain::LoadedItems::from(loaded).items);
     }
     let base = state.items.as_ref().expect("loaded above");
     // The annotator's edits over the dataset's ground truth.

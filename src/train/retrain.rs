@@ -2,7 +2,7 @@
 //! retrain job call the same [`Retrainer::retrain`].
 //!
 //! - Training data: [`TrainItem`]s (a session, its trial metadata and its manual annotation), from a
-//!   dataset folder or a JIGSAWS task folder ([`load_dataset`]); the TUI lays the annotator's own
+//!   dataset folder or a JIGSAWS task folder (`session::dataset::load_dataset`); the TUI lays the annotator's own
 //!   edits over the dataset's ground truth ([`with_manual_tracks`]).
 //! - Per task, one model: force states (paper 001) when the task's annotations have force-state
 //!   tracks, else the grammar-HMM segmenter. Each model is fingerprinted (SHA-256 of its training
@@ -29,7 +29,7 @@ use crate::pipeline::generative::{GenTrial, GenerativeError};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
 use crate::pipeline::protocol::{Role, TrialInfo};
 use crate::pipeline::segmentation::{SegTrial, SegmentationParams, Segmenter};
-use crate::session::dataset::{Dataset, Split};
+use crate::session::dataset::Split;
 use crate::session::{Session, Skill};
 use crate::train::job::JobContext;
 use crate::train::store::{
@@ -236,158 +236,43 @@ pub fn gen_trials(
         .collect()
 }
 
-/// Load a dataset folder (with `manifest.json`) or a JIGSAWS task folder (with `kinematics/`),
-/// optionally one task only. `on_item(i, n)` after each session.
-pub fn load_dataset(
-    path: &Path,
-    task: Option<&str>,
-    on_item: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
-) -> Result<LoadedItems, RetrainError> {
-    let mut out = LoadedItems::default();
-    if path.join("kinematics").is_dir() {
-        let load =
-            crate::session::jigsaws::load_task(path, None).map_err(|e| RetrainError::Load {
-                path: path.to_path_buf(),
-                message: format!("loading the JIGSAWS task folder: {e}"),
-            })?;
-        for s in &load.skipped {
-            out.notes.push(format!("skipped {}: {}", s.trial, s.reason));
-        }
-        let n = load.trials.len();
-        for (k, t) in load.trials.into_iter().enumerate() {
-            let task_id = t.parsed.task_id();
-            if task.is_some_and(|x| x != task_id) {
-                continue;
-            }
-            let mut session = t.session;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            if !non_finite_check(&session, &t.name, &mut out.notes) {
-                continue;
-            }
-            out.items.push(TrainItem {
-                info: TrialInfo {
-                    id: t.name.clone(),
-                    surgeon: Some(t.parsed.user.clone()),
-                    role: None,
-                },
-                task: task_id,
-                path: session.meta.source.clone(),
-                session: Arc::new(session),
-                truth: t.annotation,
-            });
-            if on_item(k + 1, n).is_break() {
-                return Err(RetrainError::Cancelled);
-            }
-        }
-    } else {
-        let ds = Dataset::load(path).map_err(|e| RetrainError::Load {
-            path: path.to_path_buf(),
-            message: format!("loading the dataset: {e}"),
-        })?;
-        let entries: Vec<_> = ds.select(task, None).collect();
-        let n = entries.len();
-        for (k, e) in entries.into_iter().enumerate() {
-            let sp = ds.session_path(e);
-            let mut session =
-                crate::session::load_session(&sp).map_err(|err| RetrainError::Load {
-                    path: sp.clone(),
-                    message: err.to_string(),
-                })?;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            // The manifest's skill level and simulated flag where the recording has none.
-            if session.meta.skill.is_none() {
-                session.meta.skill = e.skill;
-            }
-            session.meta.simulated |= e.simulated || ds.manifest.simulated;
-            if !non_finite_check(&session, &e.id, &mut out.notes) {
-                continue;
-            }
-            let truth = match ds.ground_truth_path(e) {
-                Some(p) => Some(
-                    crate::annotate::store::load(&p, &Default::default())
-                        .map_err(|err| RetrainError::Load {
-                            path: p.clone(),
-                            message: err.to_string(),
-                        })?
-                        .annotation,
-                ),
-                None => None,
-            };
-            out.items.push(TrainItem {
-                info: TrialInfo {
-                    id: e.id.clone(),
-                    surgeon: e.surgeon.clone(),
-                    role: e.split.map(|s| match s {
-                        Split::Train => Role::Train,
-                        Split::Evaluation => Role::Evaluation,
-                    }),
-                },
-                task: e.task.clone(),
-                session: Arc::new(session),
-                truth,
-                path: sp,
-            });
-            if on_item(k + 1, n).is_break() {
-                return Err(RetrainError::Cancelled);
-            }
+impl From<crate::session::dataset::DatasetItem> for TrainItem {
+    fn from(i: crate::session::dataset::DatasetItem) -> Self {
+        TrainItem {
+            info: TrialInfo {
+                id: i.id,
+                surgeon: i.surgeon,
+                role: i.split.map(|s| match s {
+                    Split::Train => Role::Train,
+                    Split::Evaluation => Role::Evaluation,
+                }),
+            },
+            task: i.task,
+            session: i.session,
+            truth: i.truth,
+            path: i.path,
         }
     }
-    if out.items.is_empty() {
-        return Err(RetrainError::NoSessions(path.to_path_buf()));
-    }
-    Ok(out)
 }
 
-/// Non-finite samples (NaN, ±∞) in the channels of the session's recognised groups (the arms' poses,
-/// velocities, jaws, forces: what the models read). A documented fallback, not an error: the models
-/// interpolate such samples between their neighbours (`features::extract`), and one note per
-/// session says how many there were and where the first was. A channel without any finite sample
-/// cannot be filled: the trial is skipped with a note naming the channel, and the others train.
-/// Returns whether the trial is kept.
-pub fn non_finite_check(session: &Session, id: &str, notes: &mut Vec<String>) -> bool {
-    let mut count = 0usize;
-    let mut channels = 0usize;
-    let mut first: Option<(String, usize)> = None;
-    let mut seen = std::collections::HashSet::new();
-    for g in &session.groups {
-        for &r in &g.channels {
-            if !seen.insert((r.stream, r.channel)) {
-                continue;
-            }
-            let (stream, ch) = session.channel(r);
-            let bad: Vec<usize> = (0..ch.values.len())
-                .filter(|&i| !ch.values[i].is_finite())
-                .collect();
-            if bad.is_empty() {
-                continue;
-            }
-            if bad.len() == ch.values.len() {
-                notes.push(format!(
-                    "skipped {id}: {} has no finite sample (every one of its {} values is NaN or infinite)",
-                    stream.full_name(ch),
-                    ch.values.len()
-                ));
-                return false;
-            }
-            count += bad.len();
-            channels += 1;
-            if first.is_none() {
-                first = Some((stream.full_name(ch), bad[0]));
-            }
+impl From<crate::session::dataset::LoadedDataset> for LoadedItems {
+    fn from(d: crate::session::dataset::LoadedDataset) -> Self {
+        LoadedItems {
+            items: d.items.into_iter().map(TrainItem::from).collect(),
+            notes: d.notes,
         }
     }
-    if let Some((name, at)) = first {
-        notes.push(format!(
-            "{id}: {count} non-finite sample{} (NaN or infinite) in {channels} channel{}, the first in {name} at sample {at}; the models interpolate them between the neighbouring samples",
-            if count == 1 { "" } else { "s" },
-            if channels == 1 { "" } else { "s" },
-        ));
+}
+
+impl From<crate::session::dataset::LoadDatasetError> for RetrainError {
+    fn from(e: crate::session::dataset::LoadDatasetError) -> Self {
+        use crate::session::dataset::LoadDatasetError as L;
+        match e {
+            L::Load { path, message } => RetrainError::Load { path, message },
+            L::NoSessions(p) => RetrainError::NoSessions(p),
+            L::Cancelled => RetrainError::Cancelled,
+        }
     }
-    true
 }
 
 /// Lay an annotator's manual tracks over the ground truth: every editable track of `manual` with
