@@ -564,3 +564,51 @@ fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
     t.keys("main", &["Escape", "q"]);
     t.wait_for("main", "EXITED:0", TIMEOUT);
 }
+
+#[test]
+fn a_folder_without_manifest_gets_one_by_key_then_retrains_and_says_how_it_holds_out() {
+    if skip_without_tmux() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("recordings");
+    std::fs::create_dir_all(&rec).unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_sessions/suturing");
+    for id in ["suturing_E1_001", "suturing_E1_002", "suturing_I1_001"] {
+        for ext in [".mcap", ".simulator.annotation.json"] {
+            std::fs::copy(
+                src.join(format!("{id}{ext}")),
+                rec.join(format!("{id}{ext}")),
+            )
+            .unwrap();
+        }
+    }
+    let t = Tmux::new("init");
+    t.start("main", dir.path());
+    t.type_text(
+        "main",
+        &open_command(&rec, "tester", &dir.path().join("pid"), ""),
+    );
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", "suturing_I1_001", TIMEOUT);
+    // R before there is a manifest: the answer says which key makes one.
+    t.keys("main", &["Enter"]);
+    t.wait_for("main", LOADED, TIMEOUT);
+    t.keys("main", &["R"]);
+    t.wait_for("main", "I writes one", TIMEOUT);
+    assert!(!rec.join("manifest.json").exists());
+    t.keys("main", &["I"]);
+    t.wait_for("main", "3 sessions, 3 annotated", TIMEOUT);
+    assert!(rec.join("manifest.json").is_file());
+    t.keys("main", &["R"]);
+    t.wait_for(
+        "main",
+        "held-out automatic tracks",
+        Duration::from_secs(240),
+    );
+    t.keys("main", &["v"]);
+    let s = t.wait_for("main", "held out: leave-one-session-out", TIMEOUT);
+    assert!(s.contains("(no surgeons in manifest)"), "{s}");
+    t.keys("main", &["q"]);
+    t.wait_for("main", "EXITED:0", TIMEOUT);
+}

@@ -66,6 +66,17 @@ pub fn run(args: OpenArgs) -> anyhow::Result<()> {
         reaction_ns: i64::from(args.reaction_ms) * 1_000_000,
         save_delay: std::time::Duration::from_millis(args.save_delay_ms),
         dataset: crate::session::dataset::find_dataset(&paths),
+        // Where `create_dataset` writes a manifest: the folder given (or the first file's folder).
+        folder: paths.first().map(|p| {
+            if p.is_dir() {
+                p.clone()
+            } else {
+                p.parent()
+                    .filter(|d| !d.as_os_str().is_empty())
+                    .unwrap_or(std::path::Path::new("."))
+                    .to_path_buf()
+            }
+        }),
         auto_retrain: args.auto_retrain,
         gmr_features,
         graphics: args.graphics,

@@ -118,6 +118,7 @@ actions! {
     // Models and review (issue #5).
     RetrainAll = "retrain_all", "retrain", "Retrain every model from scratch in the background (force states, segmentation, surgeme GMR)";
     RetrainQuick = "retrain_quick", "quick retrain", "Retrain only what the annotation edits changed (cached per-gesture parts are reused)";
+    CreateDataset = "create_dataset", "make dataset", "Write manifest.json for the open folder of recordings, as `surgemark dataset init` does, so that R can retrain";
     CancelJob = "cancel_job", "cancel job", "Cancel the running training job";
     ToggleAutoRetrain = "toggle_auto_retrain", "auto retrain", "Turn automatic quick retraining after edits on or off (debounced)";
     AcceptSegment = "accept_segment", "accept", "Copy the automatic segment under the cursor into the manual track (undoable)";

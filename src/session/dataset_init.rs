@@ -359,6 +359,21 @@ pub fn plan(
     })
 }
 
+/// `dataset init DIR` without a CSV, a task or a channel map, as the TUI's `create_dataset` runs it: the
+/// recordings under `dir` paired with the annotation files beside them, written atomically to
+/// `dir/manifest.json` (refused when one exists), and the dataset loaded back. ELAN and Label Studio files are
+/// imported by the command line's `dataset init` only.
+pub fn init_folder(dir: &Path) -> Result<super::dataset::Dataset, String> {
+    let path = dir.join(MANIFEST_FILE);
+    if path.exists() {
+        return Err(format!("{} exists already", path.display()));
+    }
+    let recordings = find_recordings(dir).map_err(|e| e.to_string())?;
+    let p = plan(dir, &recordings, None, None).map_err(|e| e.to_string())?;
+    super::dataset::write_manifest(dir, &p.manifest).map_err(|e| e.to_string())?;
+    super::dataset::Dataset::load(dir).map_err(|e| e.to_string())
+}
+
 /// Check a channel map against the recordings of a folder (each loaded): every topic it names is in some
 /// recording, with its fields. The error lists every problem with its line in the map file.
 pub fn check_channel_map(map: &ChannelMap, recordings: &[PathBuf]) -> Result<(), InitError> {

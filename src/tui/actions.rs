@@ -888,6 +888,7 @@ impl App {
             Action::RetrainAll
             | Action::RetrainQuick
             | Action::CancelJob
+            | Action::CreateDataset
             | Action::ToggleAutoRetrain
             | Action::ToggleReview
             | Action::ToggleVideo

@@ -58,6 +58,8 @@ pub enum Event {
     },
     /// A frame for the video pane (or why it cannot be shown), from the player thread.
     Frame(crate::video::player::FrameReply<crate::tui::video::PaneImage>),
+    /// `Effect::CreateDataset` is done: the manifest written for the folder, or why not.
+    DatasetCreated(Result<crate::session::dataset::Dataset, String>),
 }
 
 /// Work for the runtime.
@@ -101,6 +103,12 @@ pub enum Effect {
     },
     /// Decode a frame for the video pane on the player thread; it comes back as `Event::Frame`.
     RequestFrame(crate::video::player::FrameRequest),
+    /// Write `dir/manifest.json` for the recordings under `dir` as `dataset init` does
+    /// (`session::dataset_init::init_folder`), make it the dataset models train on, and answer with
+    /// `Event::DatasetCreated`.
+    CreateDataset {
+        dir: PathBuf,
+    },
 }
 
 /// A session as the loader hands it over.
@@ -463,6 +471,9 @@ pub struct Config {
     pub save_delay: std::time::Duration,
     /// The dataset folder (with `manifest.json`) models are trained on and saved to, if any.
     pub dataset: Option<PathBuf>,
+    /// The folder of recordings that was opened, where `create_dataset` writes a manifest when
+    /// `dataset` is `None`.
+    pub folder: Option<PathBuf>,
     /// Retrain stale models at start without asking.
     pub auto_retrain: bool,
     /// Spatial features of the GMR reproductions and the skill HMMs (`open --gmr-features`).
@@ -478,6 +489,7 @@ impl Default for Config {
             reaction_ns: 250_000_000,
             save_delay: std::time::Duration::from_millis(1000),
             dataset: None,
+            folder: None,
             auto_retrain: false,
             gmr_features: crate::pipeline::features::gmr_groups(),
             graphics: crate::tui::video::Graphics::Auto,
@@ -707,6 +719,7 @@ impl App {
             Event::BackgroundError(e) => self.error(format!("background: {e}")),
             Event::Job(ev) => self.on_job(ev, &mut fx),
             Event::RetrainDue { edits } => self.on_retrain_due(edits, &mut fx),
+            Event::DatasetCreated(r) => self.on_dataset_created(r),
             Event::Frame(r) => self.on_frame(r),
         }
         self.want_frame(&mut fx);
@@ -903,6 +916,7 @@ impl App {
             Action::RetrainAll
             | Action::RetrainQuick
             | Action::CancelJob
+            | Action::CreateDataset
             | Action::ToggleAutoRetrain
             | Action::ToggleReview => self.ml_action(action, fx),
             Action::ToggleVideo => self.toggle_video(),

@@ -226,7 +226,8 @@ pub fn review_text(app: &App) -> Vec<String> {
             }
         }
     }
-    let mut out = skill_lines(app);
+    let mut out = held_out_lines(app);
+    out.extend(skill_lines(app));
     if groups.is_empty() {
         out.push("Nothing to compare yet.".to_string());
         out.push(String::new());
@@ -502,6 +503,44 @@ pub fn skill_lines(app: &App) -> Vec<String> {
     out
 }
 
+/// How the held-out automatic tracks of each task are made, and why: "held out: leave-one-session-out (no
+/// surgeons in the manifest)".
+pub fn held_out_lines(app: &App) -> Vec<String> {
+    let mut tasks: Vec<(&String, &(HeldOutScheme, usize))> = app.ml.held_out.iter().collect();
+    if tasks.is_empty() {
+        return Vec::new();
+    }
+    tasks.sort_by(|a, b| a.0.cmp(b.0));
+    let facts: Vec<_> = app.ml.facts.values().collect();
+    let named = facts.iter().filter(|f| f.surgeon.is_some()).count();
+    let mut surgeons: Vec<&str> = facts.iter().filter_map(|f| f.surgeon.as_deref()).collect();
+    surgeons.sort_unstable();
+    surgeons.dedup();
+    let mut out = Vec::new();
+    for (task, (scheme, n)) in tasks {
+        let why = match scheme {
+            HeldOutScheme::LeaveOneUserOut => "no surgeon's trials in its own model".to_string(),
+            HeldOutScheme::LeaveOneSessionOut if named == 0 => {
+                "no surgeons in manifest".to_string()
+            }
+            HeldOutScheme::LeaveOneSessionOut if named < facts.len() => format!(
+                "{} of {} sessions have no surgeon in the manifest",
+                facts.len() - named,
+                facts.len()
+            ),
+            HeldOutScheme::LeaveOneSessionOut => "one surgeon only".to_string(),
+            HeldOutScheme::InSample => "fewer than two labelled sessions".to_string(),
+        };
+        out.push(format!(
+            "held out: {} ({why}) — {task}, {n} session{}",
+            scheme.name(),
+            if *n == 1 { "" } else { "s" }
+        ));
+    }
+    out.push(String::new());
+    out
+}
+
 /// What the `scored` column of an automatic comparison means, and whether held-out tracks are
 /// still being computed.
 fn provenance_lines(app: &App, trials: &[(&Doc, &Track, &Track)]) -> Vec<String> {
@@ -565,6 +604,7 @@ impl App {
     /// Carry out a model action.
     pub(crate) fn ml_action(&mut self, a: Action, fx: &mut Vec<Effect>) {
         match a {
+            Action::CreateDataset => self.create_dataset(fx),
             Action::RetrainAll => self.request_retrain(RetrainKind::Full, fx),
             Action::RetrainQuick => self.request_retrain(RetrainKind::Quick, fx),
             Action::CancelJob => match &mut self.ml.running {
@@ -629,7 +669,95 @@ impl App {
         }
     }
 
+    /// The key bound to `action` (in the global or normal keymap), for messages; else its name.
+    fn key_for(&self, action: Action) -> String {
+        [crate::keymap::Mode::Global, crate::keymap::Mode::Normal]
+            .into_iter()
+            .flat_map(|m| self.keymap.bindings(m).iter())
+            .find(|b| b.action == action)
+            .map(|b| b.chord.to_string())
+            .unwrap_or_else(|| action.name().to_string())
+    }
+
+    /// Ask the runtime to write a manifest for the open folder (when it has none).
+    fn create_dataset(&mut self, fx: &mut Vec<Effect>) {
+        if let Some(d) = &self.config.dataset {
+            let text = format!(
+                "{} already has a dataset manifest; {} retrains",
+                d.join(crate::session::dataset::MANIFEST_FILE).display(),
+                self.key_for(Action::RetrainAll)
+            );
+            self.info(text);
+            return;
+        }
+        match self.config.folder.clone() {
+            Some(dir) => {
+                self.info(format!(
+                    "writing {} …",
+                    dir.join(crate::session::dataset::MANIFEST_FILE).display()
+                ));
+                fx.push(Effect::CreateDataset { dir });
+            }
+            None => self.error(
+                "no folder to make a dataset of: open a folder of recordings (`surgemark open DIR`)"
+                    .to_string(),
+            ),
+        }
+    }
+
+    /// The manifest is written (or not): from now on retraining uses it.
+    pub(crate) fn on_dataset_created(
+        &mut self,
+        r: Result<crate::session::dataset::Dataset, String>,
+    ) {
+        match r {
+            Ok(ds) => {
+                let n = ds.manifest.sessions.len();
+                let annotated = ds
+                    .manifest
+                    .sessions
+                    .iter()
+                    .filter(|e| !e.annotations.is_empty())
+                    .count();
+                let surgeons = ds
+                    .manifest
+                    .sessions
+                    .iter()
+                    .filter(|e| e.surgeon.is_some())
+                    .count();
+                let held = if surgeons == n {
+                    String::new()
+                } else {
+                    "; no surgeons in the manifest, so held-out tracks leave one session out (`surgemark dataset init DIR --meta FILE.csv --force` adds them)".to_string()
+                };
+                let text = format!(
+                    "wrote {}: {n} sessions, {annotated} annotated{held} — {} retrains",
+                    ds.root
+                        .join(crate::session::dataset::MANIFEST_FILE)
+                        .display(),
+                    self.key_for(Action::RetrainAll)
+                );
+                self.config.dataset = Some(ds.root);
+                self.info(text);
+            }
+            Err(e) => self.error(format!("cannot create the dataset: {e}")),
+        }
+    }
+
     fn request_retrain(&mut self, kind: RetrainKind, fx: &mut Vec<Effect>) {
+        if self.config.dataset.is_none() {
+            let text = match &self.config.folder {
+                Some(dir) => format!(
+                    "no dataset: {} has no manifest.json; {} writes one as `surgemark dataset init` does, then {} retrains",
+                    dir.display(),
+                    self.key_for(Action::CreateDataset),
+                    self.key_for(Action::RetrainAll)
+                ),
+                None => "no dataset: retraining needs a folder with manifest.json (open a folder of recordings, e.g. `surgemark open sample_sessions`)".to_string(),
+            };
+            self.error(text);
+            return;
+        }
         // Held-out predictions of models about to change are not worth waiting for.
         if let Some(j) = &mut self.ml.running
             && j.kind == RetrainKind::HeldOut

@@ -263,6 +263,25 @@ impl Runtime {
                     }));
                 }
             }
+            Effect::CreateDataset { dir } => {
+                // A folder scan and one small atomic write: quick enough for the UI thread. No job runs
+                // without a dataset, so the trainer state is free.
+                let r = crate::session::dataset_init::init_folder(&dir);
+                if r.is_ok() {
+                    match self.trainer.lock() {
+                        Ok(mut s) => {
+                            s.dataset = Some(dir.clone());
+                            s.items = None;
+                        }
+                        Err(p) => {
+                            let mut s = p.into_inner();
+                            s.dataset = Some(dir.clone());
+                            s.items = None;
+                        }
+                    }
+                }
+                return app.update(Event::DatasetCreated(r));
+            }
             Effect::RequestFrame(r) => match &self.player {
                 Some(p) => {
                     if !p.request(r) {
