@@ -211,4 +211,9 @@ fn a_folder_without_manifest_gets_one_by_key_and_retrains_leaving_one_session_ou
         ),
         "{review}"
     );
+    // The groups the model reads, stored with it, shown above.
+    assert!(
+        review.contains("model features (unknown): PSM1 position, PSM1 linear velocity, PSM1 jaw, PSM2 position, PSM2 linear velocity, PSM2 jaw"),
+        "{review}"
+    );
 }

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FeatureError {
     #[error(
-        "session {session}: no {arm} {group} channels found (the features need them; choose other features or check the recording's topics)"
+        "session {session}: no {arm} {group} channels found (the features need them; choose other features, check the recording's topics, or name them in a channel map: docs/datasets.md)"
     )]
     MissingGroup {
         session: String,

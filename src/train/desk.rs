@@ -64,6 +64,8 @@ pub struct RetrainDone {
     pub held_out_stale: Vec<String>,
     /// Per task the held-out scheme in use and how many sessions it covers.
     pub held_out: Vec<(String, HeldOutScheme, usize)>,
+    /// Per task the feature groups its model reads and how its training sessions had them.
+    pub features: Vec<(String, Vec<crate::train::store::GroupUse>)>,
     /// Per open session id: the recording scored by the model that made its automatic track
     /// (held out where that track is), for taps and propagation in the UI.
     /// Per session id of the dataset: its surgeon and the fraction of it the annotation labels (the
@@ -689,9 +691,19 @@ pub fn run_retrain(
                 e => JobError::Failed(e.to_string()),
             })?;
         done.stale.clear();
+        for t in &report.tasks {
+            done.notes.extend(t.skipped.iter().cloned());
+        }
         done.report = Some(report);
     }
     ctx.check()?;
+    done.features = state
+        .retrainer
+        .models
+        .iter()
+        .filter(|(_, m)| !m.groups.is_empty())
+        .map(|(t, m)| (t.clone(), m.groups.clone()))
+        .collect();
     let mut notes = Vec::new();
     let full = req.kind == RetrainKind::Full;
     done.reproductions = fit_reproductions(state, &items, full, ctx, &mut notes)?;

@@ -33,7 +33,7 @@ use crate::session::dataset::Split;
 use crate::session::{Session, Skill};
 use crate::train::job::JobContext;
 use crate::train::store::{
-    Fingerprint, Fingerprinter, ModelCache, ModelFile, StoreError, load_model, save_model,
+    Fingerprint, Fingerprinter, GroupUse, ModelCache, ModelFile, StoreError, load_model, save_model,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -374,6 +374,8 @@ pub struct TrainedTask {
     pub model: TaskModel,
     pub fingerprint: Fingerprint,
     pub trained_on: Vec<String>,
+    /// The feature groups it reads and how its training sessions had them (stored in its model file).
+    pub groups: Vec<GroupUse>,
 }
 
 /// Parameters of everything a retrain fits (the segmenter: the quick one,
@@ -416,6 +418,8 @@ pub struct TaskReport {
     pub saved_to: Option<PathBuf>,
     /// One line for humans.
     pub summary: String,
+    /// Training sessions left out, one line each naming the session and the feature group it lacks.
+    pub skipped: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -532,6 +536,59 @@ pub fn seg_trial(i: &TrainItem, labels: &LabelSet) -> Result<SegTrial, RetrainEr
     })
 }
 
+/// Which of `items` have every feature group of `groups` (read, or a linear velocity derived from positions,
+/// as `features::extract` does), how the kept ones had each group, and one line per item left out naming the
+/// session and the first group it lacks.
+pub fn usable_items<'a>(
+    items: &[&'a TrainItem],
+    groups: &GroupList,
+) -> (Vec<&'a TrainItem>, Vec<GroupUse>, Vec<String>) {
+    let mut kept = Vec::new();
+    let mut skipped = Vec::new();
+    let mut uses: Vec<GroupUse> = groups
+        .iter()
+        .map(|&(arm, group)| GroupUse {
+            arm,
+            group,
+            derived: 0,
+            sessions: 0,
+        })
+        .collect();
+    'items: for i in items {
+        let mut derived = Vec::new();
+        for (k, &(arm, group)) in groups.iter().enumerate() {
+            if i.session.group(arm, group).is_some() {
+                continue;
+            }
+            if group == crate::session::Group::LinearVelocity
+                && crate::session::derive::derived_linear_velocity(&i.session, arm).is_some()
+            {
+                derived.push(k);
+                continue;
+            }
+            skipped.push(format!(
+                "{}: left out of training: it has no {arm} {} (the model reads {}; a channel map names a lab's own topics, docs/datasets.md)",
+                i.info.id,
+                group.name(),
+                groups
+                    .iter()
+                    .map(|(a, g)| format!("{a} {}", g.name()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+            continue 'items;
+        }
+        for u in &mut uses {
+            u.sessions += 1;
+        }
+        for k in derived {
+            uses[k].derived += 1;
+        }
+        kept.push(*i);
+    }
+    (kept, uses, skipped)
+}
+
 /// Cache key of one sub-state emission: the emission settings (not the emission weight, which
 /// only scales scores), the state index (a GMM's seed depends on it) and the frames, bit for bit.
 fn emission_key(config: &LabelledHmmConfig, state: usize, xs: &Matrix) -> Fingerprint {
@@ -629,7 +686,7 @@ impl Retrainer {
                     f.map(|f| {
                         (
                             f.fingerprint,
-                            f.trained_on,
+                            (f.trained_on, f.groups),
                             TaskModel::ForceStates(Arc::new(f.model)),
                         )
                     })
@@ -638,14 +695,14 @@ impl Retrainer {
                     f.map(|f| {
                         (
                             f.fingerprint,
-                            f.trained_on,
+                            (f.trained_on, f.groups),
                             TaskModel::Segmenter(Arc::new(f.model)),
                         )
                     })
                 }),
             };
             let state = match loaded {
-                Ok(Some((saved, trained_on, model))) if saved == fp => {
+                Ok(Some((saved, (trained_on, groups), model))) if saved == fp => {
                     self.models.insert(
                         task.clone(),
                         TrainedTask {
@@ -653,6 +710,7 @@ impl Retrainer {
                             model,
                             fingerprint: fp,
                             trained_on,
+                            groups,
                         },
                     );
                     SavedState::Fresh
@@ -718,10 +776,13 @@ impl Retrainer {
                     parts_fitted: 0,
                     saved_to: None,
                     summary: format!("{task}: unchanged"),
+                    skipped: Vec::new(),
                 });
                 continue;
             }
-            let ids: Vec<String> = its.iter().map(|i| i.info.id.clone()).collect();
+            let mut ids: Vec<String> = its.iter().map(|i| i.info.id.clone()).collect();
+            let mut groups = Vec::new();
+            let mut skipped = Vec::new();
             let (model, reused, fitted, summary) = match kind {
                 ModelKind::ForceStates => {
                     let series = force_series(&its)?;
@@ -744,6 +805,20 @@ impl Retrainer {
                     (TaskModel::ForceStates(m), h, miss, summary)
                 }
                 ModelKind::Segmentation => {
+                    // Only the sessions with every group the segmenter reads; the others are named.
+                    let (its, uses, left_out) = usable_items(&its, &segmentation_groups());
+                    if its.is_empty() {
+                        return Err(fit_err(
+                            task,
+                            format!(
+                                "no training session has every feature group the segmenter reads: {}",
+                                left_out.join("; ")
+                            ),
+                        ));
+                    }
+                    ids = its.iter().map(|i| i.info.id.clone()).collect();
+                    groups = uses;
+                    skipped = left_out;
                     let labels = surgeme_labels(&its);
                     let trials: Vec<SegTrial> = its
                         .iter()
@@ -789,6 +864,7 @@ impl Retrainer {
                     &fp,
                     &self.params,
                     &ids,
+                    &groups,
                     &model,
                 )?),
                 None => None,
@@ -800,6 +876,7 @@ impl Retrainer {
                     model,
                     fingerprint: fp,
                     trained_on: ids,
+                    groups,
                 },
             );
             out.push(TaskReport {
@@ -810,6 +887,7 @@ impl Retrainer {
                 parts_fitted: fitted,
                 saved_to,
                 summary,
+                skipped,
             });
         }
         // Keep only the parts the current models were built from (memory stays bounded).
@@ -830,6 +908,7 @@ fn save_task_model(
     fp: &Fingerprint,
     params: &RetrainParams,
     ids: &[String],
+    groups: &[GroupUse],
     model: &TaskModel,
 ) -> Result<PathBuf, RetrainError> {
     let name = model_name(task, model.kind());
@@ -845,13 +924,14 @@ fn save_task_model(
             save_model(root, &name, &file)?
         }
         TaskModel::Segmenter(m) => {
-            let file = ModelFile::new(
+            let mut file = ModelFile::new(
                 "segmentation",
                 fp.clone(),
                 &params.segmentation,
                 ids.to_vec(),
                 m.as_ref(),
             );
+            file.groups = groups.to_vec();
             save_model(root, &name, &file)?
         }
     })

@@ -147,7 +147,37 @@ pub struct ModelFile<M> {
     pub trained_on: Vec<String>,
     /// surgemark version that wrote it.
     pub written_by: String,
+    /// The feature groups the model reads, in column order, and how its training sessions had them (absent
+    /// in files written before they were stored, and for models that do not say).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub groups: Vec<GroupUse>,
     pub model: M,
+}
+
+/// One feature group a model reads ("PSM1 linear velocity") and how many of its training sessions had to
+/// derive it (a linear velocity from positions, `session::derive`) rather than read it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GroupUse {
+    pub arm: crate::session::Arm,
+    pub group: crate::session::Group,
+    #[serde(default)]
+    pub derived: usize,
+    pub sessions: usize,
+}
+
+impl GroupUse {
+    /// "PSM1 position", "PSM1 linear velocity (derived in 3 of 3 sessions)".
+    pub fn describe(&self) -> String {
+        let base = format!("{} {}", self.arm, self.group.name());
+        if self.derived == 0 {
+            base
+        } else {
+            format!(
+                "{base} (derived from positions in {} of {} sessions)",
+                self.derived, self.sessions
+            )
+        }
+    }
 }
 
 impl<M> ModelFile<M> {
@@ -166,6 +196,7 @@ impl<M> ModelFile<M> {
             params: serde_json::to_value(params).unwrap_or(serde_json::Value::Null),
             trained_on,
             written_by: env!("CARGO_PKG_VERSION").to_string(),
+            groups: Vec::new(),
             model,
         }
     }

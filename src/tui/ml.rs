@@ -61,6 +61,8 @@ pub struct MlState {
     pub auto_provenance: HashMap<String, Provenance>,
     /// Per task the held-out scheme of its labelled sessions' automatic tracks and their number.
     pub held_out: HashMap<String, (HeldOutScheme, usize)>,
+    /// Per task the feature groups its model reads (stored with the model) and how its sessions had them.
+    pub features: HashMap<String, Vec<crate::train::store::GroupUse>>,
     /// GMR reproductions by task (both variants when available).
     pub reproductions: HashMap<String, Vec<Reproduction>>,
     /// Skill classifications by task (the last retrain's).
@@ -506,9 +508,19 @@ pub fn skill_lines(app: &App) -> Vec<String> {
 /// How the held-out automatic tracks of each task are made, and why: "held out: leave-one-session-out (no
 /// surgeons in the manifest)".
 pub fn held_out_lines(app: &App) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut feats: Vec<_> = app.ml.features.iter().collect();
+    feats.sort_by(|a, b| a.0.cmp(b.0));
+    for (task, groups) in feats {
+        let g: Vec<String> = groups.iter().map(|g| g.describe()).collect();
+        out.push(format!("model features ({task}): {}", g.join(", ")));
+    }
     let mut tasks: Vec<(&String, &(HeldOutScheme, usize))> = app.ml.held_out.iter().collect();
     if tasks.is_empty() {
-        return Vec::new();
+        if !out.is_empty() {
+            out.push(String::new());
+        }
+        return out;
     }
     tasks.sort_by(|a, b| a.0.cmp(b.0));
     let facts: Vec<_> = app.ml.facts.values().collect();
@@ -516,7 +528,6 @@ pub fn held_out_lines(app: &App) -> Vec<String> {
     let mut surgeons: Vec<&str> = facts.iter().filter_map(|f| f.surgeon.as_deref()).collect();
     surgeons.sort_unstable();
     surgeons.dedup();
-    let mut out = Vec::new();
     for (task, (scheme, n)) in tasks {
         let why = match scheme {
             HeldOutScheme::LeaveOneUserOut => "no surgeon's trials in its own model".to_string(),
@@ -900,6 +911,9 @@ impl App {
         }
         for (task, scheme, n) in &done.held_out {
             self.ml.held_out.insert(task.clone(), (*scheme, *n));
+        }
+        for (task, groups) in done.features {
+            self.ml.features.insert(task, groups);
         }
         for i in 0..self.sessions.len() {
             self.attach_auto(i);
