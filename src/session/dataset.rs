@@ -164,7 +164,7 @@ pub enum DatasetError {
     Version { path: PathBuf, found: u32 },
     #[error("{path}: {message}")]
     ChannelMap { path: PathBuf, message: String },
-    #[error("{0}")]
+    #[error(transparent)]
     ChannelMapFile(#[from] MapErrors),
     #[error("{path}: session {index} ({id:?}): {problem}")]
     Entry {

@@ -41,7 +41,7 @@ pub enum InitError {
     },
     #[error("two recordings have the id {id:?}: {a} and {b}; rename one (the id is the file stem)")]
     DuplicateId { id: String, a: PathBuf, b: PathBuf },
-    #[error("{0}")]
+    #[error(transparent)]
     ChannelMap(#[from] MapErrors),
     #[error("{path}: {message}")]
     Recording { path: PathBuf, message: String },
