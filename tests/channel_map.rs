@@ -188,6 +188,19 @@ fn a_map_naming_a_topic_no_recording_has_is_an_error_with_its_line() {
     );
     let ds = Dataset::load(dir.path()).expect("the manifest loads");
     assert_eq!(ds.manifest.channel_map, Some(PathBuf::from("lab.toml")));
+    // The manifest with its channel_map follows the committed JSON Schema.
+    let schema: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root().join("docs/manifest.schema.json")).expect("schema"),
+    )
+    .expect("JSON");
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("manifest.json")).expect("manifest"),
+    )
+    .expect("JSON");
+    let v = jsonschema::validator_for(&schema).expect("a valid schema");
+    let errors: Vec<String> = v.iter_errors(&manifest).map(|e| e.to_string()).collect();
+    assert!(errors.is_empty(), "{errors:?}");
+    assert_eq!(manifest["channel_map"], "lab.toml");
     std::fs::write(
         &map,
         "[PSM1]\nposition = \"/PSM1/measured_cp pose.position\"\njaw = \"/gone jaw\"\n",
