@@ -228,8 +228,16 @@ pub fn review_text(app: &App) -> Vec<String> {
             }
         }
     }
-    let mut out = held_out_lines(app);
-    out.extend(skill_lines(app));
+    let mut out = skill_lines(app);
+    // How held-out tracks are made and what the model reads: inside the first automatic comparison, else
+    // above whatever the panel shows.
+    let mut held = held_out_lines(app);
+    if groups.is_empty() || automatic.is_empty() {
+        if !held.is_empty() {
+            out.append(&mut held);
+            out.push(String::new());
+        }
+    }
     if groups.is_empty() {
         out.push("Nothing to compare yet.".to_string());
         out.push(String::new());
@@ -269,6 +277,7 @@ pub fn review_text(app: &App) -> Vec<String> {
         // Model predictions say per row whether the model saw the session.
         let marks: Vec<&str> = if automatic.contains(&key) {
             out.extend(provenance_lines(app, &trials));
+            out.extend(held.drain(..).map(|l| format!(" {l}")));
             trials
                 .iter()
                 .map(|(d, _, _)| {
@@ -517,9 +526,6 @@ pub fn held_out_lines(app: &App) -> Vec<String> {
     }
     let mut tasks: Vec<(&String, &(HeldOutScheme, usize))> = app.ml.held_out.iter().collect();
     if tasks.is_empty() {
-        if !out.is_empty() {
-            out.push(String::new());
-        }
         return out;
     }
     tasks.sort_by(|a, b| a.0.cmp(b.0));
@@ -548,7 +554,6 @@ pub fn held_out_lines(app: &App) -> Vec<String> {
             if *n == 1 { "" } else { "s" }
         ));
     }
-    out.push(String::new());
     out
 }
 
