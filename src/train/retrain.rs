@@ -2,7 +2,7 @@
 //! retrain job call the same [`Retrainer::retrain`].
 //!
 //! - Training data: [`TrainItem`]s (a session, its trial metadata and its manual annotation), from a
-//!   dataset folder or a JIGSAWS task folder ([`load_dataset`]); the TUI lays the annotator's own
+//!   dataset folder or a JIGSAWS task folder (`session::dataset::load_dataset`); the TUI lays the annotator's own
 //!   edits over the dataset's ground truth ([`with_manual_tracks`]).
 //! - Per task, one model: force states (paper 001) when the task's annotations have force-state
 //!   tracks, else the grammar-HMM segmenter. Each model is fingerprinted (SHA-256 of its training
@@ -29,11 +29,11 @@ use crate::pipeline::generative::{GenTrial, GenerativeError};
 use crate::pipeline::labels::{LabelSet, segments_from_labels};
 use crate::pipeline::protocol::{Role, TrialInfo};
 use crate::pipeline::segmentation::{SegTrial, SegmentationParams, Segmenter};
-use crate::session::dataset::{Dataset, Split};
+use crate::session::dataset::Split;
 use crate::session::{Session, Skill};
 use crate::train::job::JobContext;
 use crate::train::store::{
-    Fingerprint, Fingerprinter, ModelCache, ModelFile, StoreError, load_model, save_model,
+    Fingerprint, Fingerprinter, GroupUse, ModelCache, ModelFile, StoreError, load_model, save_model,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -236,158 +236,43 @@ pub fn gen_trials(
         .collect()
 }
 
-/// Load a dataset folder (with `manifest.json`) or a JIGSAWS task folder (with `kinematics/`),
-/// optionally one task only. `on_item(i, n)` after each session.
-pub fn load_dataset(
-    path: &Path,
-    task: Option<&str>,
-    on_item: &mut dyn FnMut(usize, usize) -> ControlFlow<()>,
-) -> Result<LoadedItems, RetrainError> {
-    let mut out = LoadedItems::default();
-    if path.join("kinematics").is_dir() {
-        let load =
-            crate::session::jigsaws::load_task(path, None).map_err(|e| RetrainError::Load {
-                path: path.to_path_buf(),
-                message: format!("loading the JIGSAWS task folder: {e}"),
-            })?;
-        for s in &load.skipped {
-            out.notes.push(format!("skipped {}: {}", s.trial, s.reason));
-        }
-        let n = load.trials.len();
-        for (k, t) in load.trials.into_iter().enumerate() {
-            let task_id = t.parsed.task_id();
-            if task.is_some_and(|x| x != task_id) {
-                continue;
-            }
-            let mut session = t.session;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            if !non_finite_check(&session, &t.name, &mut out.notes) {
-                continue;
-            }
-            out.items.push(TrainItem {
-                info: TrialInfo {
-                    id: t.name.clone(),
-                    surgeon: Some(t.parsed.user.clone()),
-                    role: None,
-                },
-                task: task_id,
-                path: session.meta.source.clone(),
-                session: Arc::new(session),
-                truth: t.annotation,
-            });
-            if on_item(k + 1, n).is_break() {
-                return Err(RetrainError::Cancelled);
-            }
-        }
-    } else {
-        let ds = Dataset::load(path).map_err(|e| RetrainError::Load {
-            path: path.to_path_buf(),
-            message: format!("loading the dataset: {e}"),
-        })?;
-        let entries: Vec<_> = ds.select(task, None).collect();
-        let n = entries.len();
-        for (k, e) in entries.into_iter().enumerate() {
-            let sp = ds.session_path(e);
-            let mut session =
-                crate::session::load_session(&sp).map_err(|err| RetrainError::Load {
-                    path: sp.clone(),
-                    message: err.to_string(),
-                })?;
-            if session.groups.is_empty() {
-                session.groups = crate::session::groups::find_groups(&session.streams);
-            }
-            // The manifest's skill level and simulated flag where the recording has none.
-            if session.meta.skill.is_none() {
-                session.meta.skill = e.skill;
-            }
-            session.meta.simulated |= e.simulated || ds.manifest.simulated;
-            if !non_finite_check(&session, &e.id, &mut out.notes) {
-                continue;
-            }
-            let truth = match ds.ground_truth_path(e) {
-                Some(p) => Some(
-                    crate::annotate::store::load(&p, &Default::default())
-                        .map_err(|err| RetrainError::Load {
-                            path: p.clone(),
-                            message: err.to_string(),
-                        })?
-                        .annotation,
-                ),
-                None => None,
-            };
-            out.items.push(TrainItem {
-                info: TrialInfo {
-                    id: e.id.clone(),
-                    surgeon: e.surgeon.clone(),
-                    role: e.split.map(|s| match s {
-                        Split::Train => Role::Train,
-                        Split::Evaluation => Role::Evaluation,
-                    }),
-                },
-                task: e.task.clone(),
-                session: Arc::new(session),
-                truth,
-                path: sp,
-            });
-            if on_item(k + 1, n).is_break() {
-                return Err(RetrainError::Cancelled);
-            }
+impl From<crate::session::dataset::DatasetItem> for TrainItem {
+    fn from(i: crate::session::dataset::DatasetItem) -> Self {
+        TrainItem {
+            info: TrialInfo {
+                id: i.id,
+                surgeon: i.surgeon,
+                role: i.split.map(|s| match s {
+                    Split::Train => Role::Train,
+                    Split::Evaluation => Role::Evaluation,
+                }),
+            },
+            task: i.task,
+            session: i.session,
+            truth: i.truth,
+            path: i.path,
         }
     }
-    if out.items.is_empty() {
-        return Err(RetrainError::NoSessions(path.to_path_buf()));
-    }
-    Ok(out)
 }
 
-/// Non-finite samples (NaN, ±∞) in the channels of the session's recognised groups (the arms' poses,
-/// velocities, jaws, forces: what the models read). A documented fallback, not an error: the models
-/// interpolate such samples between their neighbours (`features::extract`), and one note per
-/// session says how many there were and where the first was. A channel without any finite sample
-/// cannot be filled: the trial is skipped with a note naming the channel, and the others train.
-/// Returns whether the trial is kept.
-pub fn non_finite_check(session: &Session, id: &str, notes: &mut Vec<String>) -> bool {
-    let mut count = 0usize;
-    let mut channels = 0usize;
-    let mut first: Option<(String, usize)> = None;
-    let mut seen = std::collections::HashSet::new();
-    for g in &session.groups {
-        for &r in &g.channels {
-            if !seen.insert((r.stream, r.channel)) {
-                continue;
-            }
-            let (stream, ch) = session.channel(r);
-            let bad: Vec<usize> = (0..ch.values.len())
-                .filter(|&i| !ch.values[i].is_finite())
-                .collect();
-            if bad.is_empty() {
-                continue;
-            }
-            if bad.len() == ch.values.len() {
-                notes.push(format!(
-                    "skipped {id}: {} has no finite sample (every one of its {} values is NaN or infinite)",
-                    stream.full_name(ch),
-                    ch.values.len()
-                ));
-                return false;
-            }
-            count += bad.len();
-            channels += 1;
-            if first.is_none() {
-                first = Some((stream.full_name(ch), bad[0]));
-            }
+impl From<crate::session::dataset::LoadedDataset> for LoadedItems {
+    fn from(d: crate::session::dataset::LoadedDataset) -> Self {
+        LoadedItems {
+            items: d.items.into_iter().map(TrainItem::from).collect(),
+            notes: d.notes,
         }
     }
-    if let Some((name, at)) = first {
-        notes.push(format!(
-            "{id}: {count} non-finite sample{} (NaN or infinite) in {channels} channel{}, the first in {name} at sample {at}; the models interpolate them between the neighbouring samples",
-            if count == 1 { "" } else { "s" },
-            if channels == 1 { "" } else { "s" },
-        ));
+}
+
+impl From<crate::session::dataset::LoadDatasetError> for RetrainError {
+    fn from(e: crate::session::dataset::LoadDatasetError) -> Self {
+        use crate::session::dataset::LoadDatasetError as L;
+        match e {
+            L::Load { path, message } => RetrainError::Load { path, message },
+            L::NoSessions(p) => RetrainError::NoSessions(p),
+            L::Cancelled => RetrainError::Cancelled,
+        }
     }
-    true
 }
 
 /// Lay an annotator's manual tracks over the ground truth: every editable track of `manual` with
@@ -489,6 +374,8 @@ pub struct TrainedTask {
     pub model: TaskModel,
     pub fingerprint: Fingerprint,
     pub trained_on: Vec<String>,
+    /// The feature groups it reads and how its training sessions had them (stored in its model file).
+    pub groups: Vec<GroupUse>,
 }
 
 /// Parameters of everything a retrain fits (the segmenter: the quick one,
@@ -531,6 +418,8 @@ pub struct TaskReport {
     pub saved_to: Option<PathBuf>,
     /// One line for humans.
     pub summary: String,
+    /// Training sessions left out, one line each naming the session and the feature group it lacks.
+    pub skipped: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -647,6 +536,59 @@ pub fn seg_trial(i: &TrainItem, labels: &LabelSet) -> Result<SegTrial, RetrainEr
     })
 }
 
+/// Which of `items` have every feature group of `groups` (read, or a linear velocity derived from positions,
+/// as `features::extract` does), how the kept ones had each group, and one line per item left out naming the
+/// session and the first group it lacks.
+pub fn usable_items<'a>(
+    items: &[&'a TrainItem],
+    groups: &GroupList,
+) -> (Vec<&'a TrainItem>, Vec<GroupUse>, Vec<String>) {
+    let mut kept = Vec::new();
+    let mut skipped = Vec::new();
+    let mut uses: Vec<GroupUse> = groups
+        .iter()
+        .map(|&(arm, group)| GroupUse {
+            arm,
+            group,
+            derived: 0,
+            sessions: 0,
+        })
+        .collect();
+    'items: for i in items {
+        let mut derived = Vec::new();
+        for (k, &(arm, group)) in groups.iter().enumerate() {
+            if i.session.group(arm, group).is_some() {
+                continue;
+            }
+            if group == crate::session::Group::LinearVelocity
+                && crate::session::derive::derived_linear_velocity(&i.session, arm).is_some()
+            {
+                derived.push(k);
+                continue;
+            }
+            skipped.push(format!(
+                "{}: left out of training: it has no {arm} {} (the model reads {}; a channel map names a lab's own topics, docs/datasets.md)",
+                i.info.id,
+                group.name(),
+                groups
+                    .iter()
+                    .map(|(a, g)| format!("{a} {}", g.name()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+            continue 'items;
+        }
+        for u in &mut uses {
+            u.sessions += 1;
+        }
+        for k in derived {
+            uses[k].derived += 1;
+        }
+        kept.push(*i);
+    }
+    (kept, uses, skipped)
+}
+
 /// Cache key of one sub-state emission: the emission settings (not the emission weight, which
 /// only scales scores), the state index (a GMM's seed depends on it) and the frames, bit for bit.
 fn emission_key(config: &LabelledHmmConfig, state: usize, xs: &Matrix) -> Fingerprint {
@@ -744,7 +686,7 @@ impl Retrainer {
                     f.map(|f| {
                         (
                             f.fingerprint,
-                            f.trained_on,
+                            (f.trained_on, f.groups),
                             TaskModel::ForceStates(Arc::new(f.model)),
                         )
                     })
@@ -753,14 +695,14 @@ impl Retrainer {
                     f.map(|f| {
                         (
                             f.fingerprint,
-                            f.trained_on,
+                            (f.trained_on, f.groups),
                             TaskModel::Segmenter(Arc::new(f.model)),
                         )
                     })
                 }),
             };
             let state = match loaded {
-                Ok(Some((saved, trained_on, model))) if saved == fp => {
+                Ok(Some((saved, (trained_on, groups), model))) if saved == fp => {
                     self.models.insert(
                         task.clone(),
                         TrainedTask {
@@ -768,6 +710,7 @@ impl Retrainer {
                             model,
                             fingerprint: fp,
                             trained_on,
+                            groups,
                         },
                     );
                     SavedState::Fresh
@@ -833,10 +776,13 @@ impl Retrainer {
                     parts_fitted: 0,
                     saved_to: None,
                     summary: format!("{task}: unchanged"),
+                    skipped: Vec::new(),
                 });
                 continue;
             }
-            let ids: Vec<String> = its.iter().map(|i| i.info.id.clone()).collect();
+            let mut ids: Vec<String> = its.iter().map(|i| i.info.id.clone()).collect();
+            let mut groups = Vec::new();
+            let mut skipped = Vec::new();
             let (model, reused, fitted, summary) = match kind {
                 ModelKind::ForceStates => {
                     let series = force_series(&its)?;
@@ -859,6 +805,20 @@ impl Retrainer {
                     (TaskModel::ForceStates(m), h, miss, summary)
                 }
                 ModelKind::Segmentation => {
+                    // Only the sessions with every group the segmenter reads; the others are named.
+                    let (its, uses, left_out) = usable_items(&its, &segmentation_groups());
+                    if its.is_empty() {
+                        return Err(fit_err(
+                            task,
+                            format!(
+                                "no training session has every feature group the segmenter reads: {}",
+                                left_out.join("; ")
+                            ),
+                        ));
+                    }
+                    ids = its.iter().map(|i| i.info.id.clone()).collect();
+                    groups = uses;
+                    skipped = left_out;
                     let labels = surgeme_labels(&its);
                     let trials: Vec<SegTrial> = its
                         .iter()
@@ -904,6 +864,7 @@ impl Retrainer {
                     &fp,
                     &self.params,
                     &ids,
+                    &groups,
                     &model,
                 )?),
                 None => None,
@@ -915,6 +876,7 @@ impl Retrainer {
                     model,
                     fingerprint: fp,
                     trained_on: ids,
+                    groups,
                 },
             );
             out.push(TaskReport {
@@ -925,6 +887,7 @@ impl Retrainer {
                 parts_fitted: fitted,
                 saved_to,
                 summary,
+                skipped,
             });
         }
         // Keep only the parts the current models were built from (memory stays bounded).
@@ -945,6 +908,7 @@ fn save_task_model(
     fp: &Fingerprint,
     params: &RetrainParams,
     ids: &[String],
+    groups: &[GroupUse],
     model: &TaskModel,
 ) -> Result<PathBuf, RetrainError> {
     let name = model_name(task, model.kind());
@@ -960,13 +924,14 @@ fn save_task_model(
             save_model(root, &name, &file)?
         }
         TaskModel::Segmenter(m) => {
-            let file = ModelFile::new(
+            let mut file = ModelFile::new(
                 "segmentation",
                 fp.clone(),
                 &params.segmentation,
                 ids.to_vec(),
                 m.as_ref(),
             );
+            file.groups = groups.to_vec();
             save_model(root, &name, &file)?
         }
     })
