@@ -15,10 +15,11 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::Duration;
+use surgemark::session::dataset::load_dataset;
 use surgemark::train::desk::desk_held_out_params;
 use surgemark::train::evaluate::held_out_tracks;
 use surgemark::train::retrain::{
-    Quiet, RetrainMode, RetrainParams, Retrainer, TrainItem, load_dataset,
+    LoadedItems, Quiet, RetrainMode, RetrainParams, Retrainer, TrainItem,
 };
 
 fn task_dir() -> PathBuf {
@@ -33,7 +34,7 @@ fn bench(c: &mut Criterion) {
     let dir = task_dir();
     let loaded = load_dataset(&dir, None, &mut |_, _| ControlFlow::Continue(()))
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    let items: Vec<TrainItem> = loaded.items;
+    let items: Vec<TrainItem> = LoadedItems::from(loaded).items;
     let task = items.first().map(|i| i.task.clone()).expect("a trial");
     let its: Vec<&TrainItem> = items.iter().filter(|i| i.task == task).collect();
     eprintln!("{}: {} trials of {task}", dir.display(), its.len());
