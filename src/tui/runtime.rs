@@ -536,9 +536,6 @@ pub fn run(mut app: App, loader: LoadFn, first_look: Option<FirstLookFn>) -> any
     let guard = TerminalGuard;
     install_panic_hook(tx.clone());
     let _ = crossterm::execute!(std::io::stdout(), EnableMouseCapture);
-    // The session list first: a terminal that never answers the graphics query (tmux, many SSH terminals)
-    // makes it wait its timeout (2 s), which the user should not wait for.
-    terminal.draw(|f| view::draw(f, &app))?;
     // The graphics query reads the terminal's answer from stdin: before the input thread starts.
     let picker = crate::tui::video::picker(app.config.graphics);
     let frames_tx = tx.clone();

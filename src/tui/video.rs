@@ -259,7 +259,9 @@ impl App {
 /// before the input thread reads stdin), or forces a protocol. Half-blocks when the terminal does not answer.
 pub fn picker(g: Graphics) -> ratatui_image::picker::Picker {
     use ratatui_image::picker::{Picker, ProtocolType};
-    if g == Graphics::Halfblocks {
+    // tmux never answers the graphics query (nor passes it on by default): asking would only make
+    // the start wait the query's timeout (2 s) and swallow the keys typed meanwhile.
+    if g == Graphics::Halfblocks || (g == Graphics::Auto && std::env::var_os("TMUX").is_some()) {
         return Picker::halfblocks();
     }
     let mut p = Picker::from_query_stdio().unwrap_or_else(|_| Picker::halfblocks());
