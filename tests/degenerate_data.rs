@@ -14,18 +14,16 @@ use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use surgemark::annotate::SURGEME_TRACK;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::keymap::Keymap;
 use surgemark::session::dataset::load_dataset;
-use surgemark::train::job::{JobEvent, JobOptions, spawn_job};
 use surgemark::train::retrain::AUTO_SURGEME_TRACK;
 use surgemark::tui::app::{App, Config, Effect, Event, Opened};
-use surgemark::tui::ml::{RetrainKind, RetrainRequest, TrainerState, run_retrain};
+use surgemark::tui::ml::{RetrainKind, TrainerState};
 use surgemark::tui::theme::Theme;
 use surgemark::tui::view;
-use tui_support::press;
+use tui_support::{press, run_jobs};
 
 /// What is wrong with a generated task folder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -383,55 +381,6 @@ proptest! {
             prop_assert!(runs[0].stderr.contains("non-finite sample"), "{}", runs[0].stderr);
         }
     }
-}
-
-/// Run a retrain job as the runtime does (a real job thread, its events fed to the App) and then
-/// every job the App starts after it. Returns the messages shown at the end of each job.
-fn run_jobs(app: &mut App, state: &mut TrainerState, first: RetrainRequest) -> Vec<String> {
-    let mut messages = Vec::new();
-    let mut next = Some(first);
-    while let Some(req) = next.take() {
-        let (tx, rx) = mpsc::channel();
-        let st = std::mem::replace(
-            state,
-            TrainerState::new(None, "tester", Vocabularies::builtin()),
-        );
-        let (stx, srx) = mpsc::channel();
-        let handle = spawn_job(
-            "retrain",
-            JobOptions::default(),
-            move |ev| {
-                let _ = tx.send(ev);
-            },
-            move |ctx| {
-                let mut st = st;
-                let r = run_retrain(&mut st, &req, ctx);
-                let _ = stx.send(st);
-                r
-            },
-        )
-        .expect("job thread");
-        for ev in rx {
-            let last = matches!(ev, JobEvent::Finished { .. });
-            let fx = app.update(Event::Job(ev));
-            if last {
-                next = fx.into_iter().find_map(|e| match e {
-                    Effect::StartRetrain(r) => Some(r),
-                    _ => None,
-                });
-                break;
-            }
-        }
-        handle.join();
-        *state = srx.recv().expect("state back");
-        messages.push(
-            app.message
-                .as_ref()
-                .map(|m| m.text.clone())
-                .unwrap_or_default(),
-        );
-    }
-    messages
 }
 
 /// The TUI on each folder: the first trial open, `R` retrains everything (then the held-out job

@@ -5,16 +5,14 @@
 
 mod tui_support;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::keymap::{Action, Keymap, Mode};
 use surgemark::session::dataset::{Dataset, MANIFEST_FILE};
 use surgemark::session::dataset_init::init_folder;
-use surgemark::train::job::{JobEvent, JobOptions, spawn_job};
 use surgemark::tui::app::{App, Config, Effect, Event, Opened};
-use surgemark::tui::ml::{RetrainRequest, TrainerState, run_retrain};
+use surgemark::tui::ml::TrainerState;
 use surgemark::tui::theme::Theme;
-use tui_support::{message, press};
+use tui_support::{message, press, run_jobs};
 
 /// Three simulated suturing trials with their annotations, and no manifest.
 fn folder_without_manifest(dir: &Path) -> Vec<PathBuf> {
@@ -31,49 +29,6 @@ fn folder_without_manifest(dir: &Path) -> Vec<PathBuf> {
         out.push(dir.join(format!("{id}.mcap")));
     }
     out
-}
-
-/// Run a retrain job and the jobs it queues (the held-out tracks) to the end, feeding their events to the App.
-fn run_jobs(app: &mut App, state: &mut TrainerState, first: RetrainRequest) -> Vec<String> {
-    let mut messages = Vec::new();
-    let mut next = Some(first);
-    while let Some(req) = next.take() {
-        let (tx, rx) = mpsc::channel();
-        let st = std::mem::replace(
-            state,
-            TrainerState::new(None, "tester", Vocabularies::builtin()),
-        );
-        let (stx, srx) = mpsc::channel();
-        let handle = spawn_job(
-            "retrain",
-            JobOptions::default(),
-            move |ev| {
-                let _ = tx.send(ev);
-            },
-            move |ctx| {
-                let mut st = st;
-                let r = run_retrain(&mut st, &req, ctx);
-                let _ = stx.send(st);
-                r
-            },
-        )
-        .expect("job thread");
-        for ev in rx {
-            let last = matches!(ev, JobEvent::Finished { .. });
-            let fx = app.update(Event::Job(ev));
-            if last {
-                next = fx.into_iter().find_map(|e| match e {
-                    Effect::StartRetrain(r) => Some(r),
-                    _ => None,
-                });
-                break;
-            }
-        }
-        handle.join();
-        *state = srx.recv().expect("state back");
-        messages.push(message(app));
-    }
-    messages
 }
 
 #[test]

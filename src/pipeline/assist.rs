@@ -461,28 +461,9 @@ impl Lattice {
             let mut i = first;
             while i < n && lo(i) <= t {
                 if hi(i) >= t {
-                    let c = &chains[i];
                     let l = taps[i].label;
                     for b in 0..k {
-                        let mut best = f64::NEG_INFINITY;
-                        let mut arg = u32::MAX;
-                        for a in 0..k {
-                            let v = delta[i * k + a] + c.within[a * k + b];
-                            if v > best {
-                                best = v;
-                                arg = (i * k + a) as u32;
-                            }
-                        }
-                        if i > 0 {
-                            let p = &chains[i - 1];
-                            for a in 0..k {
-                                let v = delta[(i - 1) * k + a] + p.exit[a] + c.entry[b];
-                                if v > best {
-                                    best = v;
-                                    arg = ((i - 1) * k + a) as u32;
-                                }
-                            }
-                        }
+                        let (best, arg) = best_into(&chains, &delta, i, b, k);
                         if best > f64::NEG_INFINITY {
                             next[i * k + b] = best + self.score(t, l, b);
                             bp[i * k + b] = arg;
@@ -579,27 +560,8 @@ impl Lattice {
             let first = (n + t).saturating_sub(t_len);
             let last = t.min(n - 1);
             for i in first..=last {
-                let c = &chains[i];
                 for b in 0..k {
-                    let mut best = f64::NEG_INFINITY;
-                    let mut arg = u32::MAX;
-                    for a in 0..k {
-                        let v = delta[i * k + a] + c.within[a * k + b];
-                        if v > best {
-                            best = v;
-                            arg = (i * k + a) as u32;
-                        }
-                    }
-                    if i > 0 {
-                        let p = &chains[i - 1];
-                        for a in 0..k {
-                            let v = delta[(i - 1) * k + a] + p.exit[a] + c.entry[b];
-                            if v > best {
-                                best = v;
-                                arg = ((i - 1) * k + a) as u32;
-                            }
-                        }
-                    }
+                    let (best, arg) = best_into(&chains, &delta, i, b, k);
                     if best > f64::NEG_INFINITY {
                         next[i * k + b] = best + self.score(t, seq[i], b);
                         bp[i * k + b] = arg;
@@ -834,6 +796,34 @@ impl Lattice {
         }
         out
     }
+}
+
+/// The best way into sub-state `b` of segment `i` of a left-to-right chain of segments, from the
+/// scores `delta` of the frame before (segment-major, `k` sub-states each): a move within segment
+/// i, or the exit of segment i − 1 and the entry of i. Returns the score and the state it came
+/// from (`u32::MAX` with −∞ when there is none).
+fn best_into(chains: &[LabelChain], delta: &[f64], i: usize, b: usize, k: usize) -> (f64, u32) {
+    let c = &chains[i];
+    let mut best = f64::NEG_INFINITY;
+    let mut arg = u32::MAX;
+    for a in 0..k {
+        let v = delta[i * k + a] + c.within[a * k + b];
+        if v > best {
+            best = v;
+            arg = (i * k + a) as u32;
+        }
+    }
+    if i > 0 {
+        let p = &chains[i - 1];
+        for a in 0..k {
+            let v = delta[(i - 1) * k + a] + p.exit[a] + c.entry[b];
+            if v > best {
+                best = v;
+                arg = ((i - 1) * k + a) as u32;
+            }
+        }
+    }
+    (best, arg)
 }
 
 /// The moves of one label's chain of sub-states in a forced alignment.

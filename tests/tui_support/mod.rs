@@ -1,12 +1,15 @@
 //! Shared by the TUI tests: in-memory sessions and an App driven by keys through the real default keymap.
 #![allow(dead_code)] // each test crate uses a different part
 
+use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::keymap::{Chord, Keymap};
 use surgemark::session::{
     Arm, Channel, ChannelRef, Group, GroupChannels, Session, SessionMeta, Skill, Stream,
 };
+use surgemark::train::job::{JobEvent, JobOptions, spawn_job};
 use surgemark::tui::app::{App, Config, Effect, Event, Opened};
+use surgemark::tui::ml::{RetrainRequest, TrainerState, run_retrain};
 use surgemark::tui::theme::Theme;
 
 pub const S: i64 = 1_000_000_000;
@@ -212,4 +215,48 @@ pub fn message(app: &App) -> String {
 pub fn cursor_s(app: &App) -> f64 {
     let d = app.doc().expect("a session is open");
     ms(d.rel_s(d.view.cursor))
+}
+
+/// Run a retrain job as the runtime does (a real job thread, its events fed to the App) and then
+/// every job the App starts after it. Returns the message shown at the end of each job.
+pub fn run_jobs(app: &mut App, state: &mut TrainerState, first: RetrainRequest) -> Vec<String> {
+    let mut messages = Vec::new();
+    let mut next = Some(first);
+    while let Some(req) = next.take() {
+        let (tx, rx) = mpsc::channel();
+        let st = std::mem::replace(
+            state,
+            TrainerState::new(None, "tester", Vocabularies::builtin()),
+        );
+        let (stx, srx) = mpsc::channel();
+        let handle = spawn_job(
+            "retrain",
+            JobOptions::default(),
+            move |ev| {
+                let _ = tx.send(ev);
+            },
+            move |ctx| {
+                let mut st = st;
+                let r = run_retrain(&mut st, &req, ctx);
+                let _ = stx.send(st);
+                r
+            },
+        )
+        .expect("job thread");
+        for ev in rx {
+            let last = matches!(ev, JobEvent::Finished { .. });
+            let fx = app.update(Event::Job(ev));
+            if last {
+                next = fx.into_iter().find_map(|e| match e {
+                    Effect::StartRetrain(r) => Some(r),
+                    _ => None,
+                });
+                break;
+            }
+        }
+        handle.join();
+        *state = srx.recv().expect("state back");
+        messages.push(message(app));
+    }
+    messages
 }
