@@ -12,6 +12,7 @@ pub mod figure;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod keymap;
+pub mod lines;
 pub mod pipeline;
 pub mod session;
 pub mod simulate;

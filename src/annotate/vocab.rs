@@ -8,6 +8,7 @@
 //! Every error names the file and the line.
 
 use super::model::TrackKind;
+use crate::lines::line_of;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -196,15 +197,6 @@ struct FileTemplate {
 
 fn one() -> usize {
     1
-}
-
-/// 1-based line of a byte offset.
-fn line_of(text: &str, offset: usize) -> usize {
-    text.as_bytes()[..offset.min(text.len())]
-        .iter()
-        .filter(|&&b| b == b'\n')
-        .count()
-        + 1
 }
 
 impl Vocabularies {

@@ -22,6 +22,7 @@ pub mod key;
 pub use action::Action;
 pub use key::{Chord, Key};
 
+use crate::lines::line_of;
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -314,14 +315,6 @@ pub fn user_keymap_path() -> Option<PathBuf> {
 type RawEntry = (Spanned<String>, Spanned<toml::Value>);
 
 type RawKeymap = BTreeMap<Spanned<String>, BTreeMap<Spanned<String>, Spanned<toml::Value>>>;
-
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())]
-        .bytes()
-        .filter(|&b| b == b'\n')
-        .count()
-        + 1
-}
 
 fn parse(text: &str, file: &str, depth: usize) -> Result<Keymap, KeymapErrors> {
     let err =

@@ -36,6 +36,7 @@
 //! arm or group, a bad value or field syntax. [`ChannelMap::check_topics`] adds the topics no recording has.
 
 use super::{Arm, Group, Stream};
+use crate::lines::line_of;
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -211,14 +212,6 @@ impl fmt::Display for MapErrors {
         }
         Ok(())
     }
-}
-
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())]
-        .bytes()
-        .filter(|&b| b == b'\n')
-        .count()
-        + 1
 }
 
 /// A group name as written in a map (`linear_velocity`, `linear velocity`, `Jaw`).
