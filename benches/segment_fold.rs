@@ -72,6 +72,7 @@ fn bench(c: &mut Criterion) {
                     &config,
                     name,
                     &params,
+                    &[],
                     &mut Quiet,
                 )
                 .expect("the fold trains");

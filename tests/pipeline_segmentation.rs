@@ -646,3 +646,93 @@ fn few_trials_decode_with_their_own_sequences_many_with_bigrams() {
         assert!(seqs.contains(&seq), "{}: decoded {seq:?}", t.id);
     }
 }
+
+/// A new set-up: one arm's tool-tip positions, or both each its own way, moved by a constant 2 cm
+/// (another port placement or robot frame). The quick and hybrid segmenters align the positions
+/// to the model before decoding (`SegmentationParams::align_positions`), so every frame's label
+/// stays as it was; without the alignment the same move changes them. The moved trial's novelty
+/// is higher and names a position.
+#[test]
+fn a_constant_arm_offset_of_2_cm_changes_nothing_the_segmenters_decode() {
+    let (train, test, labels) = trials(1, Task::Suturing);
+    let quiet = &mut |_| ControlFlow::Continue(());
+    // (first column, offset in metres): PSM1 at columns 0–2, PSM2 at 7–9.
+    let moves: [&[(usize, [f64; 3])]; 3] = [
+        &[(0, [0.02, 0.0, 0.0])],
+        &[(7, [0.0, -0.02, 0.0])],
+        &[(0, [0.0, 0.0, 0.02]), (7, [-0.014, 0.014, 0.0])],
+    ];
+    let moved = |x: &surgemark::core::linalg::Matrix, m: &[(usize, [f64; 3])]| {
+        let mut y = x.clone();
+        for &(c, by) in m {
+            for t in 0..y.rows() {
+                for (k, b) in by.iter().enumerate() {
+                    y.set(t, c + k, y.get(t, c + k) + b);
+                }
+            }
+        }
+        y
+    };
+    let mut hybrid = SegmentationParams::hybrid();
+    hybrid.emission_weights = vec![0.05];
+    hybrid.gaussian_ratios = vec![1.0];
+    hybrid.insertion_penalties = vec![2.0];
+    if let Some(fc) = hybrid.frame_classifier.as_mut() {
+        fc.mlp.max_epochs = 2;
+    }
+    assert_eq!(SegmentationParams::quick().align_positions, TIP_POSITIONS);
+    assert_eq!(hybrid.align_positions, TIP_POSITIONS);
+    for (name, params) in [("quick", SegmentationParams::quick()), ("hybrid", hybrid)] {
+        let m = params.fit(&train, &labels, quiet).expect("fit");
+        assert_eq!(m.position_reference.len(), 6, "{name}");
+        for t in &test[..4] {
+            let base = m.segment(&t.features).expect("segment");
+            for mv in moves {
+                let x = moved(&t.features, mv);
+                assert_eq!(
+                    base,
+                    m.segment(&x).expect("segment"),
+                    "{name} {}: {mv:?}",
+                    t.id
+                );
+            }
+        }
+    }
+    // Without the alignment the model reads the positions as recorded, and the move costs labels.
+    let raw = SegmentationParams {
+        align_positions: Vec::new(),
+        ..SegmentationParams::quick()
+    }
+    .fit(&train, &labels, quiet)
+    .expect("fit");
+    assert!(raw.position_reference.is_empty());
+    let changed: usize = test
+        .iter()
+        .map(|t| {
+            let a = raw.segment(&t.features).expect("segment");
+            let b = raw.segment(&moved(&t.features, moves[0])).expect("segment");
+            a.iter().zip(&b).filter(|(x, y)| x != y).count()
+        })
+        .sum();
+    let frames: usize = test.iter().map(|t| t.features.rows()).sum();
+    assert!(
+        changed * 20 > frames,
+        "{changed} of {frames} frames changed without the alignment"
+    );
+    // The novelty sees the new set-up that the decoding ignores.
+    let m = SegmentationParams::quick()
+        .fit(&train, &labels, quiet)
+        .expect("fit");
+    let t = &test[0];
+    let before = m.novelty(&t.features).expect("novelty").expect("spread");
+    let after = m
+        .novelty(&moved(&t.features, moves[0]))
+        .expect("novelty")
+        .expect("spread");
+    assert!(after.z > before.z + 1.0, "{before:?} → {after:?}");
+    let name = m.feature_name(after.column);
+    assert!(
+        name.contains("PSM1 position") || name.contains("tool-tip distance"),
+        "{name}"
+    );
+}

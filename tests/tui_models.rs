@@ -847,6 +847,28 @@ fn after_a_retrain_the_review_panel_marks_held_out_scores() {
         .find(|l| l.trim_start().starts_with("POOLED"))
         .expect("pooled row");
     assert!(pooled.ends_with("  held out"), "{pooled}");
+    // How far the session is from the trials of the model that left its surgeon out: a simulated
+    // session of the same set-up is like them; with fewer than three of them the panel says so.
+    let novelty = f
+        .app
+        .ml
+        .review
+        .iter()
+        .find(|l| l.trim_start().starts_with("this session ("))
+        .unwrap_or_else(|| panic!("a novelty line: {:?}", f.app.ml.review));
+    let head = format!("this session (held out (leave-one-user-out, user {surgeon})): ");
+    let expected = if s.trained_on.len() >= 3 {
+        "like its training trials (largest z "
+    } else {
+        "not compared with its model's training trials (fewer than three)"
+    };
+    assert!(
+        novelty
+            .trim_start()
+            .starts_with(&format!("{head}{expected}")),
+        "{} trials: {novelty}",
+        s.trained_on.len()
+    );
     let saved = f
         ._dir
         .path()

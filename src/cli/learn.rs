@@ -178,6 +178,12 @@ pub struct EvaluateArgs {
     /// automatic segments per confidence bin.
     #[arg(long)]
     pub calibration: bool,
+    /// Move one arm's tool-tip positions of every held-out session by a constant offset before it
+    /// is segmented, `ARM:dx,dy,dz` in metres (e.g. `PSM1:0.02,0,0`; repeat the flag for both
+    /// arms): how the segmenters fare on a new set-up (another port placement or robot frame).
+    /// The training sessions are not moved.
+    #[arg(long, value_name = "ARM:DX,DY,DZ", value_parser = crate::train::evaluate::PositionShift::parse)]
+    pub shift_positions: Vec<crate::train::evaluate::PositionShift>,
     #[command(flatten)]
     pub sharding: super::shard::ShardArgs,
 }
@@ -435,6 +441,7 @@ pub fn evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
                         &config,
                         method,
                         params,
+                        &a.shift_positions,
                         &mut report,
                     )
                     .with_context(|| format!("evaluating the {method} segmenter of {task}"))?,
@@ -765,6 +772,10 @@ pub(super) struct SegmentedSession {
     task: String,
     path: String,
     tracks: Vec<SegmentedTrack>,
+    /// How far the session is from the trials of the segmenter that made its surgeme track
+    /// (`pipeline::novelty`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    novelty: Option<crate::pipeline::novelty::NamedNovelty>,
 }
 
 /// The manual track an automatic one is scored against: `surgemes` for the surgeme tracks, the
@@ -877,6 +888,15 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             .get(&i.task)
             .and_then(|h| h.sessions.get(&i.info.id));
         let mut provenance = Vec::new();
+        let segmenter = match (held.and_then(|h| h.model), held_out.get(&i.task), &m.model) {
+            (Some(k), Some(h), _) => h.models.get(k),
+            (None, _, TaskModel::Segmenter(s)) if held.is_none() => Some(s.as_ref()),
+            _ => None,
+        };
+        let novelty = match segmenter {
+            Some(s) => retrain::session_novelty(s, &i.session)?,
+            None => None,
+        };
         match held {
             Some(h) => {
                 ann.tracks = h.tracks.clone();
@@ -935,6 +955,7 @@ pub fn segment(a: SegmentArgs) -> anyhow::Result<()> {
             task: i.task.clone(),
             path: path.display().to_string(),
             tracks,
+            novelty,
         };
         if !a.json && sharded.is_none() {
             print_segmented(&row);
@@ -962,6 +983,9 @@ fn print_segmented(row: &SegmentedSession) {
                 .map(|x| format!(", accuracy {x:.3} against the manual track"))
                 .unwrap_or_default()
         );
+    }
+    if let Some(n) = &row.novelty {
+        println!("  {}", n.describe());
     }
 }
 

@@ -36,6 +36,8 @@ pub struct SessionAssist {
     pub times_ns: Vec<i64>,
     /// Where the model comes from ("held out (leave-one-user-out, user B)", ...).
     pub provenance: String,
+    /// How far the recording is from that model's training trials (`pipeline::novelty`).
+    pub novelty: Option<crate::pipeline::novelty::NamedNovelty>,
 }
 
 /// An automatic track as segments with confidences on the annotation clock.

@@ -134,6 +134,19 @@ fn group_width(group: Group) -> Option<usize> {
     }
 }
 
+/// The first feature column of `(arm, group)` in the frames [`extract`] makes of `groups`, when
+/// every group before it has a fixed width; `None` when it is not in `groups`.
+pub fn group_column(groups: &[(Arm, Group)], arm: Arm, group: Group) -> Option<usize> {
+    let mut col = 0;
+    for &(a, g) in groups {
+        if (a, g) == (arm, group) {
+            return Some(col);
+        }
+        col += group_width(g)?;
+    }
+    None
+}
+
 /// The feature columns of `groups` on the clock of the first group's stream.
 pub fn extract(session: &Session, groups: &[(Arm, Group)]) -> Result<Frames, FeatureError> {
     let sid = || session.meta.id.clone();

@@ -7,6 +7,7 @@ pub mod force_states;
 pub mod generative;
 pub mod gesture_skill;
 pub mod labels;
+pub mod novelty;
 pub mod protocol;
 pub mod review;
 pub mod segmentation;

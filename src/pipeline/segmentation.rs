@@ -137,6 +137,17 @@ pub struct SegmentationParams {
     /// [`EXEMPLAR_TRIALS`].
     #[serde(default)]
     pub exemplar_trials: usize,
+    /// Position 3-vectors (their first column) aligned to the model before a recording is decoded,
+    /// so that a constant offset of an arm's positions (another port placement, another set-up,
+    /// another lab's robot frame) changes nothing the model decodes. Each recording's positions are
+    /// first moved so that their mean is the training trials' mean
+    /// ([`Segmenter::position_reference`]), then decoded once, then moved by one hard-EM step of
+    /// the translation's likelihood under the decoded sub-states (`Segmenter::alignment_step`),
+    /// and decoded again: a constant offset of the input changes neither step. With
+    /// `segmentation_groups()` [`TIP_POSITIONS`] are the two tool tips. The model is trained on
+    /// the positions as recorded. Empty: positions as recorded (models saved before it existed).
+    #[serde(default)]
+    pub align_positions: Vec<usize>,
 }
 
 fn gaussian_emission() -> Emission {
@@ -230,6 +241,10 @@ impl Default for FrameClassifierParams {
 /// 83.8 %, edit 86.6 → 87.7; quick suturing 79.4 → 80.8 %, knot tying 82.6 → 83.8 %.
 pub const TIP_DISTANCE: (usize, usize) = (0, 7);
 pub const TIP_SPEEDS: [usize; 2] = [3, 10];
+/// The two tool tips' positions on `features::segmentation_groups()` (PSM1 at columns 0–2, PSM2
+/// at 7–9), which the quick and hybrid segmenters align to the model before decoding
+/// ([`SegmentationParams::align_positions`]).
+pub const TIP_POSITIONS: [usize; 2] = [0, 7];
 
 /// Segment insertion penalties q (log score added per change of label,
 /// [`LabelledHmm::decode_emissions_with_insertion`]) the quick and hybrid segmenters' inner CV
@@ -256,6 +271,7 @@ impl SegmentationParams {
             emission_weights: vec![0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.5, 1.0],
             insertion_penalties: QUICK_INSERTION_PENALTIES.to_vec(),
             exemplar_trials: EXEMPLAR_TRIALS,
+            align_positions: TIP_POSITIONS.to_vec(),
             ..SegmentationParams::default()
         }
     }
@@ -286,6 +302,7 @@ impl SegmentationParams {
             distances: vec![TIP_DISTANCE],
             norms: TIP_SPEEDS.to_vec(),
             exemplar_trials: EXEMPLAR_TRIALS,
+            align_positions: TIP_POSITIONS.to_vec(),
             ..SegmentationParams::default()
         }
     }
@@ -449,6 +466,30 @@ fn model_features<'a>(x: &'a Matrix, p: &SegmentationParams) -> Cow<'a, Matrix> 
     Cow::Owned(trial_features(&d, p.per_trial).into_owned())
 }
 
+/// The columns of the 3-vectors starting at `starts`, those below `d`.
+fn position_columns(starts: &[usize], d: usize) -> Vec<usize> {
+    starts
+        .iter()
+        .flat_map(|&a| a..a + 3)
+        .filter(|&j| j < d)
+        .collect()
+}
+
+/// A sub-state's Gaussian mean and the diagonal of its covariance.
+type StateMoments = (Vec<f64>, Vec<f64>);
+
+/// Add `by` to every row of column `j`.
+fn shift_column(x: &mut Matrix, j: usize, by: f64) {
+    for t in 0..x.rows() {
+        x.set(t, j, x.get(t, j) + by);
+    }
+}
+
+/// Mean of column `j` over the rows of `x` (0 for no rows).
+fn column_mean(x: &Matrix, j: usize) -> f64 {
+    (0..x.rows()).map(|t| x.get(t, j)).sum::<f64>() / x.rows().max(1) as f64
+}
+
 /// Moving average of every column over ±`h` rows (the window shrinks at the ends).
 pub fn moving_average(x: &Matrix, h: usize) -> Matrix {
     if h == 0 || x.rows() == 0 {
@@ -535,6 +576,7 @@ impl Default for SegmentationParams {
             insertion_penalties: Vec::new(),
             emission: Emission::Gaussian,
             exemplar_trials: 0,
+            align_positions: Vec::new(),
         }
     }
 }
@@ -604,6 +646,16 @@ pub struct Segmenter {
     /// (more trials, and models saved before it existed).
     #[serde(default)]
     pub exemplars: Vec<Vec<usize>>,
+    /// The training trials' per-trial summaries of the model's input features, against which a
+    /// recording is scored for how far it is from them ([`novelty`](Self::novelty)). `None`:
+    /// fewer than three training trials, or models saved before it existed.
+    #[serde(default)]
+    pub spread: Option<crate::pipeline::novelty::TrialSpread>,
+    /// Per column of `params.align_positions`' 3-vectors: the mean over the training trials of
+    /// each trial's mean position, where the alignment starts a recording from. Empty:
+    /// no alignment (models saved before it existed).
+    #[serde(default)]
+    pub position_reference: Vec<f64>,
 }
 
 /// Models fitted on at most this many annotated trials decode with their trials' own label
@@ -1138,6 +1190,14 @@ impl SegmentationParams {
             .map(|t| model_features(&t.features, self))
             .collect();
         let standardiser = Standardiser::fit(raw.iter().map(|x| x.as_ref()));
+        let spread = crate::pipeline::novelty::TrialSpread::fit(raw.iter().map(|x| x.as_ref()));
+        let position_reference = position_columns(&self.align_positions, standardiser.dims())
+            .into_iter()
+            .map(|j| {
+                let means: Vec<f64> = raw.iter().map(|x| column_mean(x, j)).collect();
+                means.iter().sum::<f64>() / means.len().max(1) as f64
+            })
+            .collect();
         let xs: Vec<Matrix> = raw.iter().map(|x| standardiser.transform(x)).collect();
         drop(raw);
         let mut pieces = Vec::new();
@@ -1187,6 +1247,8 @@ impl SegmentationParams {
             adapt_frames: None,
             insertion_penalty: 0.0,
             exemplars: Vec::new(),
+            spread,
+            position_reference,
         })
     }
 }
@@ -1380,13 +1442,35 @@ impl Segmenter {
             ));
         }
         let features = finite_features(features, "")?;
-        let features = features.as_ref();
-        let x = downsample_rows(
-            &self
-                .standardiser
-                .transform(&model_features(features, &self.params)),
-            self.factor,
-        );
+        let cols = position_columns(&self.params.align_positions, features.cols());
+        if cols.is_empty() || self.position_reference.len() != cols.len() || features.rows() == 0 {
+            return self.parts_of(&features);
+        }
+        // The positions aligned to the model (`align`): from the training trials' mean, then one
+        // step toward the translation the model's own decoding of the trial explains best.
+        let mut x = features.into_owned();
+        for (&j, &reference) in cols.iter().zip(&self.position_reference) {
+            let by = reference - column_mean(&x, j);
+            shift_column(&mut x, j, by);
+        }
+        let start = self.parts_of(&x)?;
+        let path = self
+            .hmm
+            .decode_emissions_with_insertion(
+                &start.combine(self.gaussian_ratio),
+                self.emission_weight,
+                self.insertion_penalty,
+            )?
+            .states;
+        for (j, by) in self.alignment_step(&start.x, &path, &cols) {
+            shift_column(&mut x, j, by);
+        }
+        self.parts_of(&x)
+    }
+
+    /// [`emission_parts`](Self::emission_parts) of features as they are.
+    fn parts_of(&self, features: &Matrix) -> Result<EmissionParts, SegmentationError> {
+        let x = self.model_input(features);
         let scaled = match &self.frame_model {
             None => None,
             Some(fm) => Some(self.scaled_likelihoods(fm, &x)?),
@@ -1406,6 +1490,52 @@ impl Segmenter {
             frames: x.rows(),
             x,
         })
+    }
+
+    /// One hard-EM step of the positions' translation (`SegmentationParams::align_positions`):
+    /// with the decoded sub-state path sₜ fixed, the maximum-likelihood shift of column j under
+    /// the sub-states' Gaussians, per axis, δⱼ = Σₜ (xₜⱼ − μ_{sₜ,j}) / σ²_{sₜ,jj} / Σₜ 1 / σ²_{sₜ,jj}
+    /// (standardised units: the precision-weighted mean residual; Gauvain & Lee 1994's mean
+    /// adaptation with one shift shared by every state and no prior). Returns the raw-unit moves
+    /// −δⱼ · stdⱼ of `cols`.
+    fn alignment_step(&self, input: &Matrix, path: &[usize], cols: &[usize]) -> Vec<(usize, f64)> {
+        let kk = self.hmm.substates();
+        // Per sub-state on the path: its mean and the diagonal of its covariance.
+        let mut moments: std::collections::HashMap<usize, Option<StateMoments>> =
+            std::collections::HashMap::new();
+        for &s in path {
+            moments.entry(s).or_insert_with(|| {
+                self.hmm.gaussian(s / kk, s % kk).map(|g| {
+                    let (c, d) = (g.covariance(), g.mean().len());
+                    (g.mean().to_vec(), (0..d).map(|j| c[j * d + j]).collect())
+                })
+            });
+        }
+        let mut out = Vec::new();
+        for &j in cols {
+            let (mut num, mut den) = (0.0, 0.0);
+            for (t, s) in path.iter().enumerate() {
+                if let Some(Some((mean, var))) = moments.get(s) {
+                    num += (input.get(t, j) - mean[j]) / var[j];
+                    den += 1.0 / var[j];
+                }
+            }
+            if den > 0.0 && num.is_finite() {
+                out.push((j, -num / den * self.standardiser.std[j]));
+            }
+        }
+        out
+    }
+
+    /// A trial's raw features as the Gaussian sub-states and the classifier see them: derived
+    /// columns, trial normalisation, the training fold's standardisation, downsampled.
+    fn model_input(&self, features: &Matrix) -> Matrix {
+        downsample_rows(
+            &self
+                .standardiser
+                .transform(&model_features(features, &self.params)),
+            self.factor,
+        )
     }
 
     /// Hybrid emissions (Bourlard & Morgan 1994, ch. 7): ln p(xₜ | label) = ln p(label | xₜ) −
@@ -1509,6 +1639,55 @@ impl Segmenter {
             p.adapt_frames = Vec::new();
         }
         p
+    }
+
+    /// How far the recording `features` (raw, as [`segment`](Self::segment) takes them) is from
+    /// the trials this model was fitted on, in the model's input features before the positions
+    /// are aligned (`pipeline::novelty`): an arm offset that the alignment makes harmless is
+    /// still reported, since it says the set-up differs. `None` when the model keeps no
+    /// summary of its trials.
+    pub fn novelty(
+        &self,
+        features: &Matrix,
+    ) -> Result<Option<crate::pipeline::novelty::Novelty>, SegmentationError> {
+        let Some(spread) = &self.spread else {
+            return Ok(None);
+        };
+        let f = finite_features(features, "")?;
+        Ok(spread.novelty(&model_features(f.as_ref(), &self.params)))
+    }
+
+    /// What column `j` of the model's input features is, for a person: on
+    /// `features::segmentation_groups()` "PSM1 position y", "PSM2 jaw", "PSM1–PSM2 tool-tip
+    /// distance", "PSM1 speed"; "feature j" past them.
+    pub fn feature_name(&self, j: usize) -> String {
+        let mut names: Vec<String> = Vec::new();
+        for (arm, group) in crate::pipeline::features::segmentation_groups() {
+            match group {
+                crate::session::Group::Jaw => names.push(format!("{arm} jaw")),
+                g => names.extend(["x", "y", "z"].map(|a| format!("{arm} {} {a}", g.name()))),
+            }
+        }
+        let arm_of = |c: usize| {
+            names
+                .get(c)
+                .and_then(|n| n.split(' ').next())
+                .unwrap_or("?")
+                .to_string()
+        };
+        let derived = self.params.distances.len() + self.params.norms.len();
+        let raw = self.standardiser.dims().saturating_sub(derived);
+        if j < raw {
+            return names.get(j).cloned().unwrap_or(format!("feature {j}"));
+        }
+        let k = j - raw;
+        if let Some(&(a, b)) = self.params.distances.get(k) {
+            return format!("{}–{} tool-tip distance", arm_of(a), arm_of(b));
+        }
+        match self.params.norms.get(k - self.params.distances.len()) {
+            Some(&a) => format!("{} speed", arm_of(a)),
+            None => format!("feature {j}"),
+        }
     }
 
     /// One label per frame of `features` (at the trial's own rate): with [`exemplars`](Self::exemplars)

@@ -787,6 +787,13 @@ fn session_assists(
                 continue;
             }
         };
+        let novelty = match seg.novelty(&frames.data) {
+            Ok(n) => n.map(|n| n.named(seg.feature_name(n.column))),
+            Err(e) => {
+                done.notes.push(format!("{id}: novelty: {e}"));
+                None
+            }
+        };
         match seg.lattice(&frames.data) {
             Ok(lattice) => {
                 done.assist.insert(
@@ -797,6 +804,7 @@ fn session_assists(
                             labels: seg.labels.clone(),
                             times_ns: frames.times_ns,
                             provenance,
+                            novelty,
                         }),
                         base,
                     ),

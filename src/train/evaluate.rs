@@ -6,6 +6,7 @@
 //! whether it is held out.
 
 use crate::annotate::{SURGEME_TRACK, Track, TrackKind};
+use crate::core::linalg::Matrix;
 use crate::core::progress::Progress;
 use crate::pipeline::features::GroupList;
 use crate::pipeline::force_states::{
@@ -451,6 +452,60 @@ pub fn evaluate_force(
     Ok(results)
 }
 
+/// A constant offset added to one arm's tool-tip positions of every held-out session before it is
+/// segmented (`evaluate --shift-positions`): what another port placement or another set-up does to
+/// a recording. The training sessions are left as they are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionShift {
+    pub arm: crate::session::Arm,
+    /// Metres along the x, y and z of the arm's own frame.
+    pub by_m: [f64; 3],
+}
+
+impl PositionShift {
+    /// `ARM:dx,dy,dz` (metres), e.g. `PSM1:0.02,0,0`.
+    pub fn parse(s: &str) -> Result<PositionShift, String> {
+        let (arm, v) = s
+            .split_once(':')
+            .ok_or_else(|| format!("{s:?}: expected ARM:dx,dy,dz in metres, e.g. PSM1:0.02,0,0"))?;
+        let arm = crate::session::Arm::parse(arm.trim()).ok_or_else(|| {
+            format!("{s:?}: unknown arm {arm:?} (PSM1, PSM2, PSM3, MTML, MTMR, ECM)")
+        })?;
+        let v: Vec<f64> = v
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("{s:?}: {e}"))?;
+        let by_m: [f64; 3] = v
+            .try_into()
+            .map_err(|_| format!("{s:?}: expected three offsets dx,dy,dz"))?;
+        if by_m.iter().any(|x| !x.is_finite()) {
+            return Err(format!("{s:?}: offsets must be finite"));
+        }
+        Ok(PositionShift { arm, by_m })
+    }
+}
+
+/// `x` (the frames of `segmentation_groups()`) with every shift added to its arm's position columns.
+pub fn shifted_positions(x: &Matrix, shifts: &[PositionShift]) -> Result<Matrix, String> {
+    let groups = crate::pipeline::features::segmentation_groups();
+    let mut out = x.clone();
+    for s in shifts {
+        let col = crate::pipeline::features::group_column(
+            &groups,
+            s.arm,
+            crate::session::Group::Position,
+        )
+        .ok_or_else(|| format!("{} has no position among the segmentation features", s.arm))?;
+        for t in 0..out.rows() {
+            for (k, d) in s.by_m.iter().enumerate() {
+                out.set(t, col + k, out.get(t, col + k) + d);
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// `surgemark evaluate` of a surgeme task with the grammar-HMM segmenter: per fold the segmenter
 /// fitted on the training sessions with a manual surgeme track (its emission weight by inner
 /// cross-validation on those alone), scored on the labelled test sessions.
@@ -463,6 +518,7 @@ pub fn evaluate_segmentation(
     config: &ReviewConfig,
     method: &str,
     params: &SegmentationParams,
+    shifts: &[PositionShift],
     report: &mut dyn Report,
 ) -> Result<Vec<MethodResult>, RetrainError> {
     let labels = surgeme_labels(items);
@@ -493,7 +549,13 @@ pub fn evaluate_segmentation(
             let Some(truth) = &t.truth else {
                 return Ok(None);
             };
-            let pred = model.segment(&t.features).map_err(|e| fit_err(task, e))?;
+            let pred = if shifts.is_empty() {
+                model.segment(&t.features)
+            } else {
+                let x = shifted_positions(&t.features, shifts).map_err(|e| fit_err(task, e))?;
+                model.segment(&x)
+            }
+            .map_err(|e| fit_err(task, e))?;
             Ok(Some(ReviewTrial {
                 session: t.id.clone(),
                 reference: truth.clone(),
@@ -890,4 +952,55 @@ pub fn held_out_tracks_of_folds(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod shift_tests {
+    use super::*;
+    use crate::session::Arm;
+
+    #[test]
+    fn position_shifts_parse_and_move_only_their_arm() {
+        let s = PositionShift::parse("PSM2:0.02, 0,-0.01").unwrap();
+        assert_eq!(
+            s,
+            PositionShift {
+                arm: Arm::PSM2,
+                by_m: [0.02, 0.0, -0.01]
+            }
+        );
+        for bad in [
+            "PSM1",
+            "PSM9:0,0,0",
+            "PSM1:0,0",
+            "PSM1:0,0,x",
+            "PSM1:0,0,inf",
+        ] {
+            let e = PositionShift::parse(bad).unwrap_err();
+            assert!(e.contains(bad), "{bad}: {e}");
+        }
+        // 14 columns of `segmentation_groups()`: PSM1 position 0–2, velocity 3–5, jaw 6, PSM2 7–13.
+        let x = Matrix::new(2, 14, (0..28).map(|v| v as f64).collect()).unwrap();
+        let y = shifted_positions(&x, &[s]).unwrap();
+        for t in 0..2 {
+            for j in 0..14 {
+                let want = x.get(t, j)
+                    + if (7..10).contains(&j) {
+                        s.by_m[j - 7]
+                    } else {
+                        0.0
+                    };
+                assert_eq!(y.get(t, j), want, "row {t} column {j}");
+            }
+        }
+        let e = shifted_positions(
+            &x,
+            &[PositionShift {
+                arm: Arm::ECM,
+                by_m: [0.0; 3],
+            }],
+        )
+        .unwrap_err();
+        assert!(e.contains("ECM"), "{e}");
+    }
 }

@@ -975,6 +975,22 @@ pub struct TimedTap {
     pub label: String,
 }
 
+/// How far `session` is from the trials the segmenter `m` learned from, with the feature named
+/// (`pipeline::novelty`); `None` when the model keeps no summary of its trials or the session has
+/// no frames.
+pub fn session_novelty(
+    m: &Segmenter,
+    session: &Session,
+) -> Result<Option<crate::pipeline::novelty::NamedNovelty>, RetrainError> {
+    let id = &session.meta.id;
+    let frames = extract(session, &segmentation_groups())
+        .map_err(|e| fit_err(id, format!("segmentation features: {e}")))?;
+    let n = m
+        .novelty(&frames.data)
+        .map_err(|e| fit_err(id, format!("novelty: {e}")))?;
+    Ok(n.map(|n| n.named(m.feature_name(n.column))))
+}
+
 /// The automatic surgeme track of a session with each segment's confidence: the segmenter's
 /// decoding, or with `taps` the forced alignment of the tapped gestures (one segment per tap,
 /// `pipeline::assist::Lattice::align_taps`), whose confidences are the posteriors with the taps

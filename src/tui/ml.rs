@@ -527,6 +527,27 @@ pub fn held_out_lines(app: &App) -> Vec<String> {
         let g: Vec<String> = groups.iter().map(|g| g.describe()).collect();
         out.push(format!("model features ({task}): {}", g.join(", ")));
     }
+    // This session against the training trials of the model that made its automatic track.
+    if let Some(d) = app.doc()
+        && let Some(a) = app.ml.assist.get(&d.session.meta.id)
+    {
+        out.push(match &a.assist.novelty {
+            Some(n) => format!(
+                "this session ({}): {}{}",
+                a.assist.provenance,
+                n.describe(),
+                if n.far {
+                    " — its automatic track may be poor (positions are aligned to the model, other differences are not)"
+                } else {
+                    ""
+                }
+            ),
+            None => format!(
+                "this session ({}): not compared with its model's training trials (fewer than three)",
+                a.assist.provenance
+            ),
+        });
+    }
     let mut tasks: Vec<(&String, &(HeldOutScheme, usize))> = app.ml.held_out.iter().collect();
     if tasks.is_empty() {
         return out;
