@@ -5,17 +5,17 @@
 //!
 //! This is a per-trial check, not a per-frame likelihood: the training trials' frames were fitted
 //! by the model, so their likelihood says little about a held-out trial, while the spread of trial
-//! summaries across surgeons is what leave-one-user-out has to generalise across. A z of 2–4 is
-//! what a new surgeon of the same set-up gives on real JIGSAWS (docs/results.md has the
-//! distribution); [`FAR_Z`] is where the segment and review panel start to warn.
+//! summaries across surgeons is what leave-one-user-out has to generalise across. On real JIGSAWS
+//! a new surgeon of the same set-up gives a largest z of 2.6–2.8 (median over the held-out trials),
+//! at most 5.1 (docs/results.md); [`FAR_Z`] is where `segment` and the review panel start to warn.
 
 use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
 
 /// A recording whose largest z is above this is reported as far from the training trials.
 /// Chosen on the held-out trials of the real development tasks (JIGSAWS Suturing and Knot_Tying,
-/// leave-one-user-out, docs/results.md): it leaves the held-out trials of every surgeon of the
-/// same set-up below it.
+/// leave-one-user-out, docs/results.md): it leaves every held-out trial below it (largest 5.1 of
+/// 74), with a margin for the maximum over the 34 statistics of a quick model's 17 features.
 pub const FAR_Z: f64 = 6.0;
 
 /// The floor of a between-trial standard deviation, as a fraction of the column's mean within-trial

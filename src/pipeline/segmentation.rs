@@ -243,7 +243,10 @@ pub const TIP_DISTANCE: (usize, usize) = (0, 7);
 pub const TIP_SPEEDS: [usize; 2] = [3, 10];
 /// The two tool tips' positions on `features::segmentation_groups()` (PSM1 at columns 0–2, PSM2
 /// at 7–9), which the quick and hybrid segmenters align to the model before decoding
-/// ([`SegmentationParams::align_positions`]).
+/// ([`SegmentationParams::align_positions`]). On real JIGSAWS (LOUO, pooled, docs/results.md) a
+/// 2 cm offset of PSM1 took the hybrid from 85.7 to 82.2 % on suturing and from 84.5 to 63.8 % on
+/// knot tying (quick: 82.6 → 51.7, 84.7 → 50.5); aligned, it changes nothing, for a cost of
+/// 0.2 / 0.9 points of the hybrid's accuracy on the unmoved trials (quick: +0.1 / −2.4).
 pub const TIP_POSITIONS: [usize; 2] = [0, 7];
 
 /// Segment insertion penalties q (log score added per change of label,
