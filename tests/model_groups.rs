@@ -120,4 +120,20 @@ fn the_groups_a_model_reads_are_stored_with_it_and_a_missing_group_names_the_ses
             .segments
             .is_empty()
     );
+    // The held-out job leaves it out as the task model does, instead of failing: the two sessions
+    // with every group get the track of the model that left them out.
+    let its = surgemark::train::retrain::train_items(&items, "unknown");
+    let held = surgemark::train::evaluate::held_out_tracks(
+        "unknown",
+        &its,
+        &RetrainParams::default(),
+        &mut Quiet,
+    )
+    .expect("a session without a group does not fail the held-out job");
+    let ids: Vec<&str> = held.sessions.keys().map(String::as_str).collect();
+    assert_eq!(ids, ["suturing_E1_001", "suturing_E1_002"]);
+    for (id, s) in &held.sessions {
+        assert_eq!(s.trained_on.len(), 1, "{id}");
+        assert!(!s.trained_on.contains(id), "{id} held out");
+    }
 }

@@ -28,6 +28,13 @@ fn folder_without_manifest(dir: &Path) -> Vec<PathBuf> {
         }
         out.push(dir.join(format!("{id}.mcap")));
     }
+    // An ELAN file (a surgeme tier with one label outside the vocabulary) beside the third recording,
+    // which has no annotation of annotator `elan` yet: `I` imports it on the way, as `dataset init` does.
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/eaf/unknown_label.eaf"),
+        dir.join("suturing_I1_001.eaf"),
+    )
+    .expect("the ELAN fixture");
     out
 }
 
@@ -110,11 +117,24 @@ fn a_folder_without_manifest_gets_one_by_key_and_retrains_leaving_one_session_ou
         "written by the runtime, not by update"
     );
     let created = init_folder(&target);
+    let (_, imported) = created.as_ref().expect("the manifest is written");
+    // The import and its warning about the unknown label.
+    assert_eq!(imported.len(), 2, "{imported:?}");
+    assert!(imported[1].starts_with("  warning: "), "{imported:?}");
+    assert!(
+        imported[0].starts_with(&format!(
+            "imported {}",
+            dir.path().join("suturing_I1_001.eaf").display()
+        )),
+        "{imported:?}"
+    );
+    let elan = dir.path().join("suturing_I1_001.elan.annotation.json");
+    assert!(elan.is_file(), "{} written", elan.display());
     app.update(Event::DatasetCreated(created));
     assert_eq!(app.config.dataset.as_deref(), Some(dir.path()));
     let m = message(&app);
     assert!(
-        m.contains("3 sessions, 3 annotated; no surgeons in the manifest, so held-out tracks leave one session out"),
+        m.contains("3 sessions, 3 annotated; imported 1 ELAN / Label Studio file; no surgeons in the manifest, so held-out tracks leave one session out"),
         "{m}"
     );
     let ds = Dataset::load(dir.path()).expect("the manifest written is valid");

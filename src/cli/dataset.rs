@@ -2,7 +2,6 @@
 //! its validation. The pairing, CSV and checks are [`crate::session::dataset_init`]; this module imports the
 //! ELAN and Label Studio files found on the way and prints.
 
-use crate::annotate::store;
 use crate::session::channel_map::ChannelMap;
 use crate::session::dataset::{MANIFEST_FILE, write_manifest};
 use crate::session::dataset_init::{self, find_recordings, plan, read_meta, summary_table};
@@ -85,56 +84,6 @@ pub fn run(c: DatasetCommand) -> anyhow::Result<()> {
     }
 }
 
-/// ELAN files beside `recording`: `(file, annotator)`.
-fn eaf_beside(recording: &Path) -> Vec<(PathBuf, String)> {
-    let dir = recording.parent().unwrap_or(Path::new("."));
-    let stem = store::session_id(recording);
-    let mut out: Vec<(PathBuf, String)> = std::fs::read_dir(dir)
-        .map(|rd| {
-            rd.flatten()
-                .filter_map(|e| {
-                    let name = e.file_name().to_string_lossy().into_owned();
-                    let rest = name.strip_prefix(&stem)?.strip_suffix(".eaf")?;
-                    let annotator = match rest {
-                        "" => "elan".to_string(),
-                        r => r
-                            .strip_prefix('.')
-                            .filter(|a| !a.contains('.'))?
-                            .to_string(),
-                    };
-                    Some((e.path(), annotator))
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    out.sort();
-    out
-}
-
-/// Label Studio exports directly in `dir`: JSON files that are neither annotations nor the manifest and read
-/// as a Label Studio export.
-fn labelstudio_in(dir: &Path) -> Vec<PathBuf> {
-    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.path())
-                .filter(|p| {
-                    let name = p
-                        .file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_default();
-                    name.ends_with(".json")
-                        && !name.ends_with(store::SUFFIX)
-                        && name != MANIFEST_FILE
-                        && crate::annotate::labelstudio::read(p).is_ok_and(|t| !t.is_empty())
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    out.sort();
-    out
-}
-
 /// The channel map's path relative to `dir`: as it is when inside `dir`, else copied (atomically) to
 /// `dir/<its file name>`, refusing to replace a different file of that name.
 fn place_channel_map(dir: &Path, file: &Path) -> anyhow::Result<PathBuf> {
@@ -205,45 +154,8 @@ pub fn init(
         None => None,
     };
     let mut r = String::new();
-    for rec in &recordings {
-        for (eaf, annotator) in eaf_beside(rec) {
-            if super::import_eaf::annotation_exists(rec, &annotator) {
-                writeln!(
-                    r,
-                    "{}: not imported, {} exists",
-                    eaf.display(),
-                    store::annotation_path(rec, &annotator).display()
-                )?;
-                continue;
-            }
-            let o = super::import_eaf::import_eaf(&eaf, rec, &annotator, false)?;
-            writeln!(
-                r,
-                "imported {} → {} ({} tracks)",
-                eaf.display(),
-                o.path.display(),
-                o.tracks.len()
-            )?;
-            for w in &o.warnings {
-                writeln!(r, "  warning: {w}")?;
-            }
-        }
-    }
-    for ls in labelstudio_in(dir) {
-        match super::labelstudio::import_labelstudio(&ls, dir, "labelstudio", false) {
-            Ok((outcomes, warnings)) => {
-                writeln!(
-                    r,
-                    "imported {} → {} annotations",
-                    ls.display(),
-                    outcomes.len()
-                )?;
-                for w in warnings {
-                    writeln!(r, "  warning: {w}")?;
-                }
-            }
-            Err(e) => writeln!(r, "{}: not imported: {e:#}", ls.display())?,
-        }
+    for line in crate::session::annotation_import::import_beside(dir, &recordings)? {
+        writeln!(r, "{line}")?;
     }
     let mut p = plan(dir, &recordings, table.as_ref(), task)?;
     if let (Some(f), Some(m)) = (channel_map, &map) {

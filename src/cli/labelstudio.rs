@@ -11,12 +11,13 @@
 //! `import eaf` does. The mapping is in `annotate::labelstudio`.
 
 use super::export_data::{select_channels, table_columns, wide_tables, write_columns};
-use super::import_eaf::{Outcome, annotation_exists, replace_tracks, session_span};
+use super::import_eaf::Outcome;
 use super::info::session_files;
-use crate::annotate::labelstudio::{self as ls, Clock, ConfigChannel, TaskOptions};
+use crate::annotate::labelstudio::{self as ls, ConfigChannel, TaskOptions};
 use crate::annotate::store::{self, LoadCheck};
 use crate::annotate::vocab::Vocabularies;
 use crate::annotate::{Track, TrackKind};
+pub use crate::session::annotation_import::import_labelstudio;
 use crate::session::resample::{Resampler, resample};
 use crate::session::units::channel_unit;
 use crate::session::{Session, load_session};
@@ -412,129 +413,6 @@ pub fn export_labelstudio(
         });
     }
     Ok(Exported { projects, left_out })
-}
-
-/// Import a Label Studio JSON export into the annotations (of `annotator`) of the sessions under `dataset`.
-/// Everything is checked before anything is written: a malformed file, a task whose session is not in the
-/// dataset, a refused region or (without `force`) an existing annotation leaves every file as it was.
-pub fn import_labelstudio(
-    file: &Path,
-    dataset: &Path,
-    annotator: &str,
-    force: bool,
-) -> anyhow::Result<(Vec<Outcome>, Vec<String>)> {
-    store::check_annotator(annotator)?;
-    let vocabularies = Vocabularies::load_default().context("loading the vocabularies")?;
-    let tasks = ls::read(file)?;
-    let files = session_files(&[dataset.to_path_buf()])?;
-    let mut by_id: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
-    for f in files {
-        by_id.entry(store::session_id(&f)).or_default().push(f);
-    }
-    let mut general = Vec::new();
-    let mut plans: Vec<(PathBuf, Session, Vec<Track>, Vec<String>)> = Vec::new();
-    let mut seen: BTreeMap<String, String> = BTreeMap::new();
-    for task in &tasks {
-        let place = task.place();
-        if task.annotation.is_none() && task.predictions.is_empty() {
-            general.push(format!(
-                "{}: {place} has no annotation; session {} left as it is",
-                file.display(),
-                task.session_id
-            ));
-            general.extend(task.warnings.iter().cloned());
-            continue;
-        }
-        if let Some(first) = seen.insert(task.session_id.clone(), place.clone()) {
-            bail!(
-                "{}: {place} and {first} are both of session {}; keep one task per session",
-                file.display(),
-                task.session_id
-            );
-        }
-        let session_path = match by_id.get(&task.session_id).map(Vec::as_slice) {
-            Some([p]) => p.clone(),
-            Some(many) => bail!(
-                "{}: {place}: several sessions under {} have id {} ({}); import with --dataset naming the folder \
-                 of one",
-                file.display(),
-                dataset.display(),
-                task.session_id,
-                many.iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
-            None => bail!(
-                "{}: {place}: no session {}.mcap under {}",
-                file.display(),
-                task.session_id,
-                dataset.display()
-            ),
-        };
-        let session = load_session(&session_path)?;
-        let Some((origin_ns, end_ns)) = session_span(&session) else {
-            bail!(
-                "{}: the session has no timestamps, so Label Studio times cannot be placed on it",
-                session_path.display()
-            );
-        };
-        let mut warnings = task.warnings.clone();
-        if let Some(h) = &task.session_hash
-            && !h.is_empty()
-            && *h != session.meta.content_hash
-        {
-            warnings.push(format!(
-                "{}: {place} was exported from session content hash {} but {} has hash {}: check that the times \
-                 line up",
-                file.display(),
-                h.get(..12).unwrap_or(h),
-                session_path.display(),
-                session
-                    .meta
-                    .content_hash
-                    .get(..12)
-                    .unwrap_or(&session.meta.content_hash)
-            ));
-        }
-        let tracks = ls::tracks_of(
-            task,
-            file,
-            Clock { origin_ns, end_ns },
-            Some(&vocabularies),
-            &mut warnings,
-        )?;
-        plans.push((session_path, session, tracks, warnings));
-    }
-    if !force {
-        let existing: Vec<String> = plans
-            .iter()
-            .filter(|(p, ..)| annotation_exists(p, annotator))
-            .map(|(p, ..)| store::annotation_path(p, annotator).display().to_string())
-            .collect();
-        if !existing.is_empty() {
-            bail!(
-                "{} annotation(s) of {annotator:?} already exist ({}); the import would replace them: pass --force \
-                 to replace them (the old versions are kept in .backups/ next to each), or import with another \
-                 --annotator. Nothing was written.",
-                existing.len(),
-                existing.join(", ")
-            );
-        }
-    }
-    let mut outcomes = Vec::with_capacity(plans.len());
-    for (path, session, tracks, warnings) in plans {
-        outcomes.push(replace_tracks(
-            &path,
-            &session,
-            annotator,
-            tracks,
-            force,
-            &vocabularies,
-            warnings,
-        )?);
-    }
-    Ok((outcomes, general))
 }
 
 /// The text `surgemark import labelstudio` prints.

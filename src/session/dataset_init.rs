@@ -361,17 +361,22 @@ pub fn plan(
 
 /// `dataset init DIR` without a CSV, a task or a channel map, as the TUI's `create_dataset` runs it: the
 /// recordings under `dir` paired with the annotation files beside them, written atomically to
-/// `dir/manifest.json` (refused when one exists), and the dataset loaded back. ELAN and Label Studio files are
-/// imported by the command line's `dataset init` only.
-pub fn init_folder(dir: &Path) -> Result<super::dataset::Dataset, String> {
+/// `dir/manifest.json` (refused when one exists), and the dataset loaded back, with one line per ELAN or
+/// Label Studio file imported on the way (`annotation_import::import_beside`).
+pub fn init_folder(dir: &Path) -> Result<(super::dataset::Dataset, Vec<String>), String> {
     let path = dir.join(MANIFEST_FILE);
     if path.exists() {
         return Err(format!("{} exists already", path.display()));
     }
     let recordings = find_recordings(dir).map_err(|e| e.to_string())?;
+    // ELAN and Label Studio files beside the recordings become annotations first, as `dataset init`
+    // imports them, so that the manifest pairs them.
+    let imported =
+        super::annotation_import::import_beside(dir, &recordings).map_err(|e| format!("{e:#}"))?;
     let p = plan(dir, &recordings, None, None).map_err(|e| e.to_string())?;
     super::dataset::write_manifest(dir, &p.manifest).map_err(|e| e.to_string())?;
-    super::dataset::Dataset::load(dir).map_err(|e| e.to_string())
+    let ds = super::dataset::Dataset::load(dir).map_err(|e| e.to_string())?;
+    Ok((ds, imported))
 }
 
 /// Check a channel map against the recordings of a folder (each loaded): every topic it names is in some

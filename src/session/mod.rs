@@ -1,5 +1,6 @@
 //! Recorded sessions: the column-store model, loaders (MCAP, JIGSAWS), the simulator.
 
+pub mod annotation_import;
 pub mod channel_map;
 pub mod dataset;
 pub mod dataset_init;

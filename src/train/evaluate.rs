@@ -859,7 +859,17 @@ pub fn held_out_tracks_of_folds(
     report: &mut dyn Report,
 ) -> Result<HeldOutTracks, RetrainError> {
     let force = is_force_task(its);
-    let learned = learned_from(its, force);
+    let mut learned = learned_from(its, force);
+    if !force {
+        // As the task model: a session without every group the segmenter reads is left out (its
+        // automatic track is the task model's, which says what it lacks), not a failed job.
+        let refs: Vec<&TrainItem> = learned.iter().map(|&i| its[i]).collect();
+        let (kept, _, _) = crate::train::retrain::usable_items(
+            &refs,
+            &crate::pipeline::features::segmentation_groups(),
+        );
+        learned.retain(|&i| kept.iter().any(|k| std::ptr::eq(*k, its[i])));
+    }
     let infos: Vec<TrialInfo> = learned.iter().map(|&i| its[i].info.clone()).collect();
     let (scheme, folds) = held_out_folds(&infos);
     let folds: Vec<Fold> = folds.into_iter().filter(|f| keep(&f.name)).collect();

@@ -59,7 +59,8 @@ pub enum Event {
     /// A frame for the video pane (or why it cannot be shown), from the player thread.
     Frame(crate::video::player::FrameReply<crate::tui::video::PaneImage>),
     /// `Effect::CreateDataset` is done: the manifest written for the folder, or why not.
-    DatasetCreated(Result<crate::session::dataset::Dataset, String>),
+    /// With the lines of the ELAN and Label Studio files imported on the way.
+    DatasetCreated(Result<(crate::session::dataset::Dataset, Vec<String>), String>),
 }
 
 /// Work for the runtime.

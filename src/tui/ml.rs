@@ -748,10 +748,10 @@ impl App {
     /// The manifest is written (or not): from now on retraining uses it.
     pub(crate) fn on_dataset_created(
         &mut self,
-        r: Result<crate::session::dataset::Dataset, String>,
+        r: Result<(crate::session::dataset::Dataset, Vec<String>), String>,
     ) {
         match r {
-            Ok(ds) => {
+            Ok((ds, imported)) => {
                 let n = ds.manifest.sessions.len();
                 let annotated = ds
                     .manifest
@@ -770,8 +770,24 @@ impl App {
                 } else {
                     "; no surgeons in the manifest, so held-out tracks leave one session out (`surgemark dataset init DIR --meta FILE.csv --force` adds them)".to_string()
                 };
+                let files = imported
+                    .iter()
+                    .filter(|l| l.starts_with("imported "))
+                    .count();
+                let skipped = imported
+                    .iter()
+                    .filter(|l| !l.starts_with("imported ") && !l.starts_with("  "))
+                    .count();
+                let imports = match (files, skipped) {
+                    (0, 0) => String::new(),
+                    (f, 0) => format!("; imported {f} ELAN / Label Studio file{}", plural(f)),
+                    (f, s) => format!(
+                        "; imported {f} ELAN / Label Studio file{}, {s} not (`surgemark dataset init` lists why)",
+                        plural(f)
+                    ),
+                };
                 let text = format!(
-                    "wrote {}: {n} sessions, {annotated} annotated{held} — {} retrains",
+                    "wrote {}: {n} sessions, {annotated} annotated{imports}{held} — {} retrains",
                     ds.root
                         .join(crate::session::dataset::MANIFEST_FILE)
                         .display(),
@@ -1332,4 +1348,8 @@ fn find_channel(s: &crate::session::Session, full: &str) -> Option<crate::sessio
         }
     }
     None
+}
+
+fn plural(n: usize) -> &'static str {
+    if n == 1 { "" } else { "s" }
 }
