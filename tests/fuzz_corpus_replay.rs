@@ -3,11 +3,15 @@
 //! allocation limit as the fuzz targets (docs/fuzzing.md). A panic, or an allocation over the limit (an abort),
 //! fails the test.
 
+mod own_process;
+
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use surgemark::fuzzing::{self, ALLOCATION_LIMIT, CountingAlloc, TARGETS};
 
+/// The allocator of the whole test binary: it only counts until `run_limited` sets a limit. The counter and the
+/// limit are process-wide, so each test that sets one runs in a process of its own ([`own_process`]), where no
+/// other test's allocations count against the limit (or are refused by it).
 #[global_allocator]
 static ALLOC: CountingAlloc = CountingAlloc;
 
@@ -24,12 +28,13 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fuzz")
 }
 
-/// The allocation counter is process-wide: tests that set a limit run one at a time.
-static SERIAL: Mutex<()> = Mutex::new(());
-
 #[test]
 fn every_corpus_and_regression_input_runs_without_panic_within_the_allocation_limit() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    const TEST: &str =
+        "every_corpus_and_regression_input_runs_without_panic_within_the_allocation_limit";
+    if !own_process::is_child(module_path!(), TEST) {
+        return own_process::run(module_path!(), TEST, &[]);
+    }
     let mut total = 0;
     for (name, entry) in TARGETS {
         let corpus = inputs(&root().join("corpus").join(name));
@@ -68,7 +73,10 @@ static ADMITTED: AtomicBool = AtomicBool::new(false);
 /// `Vec` turns into an abort, the fuzzer's crash), one under it succeeds; outside, the same size is allowed.
 #[test]
 fn an_allocation_over_the_limit_fails_inside_run_limited_only() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    const TEST: &str = "an_allocation_over_the_limit_fails_inside_run_limited_only";
+    if !own_process::is_child(module_path!(), TEST) {
+        return own_process::run(module_path!(), TEST, &[]);
+    }
     fn probe(data: &[u8]) {
         let over =
             std::alloc::Layout::from_size_align(ALLOCATION_LIMIT.bytes_for(data.len()) + 4096, 8)
@@ -96,7 +104,7 @@ fn an_allocation_over_the_limit_fails_inside_run_limited_only() {
         ADMITTED.load(Ordering::SeqCst),
         "a 1 MiB allocation was refused"
     );
-    // The counter is global and the other tests of this binary allocate and free concurrently, so a
+    // The counter is process-wide and the test harness's threads may allocate and free meanwhile, so a
     // difference of two readings can be off; the live total holds at least this allocation whatever they do.
     let big = vec![1u8; ALLOCATION_LIMIT.bytes_for(input.len()) + 4096];
     assert!(

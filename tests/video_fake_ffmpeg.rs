@@ -4,8 +4,13 @@
 //! the player answers the next request (recovered). Also: a paused player keeps no `ffmpeg` alive,
 //! and a video or MCAP file deleted or replaced while open gives a message, not a panic.
 //!
-//! The fake is named by a process-wide variable, set by the one test that runs a decoder. The decoder timeout is set to 1 s so a
-//! hang costs a second; every wait for a reply has a generous safety limit, and nothing is timed.
+//! The fake is named by a process-wide variable, which other tests (whose decoders must be the real ffmpeg) may
+//! not see: the one test that runs a decoder runs in a child process of its own, with the variable set there
+//! only. The decoder timeout is set to 1 s so a hang costs a second; every wait for a reply has a generous safety
+//! limit, and nothing is timed.
+
+mod own_process;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -126,18 +131,30 @@ fn alive(pid: i32) -> bool {
     unsafe { libc::kill(pid, 0) == 0 }
 }
 
+/// The child's folder (the fake, its mode file, the video), made by the parent.
+const DIR: &str = "SURGEMARK_TEST_FAKE_FFMPEG_DIR";
+
 #[test]
 fn a_misbehaving_decoder_gives_a_message_and_the_player_recovers() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let video = dir.path().join("capture1.avi");
-    write_video(&video, 0);
-    let fake = write_fake(dir.path());
-    set_mode(dir.path(), "ok");
-    // SAFETY: the only test of this binary; no other thread reads the environment yet.
-    unsafe {
-        std::env::set_var("SURGEMARK_FFMPEG", &fake);
-        std::env::set_var("SURGEMARK_FFMPEG_TIMEOUT_S", "1");
+    const TEST: &str = "a_misbehaving_decoder_gives_a_message_and_the_player_recovers";
+    if !own_process::is_child(module_path!(), TEST) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let fake = write_fake(dir.path());
+        own_process::run(
+            module_path!(),
+            TEST,
+            &[
+                ("SURGEMARK_FFMPEG", fake.as_os_str()),
+                ("SURGEMARK_FFMPEG_TIMEOUT_S", "1".as_ref()),
+                (DIR, dir.path().as_os_str()),
+            ],
+        );
+        return;
     }
+    let dir = PathBuf::from(std::env::var_os(DIR).expect("the parent names the folder"));
+    let video = dir.join("capture1.avi");
+    write_video(&video, 0);
+    set_mode(&dir, "ok");
     let stream = Arc::new(ImageStream {
         name: "left".into(),
         schema: "video".into(),
@@ -168,48 +185,48 @@ fn a_misbehaving_decoder_gives_a_message_and_the_player_recovers() {
     assert_eq!(pane.show(3), Ok(red(3)));
 
     // A hung seek: stopped, said so; the next frame decodes.
-    set_mode(dir.path(), "hang");
+    set_mode(&dir, "hang");
     let e = pane.show(90).expect_err("a hung ffmpeg gives no frame");
     assert!(
         e.contains("gave nothing in 1.0 s") && e.contains("stopped it"),
         "{e}"
     );
     assert!(e.contains("frame 90"), "{e}");
-    set_mode(dir.path(), "ok");
+    set_mode(&dir, "ok");
     assert_eq!(pane.show(91), Ok(red(91)), "recovered after the hang");
 
     // An ffmpeg that exits at once with a message: the message reaches the pane.
-    set_mode(dir.path(), "crash");
+    set_mode(&dir, "crash");
     let e = pane.show(120).expect_err("a crashed ffmpeg gives no frame");
     assert!(e.contains("fake ffmpeg: crashed on purpose"), "{e}");
-    set_mode(dir.path(), "ok");
+    set_mode(&dir, "ok");
     assert_eq!(pane.show(121), Ok(red(121)));
 
     // Garbage on stdout (too few bytes for a frame).
-    set_mode(dir.path(), "garbage");
+    set_mode(&dir, "garbage");
     let e = pane.show(150).expect_err("garbage is no frame");
     assert!(e.contains("gave no frame 150"), "{e}");
-    set_mode(dir.path(), "ok");
+    set_mode(&dir, "ok");
     assert_eq!(pane.show(151), Ok(red(151)));
 
     // Playback whose reader hangs: the frame after the sought one times out, then playback goes on
     // with a sought frame.
-    set_mode(dir.path(), "play-hang");
+    set_mode(&dir, "play-hang");
     assert_eq!(pane.show(40), Ok(red(40)));
     let e = pane.show(41).expect_err("the hung reader gives no frame");
     assert!(
         e.contains("gave no frame 41") && e.contains("stopped it"),
         "{e}"
     );
-    set_mode(dir.path(), "ok");
+    set_mode(&dir, "ok");
     assert_eq!(pane.show(42), Ok(red(42)));
 
     // Playback, then a pause: the reader's ffmpeg is gone and the player still answers.
-    let _ = std::fs::remove_file(dir.path().join("readers"));
+    let _ = std::fs::remove_file(dir.join("readers"));
     for k in 60..66 {
         assert_eq!(pane.show(k), Ok(red(k)), "playing frame {k}");
     }
-    let readers = std::fs::read_to_string(dir.path().join("readers")).expect("a reader ran");
+    let readers = std::fs::read_to_string(dir.join("readers")).expect("a reader ran");
     let pids: Vec<i32> = readers
         .lines()
         .filter_map(|l| l.trim().parse().ok())
