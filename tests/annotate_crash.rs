@@ -3,7 +3,8 @@
 //! child's saves (the last acknowledged one or a newer one), and journal replay restores a state at least as new as
 //! the last edit the child acknowledged (it prints `ack <seq>` after the journal fsync, `saved <seq>` after a save).
 //!
-//! The child is this test binary itself, run with `--ignored --exact crash_child` and `SURGEMARK_CRASH_DIR` set.
+//! The child is this test binary itself, run with `--ignored --exact annotate_crash::crash_child` and
+//! `SURGEMARK_CRASH_DIR` set.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -93,7 +94,7 @@ fn crash_child() {
         Workspace::open(&session(Path::new(&dir)), ANNOTATOR, &opts()).expect("child opens");
     let out = std::io::stdout();
     let mut out = out.lock();
-    // libtest has printed "test crash_child ... " without a newline: start a fresh line.
+    // libtest has printed "test annotate_crash::crash_child ... " without a newline: start a fresh line.
     writeln!(out, "\nopen {}", w.seq()).expect("stdout");
     out.flush().expect("stdout");
     loop {
@@ -133,6 +134,7 @@ impl Model {
 fn kill_9_never_loses_a_saved_file_or_an_acknowledged_edit() {
     let dir = tempfile::tempdir().unwrap();
     let exe = std::env::current_exe().unwrap();
+    let child_test = crate::own_process::test_name(module_path!(), "crash_child");
     let path = store::annotation_path(&session(dir.path()), ANNOTATOR);
     let mut initial = Annotation::new("Suturing_B001", "feedface", ANNOTATOR);
     initial.tracks = store::default_tracks();
@@ -149,7 +151,7 @@ fn kill_9_never_loses_a_saved_file_or_an_acknowledged_edit() {
             .args([
                 "--ignored",
                 "--exact",
-                "crash_child",
+                child_test.as_str(),
                 "--nocapture",
                 "--test-threads=1",
             ])

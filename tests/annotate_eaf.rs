@@ -12,7 +12,7 @@ use surgemark::annotate::{Annotation, Edit, Segment, Track, TrackKind};
 use surgemark::cli::import_eaf::session_span;
 use surgemark::session::load_session;
 
-mod exchange_support;
+use crate::exchange_support;
 use exchange_support::{MS, SESSION_END_MS, T0, bin, seg, session_in};
 
 fn fx(name: &str) -> PathBuf {

@@ -15,7 +15,7 @@ use surgemark::annotate::{Annotation, Segment, Track, TrackKind};
 use surgemark::session::mcap::write::{WriteOptions, write_session};
 use surgemark::session::{Channel, Session, Stream};
 
-mod exchange_support;
+use crate::exchange_support;
 use exchange_support::{MS, SESSION_END_MS, T0, bin, ms, seg, session_in, value};
 
 fn fx(name: &str) -> PathBuf {

@@ -6,7 +6,7 @@
 //! are written here from a seeded generator: they are made-up motion in the JIGSAWS layout, not
 //! recordings.
 
-mod tui_support;
+use crate::tui_support;
 
 use assert_cmd::Command;
 use proptest::prelude::*;

@@ -3,8 +3,7 @@
 //! allocation limit as the fuzz targets (docs/fuzzing.md). A panic, or an allocation over the limit (an abort),
 //! fails the test.
 
-mod own_process;
-
+use crate::own_process;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use surgemark::fuzzing::{self, ALLOCATION_LIMIT, CountingAlloc, TARGETS};

@@ -7,10 +7,10 @@
 //! or complete with the annotation inside; and edits acknowledged by an editor that was loading a
 //! recording (first look) all come back.
 //!
-//! The child is this test binary itself, run with `--ignored --exact import_crash_child` and
+//! The child is this test binary itself, run with `--ignored --exact import_crash::import_crash_child` and
 //! `SURGEMARK_IMPORT_CRASH_DIR` / `SURGEMARK_IMPORT_CRASH_OP` set.
 
-mod exchange_support;
+use crate::exchange_support;
 
 use exchange_support::{MS, T0, bin, session_in};
 use rand::{Rng, SeedableRng};
@@ -257,13 +257,14 @@ fn tracks_of(p: &Path) -> Vec<Track> {
 
 fn kill_rounds(dir: &Path, op: &str, seed: u64, mut after_kill: impl FnMut(usize, &[String])) {
     let exe = std::env::current_exe().unwrap();
+    let child_test = crate::own_process::test_name(module_path!(), "import_crash_child");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for round in 0..ROUNDS {
         let mut child = Command::new(&exe)
             .args([
                 "--ignored",
                 "--exact",
-                "import_crash_child",
+                child_test.as_str(),
                 "--nocapture",
                 "--test-threads=1",
             ])

@@ -26,7 +26,7 @@ use surgemark::annotate::{Annotation, Segment, Track, TrackKind};
 use surgemark::session::mcap::annotated::{Embed, export_annotated};
 use surgemark::session::{Session, Stream, load_session};
 
-mod exchange_support;
+use crate::exchange_support;
 use exchange_support::{MS, T0, bin, seg, session_in};
 
 fn fx(name: &str) -> PathBuf {

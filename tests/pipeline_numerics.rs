@@ -6,7 +6,7 @@ use surgemark::pipeline::labels::LabelSet;
 use surgemark::pipeline::segmentation::*;
 use surgemark::simulate::Task;
 
-mod seg_support;
+use crate::seg_support;
 use seg_support::trials;
 
 fn quick() -> SegmentationParams {

@@ -6,7 +6,7 @@ use surgemark::core::metrics::{Aggregation, AgreementConfig, agreement};
 use surgemark::pipeline::segmentation::*;
 use surgemark::simulate::Task;
 
-mod seg_support;
+use crate::seg_support;
 use seg_support::trials;
 
 fn scores(model: &Segmenter, test: &[SegTrial]) -> (f64, f64, f64) {

@@ -1,7 +1,7 @@
 //! `train::retrain`: the orchestration the CLI and the TUI share — quick retrain refits only the
 //! parts whose training data changed, saved models reload fresh or stale, cancel stops it.
 //! Data: the simulated sample protocol (seed 1), knot tying and the force-state task.
-mod sim_items;
+use crate::sim_items;
 
 use std::ops::ControlFlow;
 use surgemark::annotate::{SURGEME_TRACK, Track};

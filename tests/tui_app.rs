@@ -1,7 +1,7 @@
 //! `App::update` driven by key events through the real default keymap, without a terminal: the resulting
 //! annotations, effects and messages.
 
-mod tui_support;
+use crate::tui_support;
 
 use std::time::{Duration, Instant};
 use surgemark::annotate::journal::JournalOp;

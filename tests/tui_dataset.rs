@@ -3,7 +3,7 @@
 //! tracks leave one session out because the manifest names no surgeons. App level: keys go through the real
 //! keymap into `App::update`; the effects are carried out here as the runtime does.
 
-mod tui_support;
+use crate::tui_support;
 use std::path::{Path, PathBuf};
 use surgemark::annotate::vocab::Vocabularies;
 use surgemark::keymap::{Action, Keymap, Mode};

@@ -1,8 +1,8 @@
 //! Models in the TUI: keys through the real default keymap into `App::update`, retrain jobs run for real on
 //! `train::job` threads (simulated knot-tying trials, seed 1) with their events fed back as `Event::Job`.
 
-mod sim_items;
-mod tui_support;
+use crate::sim_items;
+use crate::tui_support;
 
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;

@@ -1,7 +1,7 @@
 //! Whole screens on ratatui's TestBackend at fixed sizes (insta snapshots), and the styles that matter checked
 //! on buffer cells (snapshots do not show colour).
 
-mod tui_support;
+use crate::tui_support;
 
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;

@@ -4,7 +4,7 @@
 //! Skips (with a message) when tmux is not installed; CI installs it. Each test has its own tmux server
 //! (`-L <unique socket>`), polls `capture-pane` with timeouts instead of sleeping, and kills its server at the end.
 
-mod tui_support;
+use crate::tui_support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! `tui::video::render`), fed back as `Event::Frame`. Recordings from tests/fixtures/images (written
 //! by Python `mcap` + Pillow).
 
-mod tui_support;
+use crate::tui_support;
 
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;

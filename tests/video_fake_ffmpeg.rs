@@ -9,8 +9,7 @@
 //! only. The decoder timeout is set to 1 s so a hang costs a second; every wait for a reply has a generous safety
 //! limit, and nothing is timed.
 
-mod own_process;
-
+use crate::own_process;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;

@@ -1,5 +1,4 @@
 //! The test session shared by the exchange-format tests (ELAN, Label Studio): 20 s of one 100 Hz twist stream.
-#![allow(dead_code)] // each test binary uses its own subset
 
 use assert_cmd::Command;
 use std::path::{Path, PathBuf};

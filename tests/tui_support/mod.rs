@@ -1,5 +1,4 @@
 //! Shared by the TUI tests: in-memory sessions and an App driven by keys through the real default keymap.
-#![allow(dead_code)] // each test crate uses a different part
 
 use std::sync::mpsc;
 use surgemark::annotate::vocab::Vocabularies;
