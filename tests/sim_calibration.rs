@@ -40,7 +40,7 @@ fn q(stats: &BTreeMap<String, BTreeMap<String, Option<Quartiles>>>, k: &str, l: 
 }
 
 /// Prints every statistic, real against simulated (the table of docs/simulator-calibration.md comes from it:
-/// `cargo test --test sim_calibration -- --nocapture`).
+/// `cargo test --test all sim_calibration:: -- --nocapture`).
 #[test]
 fn print_comparison() {
     let mut all = BTreeMap::new();
