@@ -581,7 +581,10 @@ fn taps_complete_the_track_undo_restores_it_and_the_list_suggests_a_session() {
     assert!(s.contains("automatic") || s.contains("manual"), "{s}");
     t.keys("main", &["s"]);
     t.wait_for("main", "most useful first", TIMEOUT);
-    t.keys("main", &["Escape", "q"]);
+    // Escape (back to the session) and q in one read are Alt+q, which is not bound: wait for the mode tag.
+    t.keys("main", &["Escape"]);
+    t.wait_for("main", ESCAPED, TIMEOUT);
+    t.keys("main", &["q"]);
     t.wait_for("main", "EXITED:0", TIMEOUT);
 }
 
